@@ -1,0 +1,1 @@
+"""Common library: messages, transport, clock, geometry, data, metrics, model."""
