@@ -1,0 +1,1 @@
+"""Latency compensation: answer "the boxes at query time t" from older detections."""

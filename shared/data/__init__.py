@@ -1,0 +1,1 @@
+"""Reading nuScenes-layout dataroots: tables, frames, ground truth, trajectories."""

@@ -1,0 +1,1 @@
+"""Scoring: nuScenes detection metrics, trajectory metrics."""

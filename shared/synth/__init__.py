@@ -1,0 +1,1 @@
+"""The procedurally generated driving world written in the nuScenes layout."""
