@@ -25,6 +25,7 @@ from .filters import (
     filter_by_ego_distance,
     filter_by_range,
     filter_zero_points,
+    in_range,
 )
 from .matching import devkit_rank, greedy_match
 
@@ -46,4 +47,5 @@ __all__ = [
     "filter_zero_points",
     "flatten",
     "greedy_match",
+    "in_range",
 ]

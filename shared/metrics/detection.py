@@ -195,11 +195,11 @@ class DetectionMetrics:
         return total / float(w + len(scores))
 
     @property
-    def mAP(self) -> float:  # noqa: N802 - the metric's name
+    def mAP(self) -> float:
         return self.mean_ap
 
     @property
-    def NDS(self) -> float:  # noqa: N802
+    def NDS(self) -> float:
         return self.nd_score
 
     def summary(self) -> dict[str, float]:
@@ -279,7 +279,9 @@ def concat_boxes(parts: Sequence[Boxes]) -> Boxes:
     )
 
 
-def flatten(samples: Sequence[Boxes], order: Sequence[int] | None = None) -> tuple[Boxes, np.ndarray]:
+def flatten(
+    samples: Sequence[Boxes], order: Sequence[int] | None = None
+) -> tuple[Boxes, np.ndarray]:
     """Concatenate per-sample boxes (in `order` of sample indices) and their sample ids."""
     idx = np.arange(len(samples)) if order is None else np.asarray(order, dtype=np.int64)
     parts = [samples[i] for i in idx]

@@ -33,12 +33,18 @@ def ego_distance(boxes: Boxes, ego_xy: np.ndarray) -> np.ndarray:
     return np.sqrt(dx**2 + dy**2)
 
 
+def in_range(
+    boxes: Boxes, ego_dist: np.ndarray, class_range: Mapping[str, float] | None = None
+) -> np.ndarray:
+    """Mask of boxes strictly closer to the ego than their class's range."""
+    return np.asarray(ego_dist) < _range_per_label(class_range)[boxes.label]
+
+
 def filter_by_ego_distance(
     boxes: Boxes, ego_dist: np.ndarray, class_range: Mapping[str, float] | None = None
 ) -> Boxes:
     """Keep boxes strictly closer to the ego than their class's range."""
-    limit = _range_per_label(class_range)[boxes.label]
-    return boxes.select(np.asarray(ego_dist) < limit)
+    return boxes.select(in_range(boxes, ego_dist, class_range))
 
 
 def filter_by_range(

@@ -83,7 +83,8 @@ def _box_problem(box: Any, token: str, require_score: bool) -> str | None:
     attr = box.get("attribute_name", "")
     if attr != "" and attr not in ATTRIBUTE_INDEX:
         return f"unknown attribute_name {attr!r} (expected '' or one of {', '.join(ATTRIBUTES)})"
-    if "num_pts" in box and (not isinstance(box["num_pts"], int) or isinstance(box["num_pts"], bool)):
+    pts = box.get("num_pts", -1)
+    if not isinstance(pts, int) or isinstance(pts, bool):
         return f"'num_pts' must be an integer, got {box['num_pts']!r}"
     if "sample_token" in box and box["sample_token"] != token:
         return f"sample_token {box['sample_token']!r} differs from its key"
@@ -102,7 +103,8 @@ def _parse_sample(
         names = [r["detection_name"] for r in records]
         label = np.array([CLASS_INDEX[c] for c in names], dtype=np.int64)
         attribute = np.array(
-            [ATTRIBUTE_INDEX[a] if a else -1 for a in (r.get("attribute_name", "") for r in records)],
+            [ATTRIBUTE_INDEX[a] if a else -1
+             for a in (r.get("attribute_name", "") for r in records)],
             dtype=np.int64,
         )
         score = np.array([r.get("detection_score", 1.0) for r in records])
@@ -114,7 +116,8 @@ def _parse_sample(
         ok = ok and (not require_score or all("detection_score" in r for r in records))
         ok = ok and num_pts.dtype.kind in "iu" and ego.shape == (n, 3) and ego.dtype.kind in "fiu"
         ok = ok and all(np.isfinite(arrays[k]).all() for k in ("translation", "size", "rotation"))
-        ok = ok and bool((arrays["size"] > 0).all()) and bool(np.abs(arrays["rotation"]).sum(1).all())
+        ok = ok and bool((arrays["size"] > 0).all())
+        ok = ok and bool(np.abs(arrays["rotation"]).sum(1).all())
         ok = ok and all(r.get("sample_token", token) == token for r in records)
         ok = ok and np.isfinite(ego).all()
     except (KeyError, TypeError, ValueError, AttributeError):
@@ -138,7 +141,9 @@ def _parse_sample(
     return boxes, num_pts.astype(np.int64), ego_dist
 
 
-def parse_results(content: Any, path: str = "<memory>", require_score: bool = True) -> DetectionResults:
+def parse_results(
+    content: Any, path: str = "<memory>", require_score: bool = True
+) -> DetectionResults:
     """Parse an already-loaded results document (see the module doc for the format)."""
     if not isinstance(content, dict) or "results" not in content:
         raise ResultsFormatError(f"{path}: no top-level 'results' object")
@@ -190,7 +195,7 @@ def boxes_to_records(
             "rotation": quats[i].tolist(),
             "velocity": boxes.velocity[i].tolist(),
             "detection_name": DETECTION_CLASSES[int(boxes.label[i])],
-            "attribute_name": ATTRIBUTES[int(boxes.attribute[i])] if boxes.attribute[i] >= 0 else "",
+            "attribute_name": ATTRIBUTES[a] if (a := int(boxes.attribute[i])) >= 0 else "",
         }
         if with_score:
             rec["detection_score"] = float(boxes.score[i])

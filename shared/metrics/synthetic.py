@@ -84,7 +84,8 @@ def _detections(rng: np.random.Generator, gt: Boxes, ego: np.ndarray, n_fp: int,
     fp_score = rng.beta(1.5, 5, n_fp)
     out = Boxes(
         center=np.concatenate([center, fp.center]), size=np.concatenate([size, fp.size]),
-        yaw=np.concatenate([yaw, fp.yaw]), velocity=np.concatenate([vel, np.nan_to_num(fp.velocity)]),
+        yaw=np.concatenate([yaw, fp.yaw]),
+        velocity=np.concatenate([vel, np.nan_to_num(fp.velocity)]),
         label=np.concatenate([label, fp.label]), score=np.concatenate([score, fp_score]),
         attribute=np.concatenate([attribute, fp.attribute]),
     )
