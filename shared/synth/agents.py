@@ -115,7 +115,17 @@ class WorldPopulation:
         self.movers: list[_Mover] = []
         self.statics: list[_Static] = []
         self.occupied: list[np.ndarray] = []
+        self.road_weight = np.full(len(net.roads), 1.0 / len(net.roads))
         self.ego = self._spawn_ego()
+        # Spawn where the ego will be: roads weighted by closeness to its drive.
+        drive = self.ego.path.sample(np.arange(self.ego.s0, self.ego.s0 + 14 * duration, 5.0))[0]
+        mids = np.array([r.centre.sample(np.array(r.centre.length / 2))[0] for r in net.roads])
+        d = np.linalg.norm(mids[:, None] - drive[None], axis=-1).min(axis=1)
+        w = np.exp(-d / 45.0) + 0.02
+        self.road_weight = w / w.sum()
+
+    def _pick_road(self) -> int:
+        return int(self.rng.choice(len(self.net.roads), p=self.road_weight))
 
     # -- helpers
     def _free(self, xy: np.ndarray, radius: float) -> bool:
@@ -129,7 +139,7 @@ class WorldPopulation:
     ) -> tuple[Path, np.ndarray]:
         rng, net = self.rng, self.net
         if road is None:
-            road = int(rng.integers(len(net.roads)))
+            road = self._pick_road()
             from_node = net.roads[road].a if rng.random() < 0.5 else net.roads[road].b
         return build_route(rng, net, road, from_node, min_length)
 
@@ -252,7 +262,7 @@ class WorldPopulation:
 
     def spawn_walker(self, wander: bool = False) -> None:
         rng, net = self.rng, self.net
-        road = int(rng.integers(len(net.roads)))
+        road = self._pick_road()
         centre = net.roads[road].centre
         side = float(rng.choice([-1.0, 1.0]))
         walk = CARRIAGEWAY_HALF + SHOULDER + SIDEWALK / 2
@@ -304,7 +314,7 @@ class WorldPopulation:
     def spawn_parked(self, cls: str) -> None:
         rng, net = self.rng, self.net
         for _ in range(12):
-            road = int(rng.integers(len(net.roads)))
+            road = self._pick_road()
             centre = net.roads[road].centre
             side = float(rng.choice([-1.0, 1.0]))
             s = rng.uniform(4, max(5.0, centre.length - 4))
@@ -323,7 +333,7 @@ class WorldPopulation:
 
     def spawn_idle_pedestrian(self, sitting: bool) -> None:
         rng, net = self.rng, self.net
-        road = int(rng.integers(len(net.roads)))
+        road = self._pick_road()
         side = float(rng.choice([-1.0, 1.0]))
         s = rng.uniform(0, net.roads[road].centre.length)
         xy, h = _road_point(
@@ -343,7 +353,7 @@ class WorldPopulation:
     def spawn_work_zone(self) -> None:
         """Cones or barriers in a line on a road's shoulder, often with a construction vehicle."""
         rng, net = self.rng, self.net
-        road = int(rng.integers(len(net.roads)))
+        road = self._pick_road()
         centre = net.roads[road].centre
         side = float(rng.choice([-1.0, 1.0]))
         cls = "traffic_cone" if rng.random() < 0.55 else "barrier"
@@ -408,16 +418,16 @@ def populate(rng: np.random.Generator, net: RoadNetwork, duration: float) -> Wor
         "construction_vehicle": 0.02,
     }
     classes = list(mix)
-    for cls in rng.choice(classes, size=34, p=np.array(list(mix.values()))):
+    for cls in rng.choice(classes, size=40, p=np.array(list(mix.values()))):
         pop.spawn_driver(str(cls))
     parked = {"car": 0.72, "truck": 0.08, "trailer": 0.06, "bicycle": 0.08, "motorcycle": 0.06}
-    for cls in rng.choice(list(parked), size=26, p=np.array(list(parked.values()))):
+    for cls in rng.choice(list(parked), size=36, p=np.array(list(parked.values()))):
         pop.spawn_parked(str(cls))
-    for k in range(34):
+    for k in range(48):
         pop.spawn_walker(wander=k % 3 == 0)
-    for k in range(8):
+    for k in range(12):
         pop.spawn_idle_pedestrian(sitting=k % 3 == 0)
-    for _ in range(3):
+    for _ in range(4):
         pop.spawn_work_zone()
     return pop
 

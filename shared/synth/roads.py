@@ -20,7 +20,7 @@ CARRIAGEWAY_HALF = LANE_WIDTH * LANES_PER_DIRECTION  # centre line to outer lane
 SHOULDER = 2.5  # parking strip beyond the outer lane
 SIDEWALK = 3.0
 INTERSECTION_RADIUS = 13.0  # roads are trimmed this far from a node; turns live inside
-MAP_RESOLUTION = 0.1  # metres per ground-texture pixel
+MAP_RESOLUTION = 0.125  # metres per ground-texture pixel
 MAP_MARGIN = 70.0
 
 
@@ -198,16 +198,6 @@ def paint_ground(
     w, h = int(np.ceil((x1 - x0) / res)), int(np.ceil((y1 - y0) / res))
     img = np.empty((h, w, 3), np.uint8)
     img[:] = GRASS
-    # Large blotches and fine grain so the ground moves visibly under ego motion.
-    blotch = cv2.resize(
-        rng.normal(0, 1, (h // 64 + 2, w // 64 + 2)).astype(np.float32),
-        (w, h),
-        interpolation=cv2.INTER_CUBIC,
-    )
-    grain = rng.normal(0, 1, (h // 2 + 1, w // 2 + 1)).astype(np.float32)
-    grain = cv2.resize(grain, (w, h), interpolation=cv2.INTER_NEAREST)
-    noise = 14 * blotch + 9 * grain
-    img = np.clip(img.astype(np.float32) + noise[..., None], 0, 255).astype(np.uint8)
 
     def px(points: np.ndarray) -> np.ndarray:
         return np.round(
@@ -246,11 +236,6 @@ def paint_ground(
                 cv2.LINE_AA,
                 4,
             )
-    asphalt_noise = rng.normal(0, 6, (h, w)).astype(np.float32)
-    is_asphalt = np.all(np.abs(img.astype(np.int16) - ASPHALT) < 3, axis=2)
-    img[is_asphalt] = np.clip(img[is_asphalt] + asphalt_noise[is_asphalt, None], 0, 255).astype(
-        np.uint8
-    )
     for road in net.roads:
         pts = road.centre.points
         stroke(offset_polyline(pts, 0.18), YELLOW, 0.14)
@@ -271,7 +256,20 @@ def paint_ground(
                 a = centre + normal * off - direction * 1.5
                 b = centre + normal * off + direction * 1.5
                 stroke(np.stack([a, b]), WHITE, 0.5)
-    return GroundMap(image=img, x0=x0, y0=y0, resolution=res)
+    return GroundMap(image=_add_texture(rng, img), x0=x0, y0=y0, resolution=res)
+
+
+def _add_texture(rng: np.random.Generator, img: np.ndarray) -> np.ndarray:
+    """Large blotches and fine grain, so the ground visibly moves under ego motion."""
+    h, w = img.shape[:2]
+    blotch = rng.standard_normal((h // 64 + 2, w // 64 + 2), dtype=np.float32)
+    blotch = cv2.resize(blotch, (w, h), interpolation=cv2.INTER_CUBIC)
+    grain = rng.standard_normal((h // 2 + 1, w // 2 + 1), dtype=np.float32)
+    grain = cv2.resize(grain, (w, h), interpolation=cv2.INTER_NEAREST)
+    noise = cv2.addWeighted(blotch, 10.0, grain, 7.0, 0.0).astype(np.int16)
+    out = img.astype(np.int16)
+    out += noise[..., None]
+    return np.clip(out, 0, 255, out=out).astype(np.uint8)
 
 
 def _extended(path: Path, by: float) -> Path:
