@@ -62,11 +62,11 @@ def run(args: argparse.Namespace) -> int:
         shown = ", ".join(repr(t) for t in unknown[:3])
         return _fail(f"{args.pred}: {len(unknown)} sample(s) are not in {args.gt}, e.g. {shown} "
                      "(--ignore-unknown-samples drops them)")
-    try:
-        capped = cap_boxes_per_sample(pred.boxes, cfg.max_boxes_per_sample,
-                                      "truncate" if args.truncate else "error", pred.tokens)
-    except TooManyBoxesError as e:
-        return _fail(f"{args.pred}: {e} (--truncate keeps the best-scoring ones)")
+    if not args.truncate:  # the devkit checks the file as submitted, before any filter
+        try:
+            cap_boxes_per_sample(pred.boxes, cfg.max_boxes_per_sample, "error", pred.tokens)
+        except TooManyBoxesError as e:
+            return _fail(f"{args.pred}: {e} (--truncate keeps the best-scoring ones)")
 
     # Devkit filters: range from the ego (via ego_translation), then GT without points.
     gt_boxes = [
@@ -75,13 +75,18 @@ def run(args: argparse.Namespace) -> int:
     ]
     pred_boxes = [Boxes.empty() for _ in gt.tokens]
     order = []
-    for t, b, d in zip(pred.tokens, capped, pred.ego_dist, strict=True):
+    for t, b, d in zip(pred.tokens, pred.boxes, pred.ego_dist, strict=True):
         if t in index:
             pred_boxes[index[t]] = filter_by_ego_distance(b, d, cfg.class_range)
             order.append(index[t])
+    # --truncate: keep the best in-range boxes of each sample.
+    pred_boxes = cap_boxes_per_sample(pred_boxes, cfg.max_boxes_per_sample, "truncate")
     present = set(order)
     missing = [i for i in range(len(gt.tokens)) if i not in present]
-    metrics = evaluate_detection(gt_boxes, pred_boxes, cfg, pred_sample_order=order + missing)
+    try:
+        metrics = evaluate_detection(gt_boxes, pred_boxes, cfg, pred_sample_order=order + missing)
+    except ValueError as e:
+        return _fail(str(e))
 
     out = metrics.to_dict()
     out["counts"].update({
