@@ -1,0 +1,88 @@
+"""Zenoh key expressions of a run, in one place (DESIGN section 3).
+
+``Topics("run1").detections("w0") == "lasp/run1/detections/w0"``. Names are
+restricted to ``[A-Za-z0-9_.-]`` so they can never form wildcards (``*``,
+``**``), verbatim chunks (``$*``) or extra levels (``/``); ``"*"`` is accepted
+only where a subscriber means "every worker/method/service".
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+
+PREFIX = "lasp"
+FAMILIES = ("frames", "ticks", "clock", "detections", "stream", "control", "alive")
+_NAME = re.compile(r"[A-Za-z0-9_.\-]{1,64}")
+
+__all__ = ["FAMILIES", "Topics", "check_name", "family", "label"]
+
+
+def check_name(name: str, what: str = "name", *, wildcard: bool = False) -> str:
+    """``name`` if it is a safe key-expression chunk, else ValueError saying why."""
+    if wildcard and name == "*":
+        return name
+    if not isinstance(name, str) or not _NAME.fullmatch(name):
+        raise ValueError(f"{what} {name!r} must be 1-64 chars of [A-Za-z0-9_.-]")
+    return name
+
+
+@dataclass(frozen=True)
+class Topics:
+    """The key expressions of one run."""
+
+    run: str
+
+    def __post_init__(self) -> None:
+        check_name(self.run, "run")
+
+    @property
+    def root(self) -> str:
+        return f"{PREFIX}/{self.run}"
+
+    @property
+    def frames(self) -> str:
+        return f"{self.root}/frames"
+
+    @property
+    def ticks(self) -> str:
+        return f"{self.root}/ticks"
+
+    @property
+    def clock(self) -> str:
+        return f"{self.root}/clock"
+
+    @property
+    def control(self) -> str:
+        return f"{self.root}/control"
+
+    def detections(self, worker: str = "*") -> str:
+        return f"{self.root}/detections/{check_name(worker, 'worker', wildcard=True)}"
+
+    def stream(self, method: str = "*") -> str:
+        return f"{self.root}/stream/{check_name(method, 'method', wildcard=True)}"
+
+    def alive(self, service: str = "*") -> str:
+        return f"{self.root}/alive/{check_name(service, 'service', wildcard=True)}"
+
+
+def _parts(key: str) -> list[str]:
+    parts = str(key).split("/")
+    if len(parts) < 3 or parts[0] != PREFIX or parts[2] not in FAMILIES:
+        raise ValueError(f"{key!r} is not a lasp/<run>/<topic> key expression")
+    return parts
+
+
+def family(key: str) -> str:
+    """``"detections"`` for ``lasp/r/detections/w0``: which QoS and message kind apply."""
+    return _parts(key)[2]
+
+
+def label(key: str) -> str:
+    """The key without ``lasp/<run>/`` (``"detections/w0"``): a low-cardinality metric label."""
+    return "/".join(_parts(key)[2:])
+
+
+def leaf(key: str) -> str:
+    """The last chunk: the worker, method or service name of a per-name topic."""
+    return str(key).rsplit("/", 1)[-1]
