@@ -25,7 +25,7 @@ import numpy as np
 from ..boxes import Boxes
 from ..classes import CLASS_INDEX
 from .config import HALF_PERIOD_CLASSES, TP_METRIC_SHORT, TP_METRICS, UNDEFINED_TP, DetectionConfig
-from .filters import cap_boxes_per_sample, filter_by_range, filter_zero_points
+from .filters import cap_boxes_per_sample, in_range
 from .matching import devkit_rank, greedy_match
 
 NELEM = 101  # recall sampling points, as DetectionMetricData.nelem
@@ -131,14 +131,21 @@ def accumulate_class(
     """
     c = CLASS_INDEX[class_name]
     gm, pm = gt.label == c, pred.label == c
-    npos = int(gm.sum())
+    return _accumulate(gt.select(gm), gt_sample[gm], pred.select(pm), pred_sample[pm],
+                       class_name, dist_ths)
+
+
+def _accumulate(
+    g: Boxes, g_sample: np.ndarray, p: Boxes, p_sample: np.ndarray,
+    class_name: str, dist_ths: Sequence[float],
+) -> dict[float, MetricCurve]:
+    """accumulate_class on boxes of that class only."""
+    npos = len(g)
     if npos == 0:
         return {th: MetricCurve.no_predictions() for th in dist_ths}
-    g, p = gt.select(gm), pred.select(pm)
     rank = devkit_rank(p.score)
-    match, dist = greedy_match(
-        g.center[:, :2], gt_sample[gm], p.center[:, :2], pred_sample[pm], rank, dist_ths
-    )
+    match, dist = greedy_match(g.center[:, :2], g_sample, p.center[:, :2], p_sample, rank,
+                               dist_ths)
     order = np.argsort(rank)
     conf = p.score[order]
     period = np.pi if class_name in HALF_PERIOD_CLASSES else 2 * np.pi
@@ -248,8 +255,16 @@ def evaluate_arrays(
     label_aps: dict[str, dict[float, float]] = {}
     label_tp: dict[str, dict[str, float]] = {}
     curves: dict[tuple[str, float], MetricCurve] = {}
+    # Group boxes by class once (stable: keeps the orders that break ties), then slice.
+    go = np.argsort(gt.label, kind="stable")
+    po = np.argsort(pred.label, kind="stable")
+    g_all, gs_all, p_all, ps_all = gt.select(go), gt_sample[go], pred.select(po), pred_sample[po]
     for name in cfg.class_names:
-        per_th = accumulate_class(gt, gt_sample, pred, pred_sample, name, cfg.dist_ths)
+        c = CLASS_INDEX[name]
+        g0, g1 = np.searchsorted(g_all.label, [c, c + 1])
+        p0, p1 = np.searchsorted(p_all.label, [c, c + 1])
+        per_th = _accumulate(g_all.select(slice(g0, g1)), gs_all[g0:g1],
+                             p_all.select(slice(p0, p1)), ps_all[p0:p1], name, cfg.dist_ths)
         label_aps[name] = {
             th: calc_ap(per_th[th], cfg.min_recall, cfg.min_precision) for th in cfg.dist_ths
         }
@@ -289,6 +304,13 @@ def flatten(
     return concat_boxes(parts), sample.astype(np.int64)
 
 
+def _ego_dist(boxes: Boxes, ego_xy: np.ndarray) -> np.ndarray:
+    """Per-box BEV distance from its sample's ego position (ego_xy per box)."""
+    dx = boxes.center[:, 0] - ego_xy[:, 0]
+    dy = boxes.center[:, 1] - ego_xy[:, 1]
+    return np.sqrt(dx**2 + dy**2)
+
+
 def evaluate_detection(
     gt: Sequence[Boxes],
     pred: Sequence[Boxes],
@@ -316,20 +338,23 @@ def evaluate_detection(
     if len(gt) != len(pred):
         raise ValueError(f"{len(gt)} GT samples but {len(pred)} prediction samples")
     pred = cap_boxes_per_sample(pred, cfg.max_boxes_per_sample, on_excess, sample_tokens)
-    gt = list(gt)
-    # Both filters are per-box masks, so their order does not matter (devkit: range first).
+    g, gs = flatten(gt)
+    p, ps = flatten(pred, pred_sample_order)
+    # The devkit's filters as masks over all boxes at once (range: GT and predictions).
+    keep_g = np.ones(len(g), dtype=bool)
     if gt_num_pts is not None:
-        if len(gt_num_pts) != len(gt):
-            raise ValueError("gt_num_pts needs one array per sample")
-        gt = [filter_zero_points(b, n) for b, n in zip(gt, gt_num_pts, strict=True)]
+        if [len(n) for n in gt_num_pts] != [len(b) for b in gt]:
+            raise ValueError("gt_num_pts needs one count per GT box of each sample")
+        if len(g):
+            keep_g &= np.concatenate([np.asarray(n).reshape(-1) for n in gt_num_pts]) != 0
     if ego_xy is not None:
         ego_xy = np.asarray(ego_xy, dtype=np.float64)
         if ego_xy.shape != (len(gt), 2):
             raise ValueError(f"ego_xy has shape {ego_xy.shape}, expected ({len(gt)}, 2)")
-        gt = [filter_by_range(b, e, cfg.class_range) for b, e in zip(gt, ego_xy, strict=True)]
-        pred = [filter_by_range(b, e, cfg.class_range) for b, e in zip(pred, ego_xy, strict=True)]
-    g, gs = flatten(gt)
-    p, ps = flatten(pred, pred_sample_order)
+        keep_g &= in_range(g, _ego_dist(g, ego_xy[gs]), cfg.class_range)
+        keep_p = in_range(p, _ego_dist(p, ego_xy[ps]), cfg.class_range)
+        p, ps = p.select(keep_p), ps[keep_p]
+    g, gs = g.select(keep_g), gs[keep_g]
     metrics = evaluate_arrays(g, gs, p, ps, cfg)
     metrics.counts["samples"] = len(gt)
     return metrics
