@@ -422,3 +422,18 @@ def test_cli_errors_are_one_line(tmp_path: Path):
     r = run_cli("--gt", str(gt_p), "--pred", str(pred_p))
     assert r.returncode == 2 and "at most 500" in r.stderr
     assert run_cli("--gt", str(gt_p), "--pred", str(pred_p), "--truncate").returncode == 0
+
+
+def test_cli_applies_devkit_filters_from_file_fields(tmp_path: Path):
+    near = good_box(ego_translation=[10.0, 0.0, 0.0], num_pts=4)
+    far = good_box(translation=[61, 2, 0], ego_translation=[60.0, 0.0, 0.0])
+    empty = good_box(translation=[21, 2, 0], num_pts=0)  # GT without lidar/radar points
+    gt_p, pred_p = tmp_path / "gt.json", tmp_path / "pred.json"
+    gt_p.write_text(json.dumps({"results": {"s1": [near, far, empty]}}))
+    pred_p.write_text(json.dumps({"results": {"s1": [
+        {**near, "detection_score": 0.5}, {**far, "detection_score": 0.9}]}}))
+    r = run_cli("--gt", str(gt_p), "--pred", str(pred_p))
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout)
+    assert out["counts"]["gt_boxes"] == 1 and out["counts"]["pred_boxes"] == 1
+    assert out["per_class_AP"]["car"] == pytest.approx(1.0)
