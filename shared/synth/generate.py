@@ -16,13 +16,13 @@ from tqdm import tqdm
 
 from ..classes import ATTRIBUTE_INDEX, CAMERAS
 from .agents import SimResult, populate, simulate
-from .render import ObjectModel, Renderer
+from .render import DRAW_RANGE, ObjectModel, Renderer
 from .rig import make_rig
 from .roads import generate_network, paint_ground
 from .tables import SceneRecord, TableSet
 
 FPS = 12.0
-ANNOTATION_RANGE = 80.0  # metres from the ego: agents annotated (visible or not)
+ANNOTATION_RANGE = DRAW_RANGE  # every agent that may be drawn is annotated (visible or not)
 GENERATOR_VERSION = 1
 T0_US = 1_700_000_000_000_000  # data clock of the first scene
 
@@ -40,6 +40,7 @@ class SynthConfig:
     version: str = "v1.0-trainval"
     workers: int = 2
     jpeg_quality: int = 90
+    write_ids: bool = False  # also write instance-id masks (ids/CAM_*/...png) for checks
 
     def validate(self) -> None:
         problems = []
@@ -83,13 +84,18 @@ def _render_frame(f: int) -> tuple[int, np.ndarray, np.ndarray]:
         if not cv2.imwrite(path, img, [cv2.IMWRITE_JPEG_QUALITY, job["jpeg_quality"]]):
             raise OSError(f"could not write {path}")
         visible += np.bincount(idimg.ravel(), minlength=n + 1)[: n + 1]
+        if job["write_ids"]:
+            id_path = os.path.join(
+                job["out"], "ids", cam.channel, os.path.basename(path)[:-4] + ".png"
+            )
+            cv2.imwrite(id_path, idimg)
     return f, visible[1:], solo
 
 
 def generate_scene(cfg: SynthConfig, k: int, tables: TableSet, bar: tqdm | None) -> dict:
     """Simulate, render and tabulate scene k; returns its statistics."""
     rng = np.random.default_rng([cfg.seed, k])
-    n_frames = int(round(cfg.duration * FPS))
+    n_frames = round(cfg.duration * FPS)
     net = generate_network(rng)
     ground = paint_ground(rng, net)
     pop = populate(rng, net, cfg.duration)
@@ -133,6 +139,7 @@ def generate_scene(cfg: SynthConfig, k: int, tables: TableSet, bar: tqdm | None)
         record=record,
         keyframe_every=cfg.keyframe_every,
         jpeg_quality=cfg.jpeg_quality,
+        write_ids=cfg.write_ids,
     )
     frames = range(n_frames)
     if cfg.workers > 1:
@@ -163,9 +170,12 @@ def generate(cfg: SynthConfig, progress: bool = True) -> dict:
     for folder in ("samples", "sweeps") if cfg.keyframe_every > 1 else ("samples",):
         for ch in CAMERAS:
             (out / folder / ch).mkdir(parents=True, exist_ok=True)
+    if cfg.write_ids:
+        for ch in CAMERAS:
+            (out / "ids" / ch).mkdir(parents=True, exist_ok=True)
     tables = TableSet(cfg.seed)
     tables.add_vocabulary(make_rig(cfg.width, cfg.height))
-    n_frames = int(round(cfg.duration * FPS))
+    n_frames = round(cfg.duration * FPS)
     t_start = time.perf_counter()
     scene_times = []
     with tqdm(
@@ -183,7 +193,7 @@ def generate(cfg: SynthConfig, progress: bool = True) -> dict:
         with open(out / cfg.version / f"{name}.json", "w") as fh:
             json.dump(rows, fh, indent=1)
     names = [s["name"] for s in tables.tables["scene"]]
-    n_val = min(int(round(cfg.scenes * cfg.split_val)), cfg.scenes - 1)
+    n_val = min(round(cfg.scenes * cfg.split_val), cfg.scenes - 1)
     if cfg.split_val > 0 and cfg.scenes >= 2:
         n_val = max(n_val, 1)
     splits = {"train": names[: cfg.scenes - n_val], "val": names[cfg.scenes - n_val :]}

@@ -20,7 +20,7 @@ from .roads import GRASS, GroundMap
 from .shapes import part_colours, parts_for, template_corners
 
 NEAR = 0.15  # metres: near clipping plane
-DRAW_RANGE = 110.0  # objects farther than this from the ego are not drawn
+DRAW_RANGE = 100.0  # objects farther than this from the ego are neither drawn nor annotated
 SUN = np.array([0.35, 0.25, 0.9]) / np.linalg.norm([0.35, 0.25, 0.9])
 SKY_TOP = np.array([200, 140, 90], np.float32)  # BGR
 SKY_HORIZON = np.array([235, 220, 205], np.float32)
