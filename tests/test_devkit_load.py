@@ -24,10 +24,12 @@ _SCRIPT = textwrap.dedent("""
     path, boxes, k = nusc.get_sample_data(cam["token"])
     vel = {a: nusc.box_velocity(a)[:2].tolist() for a in sample["anns"]}
     print(json.dumps({
-        "scenes": len(nusc.scene), "samples": len(nusc.sample), "annotations": len(nusc.sample_annotation),
+        "scenes": len(nusc.scene), "samples": len(nusc.sample),
+        "annotations": len(nusc.sample_annotation),
         "sample_token": sample["token"], "n_anns": len(sample["anns"]), "image": path,
         "intrinsic": np.asarray(k).tolist(), "velocity": vel,
-        "categories": sorted({nusc.get("sample_annotation", a)["category_name"] for a in sample["anns"]}),
+        "categories": sorted({nusc.get("sample_annotation", a)["category_name"]
+                              for a in sample["anns"]}),
     }))
 """)
 

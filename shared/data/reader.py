@@ -179,7 +179,7 @@ class Dataset:
     def future_trajectories(
         self, frame: Frame, instance: np.ndarray, horizon_s: float = 2.0, step_s: float = 0.5
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Future global xy (N, S, 2) of instances after the frame, validity (N, S), step times (S,)."""
+        """Future global xy (N, S, 2) of instances after the frame, validity (N, S), times (S,)."""
         steps = np.arange(1, round(horizon_s / step_s) + 1) * step_s
         xy, valid = self.tracks.future(instance, np.full(len(instance), frame.timestamp), steps)
         return xy, valid, steps
