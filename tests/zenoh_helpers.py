@@ -1,0 +1,50 @@
+"""Loopback Zenoh for tests: unique ports, no multicast, short lease.
+
+Every test session listens or connects on ``tcp/127.0.0.1:<port>`` with a port
+the OS just handed out, so parallel test runs (and other engineers' runs on the
+same host) never meet on the bus.
+"""
+
+from __future__ import annotations
+
+import socket
+import sys
+import time
+from collections.abc import Callable
+
+from lasp.shared.transport import BusConfig
+
+
+def free_port() -> int:
+    """A TCP port that was free a moment ago (bind to 0, read it, release it)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def endpoint(port: int) -> str:
+    return f"tcp/127.0.0.1:{port}"
+
+
+def listen_config(port: int, **kw) -> BusConfig:
+    """The session others connect to."""
+    return BusConfig(listen=(endpoint(port),), connect=(), multicast_scouting=False, **kw)
+
+
+def connect_config(port: int, **kw) -> BusConfig:
+    """A session that only dials ``port`` (listens nowhere)."""
+    return BusConfig(listen=(), connect=(endpoint(port),), multicast_scouting=False, **kw)
+
+
+def wait_for(cond: Callable[[], object], timeout: float, interval: float = 0.01) -> bool:
+    """Poll ``cond`` until truthy or ``timeout`` s pass (a deadline, not a timing claim)."""
+    deadline = time.monotonic() + timeout
+    while True:
+        if cond():
+            return True
+        if time.monotonic() >= deadline:
+            return False
+        time.sleep(interval)
+
+
+PYTHON = sys.executable
