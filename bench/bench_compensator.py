@@ -18,6 +18,7 @@ import json
 import time
 
 import numpy as np
+
 from lasp.shared.boxes import Boxes
 from lasp.shared.classes import DETECTION_CLASSES
 from lasp.shared.compensation import available_methods, make_compensator

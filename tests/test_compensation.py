@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+
 from lasp.shared.boxes import Boxes
 from lasp.shared.classes import CLASS_INDEX
 from lasp.shared.compensation import (

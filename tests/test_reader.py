@@ -10,12 +10,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from synth_world import make_world
+
 from lasp.shared.classes import CAMERAS, CLASS_INDEX
 from lasp.shared.data.errors import DatasetError
 from lasp.shared.data.reader import Dataset
 from lasp.shared.geometry import quat_to_yaw, wrap_angle, yaw_to_quat
 from lasp.shared.synth.rig import make_rig
-from synth_world import make_world
 
 
 def test_round_trip_frames_calibration_and_ground_truth(synth_root: Path) -> None:

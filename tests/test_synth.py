@@ -9,6 +9,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from synth_world import make_world
+
 from lasp.shared.classes import CAMERAS, CLASS_INDEX
 from lasp.shared.data.reader import Dataset
 from lasp.shared.geometry import box_corners, invert_pose
@@ -18,7 +20,6 @@ from lasp.shared.synth.render import ObjectModel, Renderer
 from lasp.shared.synth.rig import make_rig
 from lasp.shared.synth.roads import generate_network, paint_ground
 from lasp.shared.synth.tables import token
-from synth_world import make_world
 
 
 def _digest(root: Path) -> dict[str, str]:

@@ -220,23 +220,24 @@ class Renderer:
         )
         face_dist = np.linalg.norm(centroid[pi, fi], axis=-1)
         order = np.lexsort((-face_dist, -order_obj[obj]))
+        # Fixed-point polygons and colours for every face at once; only near-clipped faces differ.
+        fixed = np.round(np.clip(uv[pi, fi], -1e5, 1e5) * 16).astype(np.int32)
+        colours = face_colour[pi, fi].tolist()
+        ids = (owner[pi] + 1).tolist()
         polys = []
         for j in order:
-            p, f = pi[j], fi[j]
-            if clipped[p, f]:
-                poly3 = _clip_near(faces[p, f])
+            if clipped[pi[j], fi[j]]:
+                poly3 = _clip_near(faces[pi[j], fi[j]])
                 if len(poly3) < 3:
                     polys.append(None)
                     continue
                 poly = poly3 @ cam.intrinsic.T
-                poly = poly[:, :2] / poly[:, 2:3]
+                pts = np.round(np.clip(poly[:, :2] / poly[:, 2:3], -1e5, 1e5) * 16).astype(np.int32)
             else:
-                poly = uv[p, f]
-            pts = np.round(np.clip(poly, -1e5, 1e5) * 16).astype(np.int32)
+                pts = fixed[j]
             polys.append(pts)
-            colour = tuple(float(x) for x in face_colour[p, f])
-            cv2.fillConvexPoly(img, pts, colour, cv2.LINE_AA, 4)
-            cv2.fillConvexPoly(idimg, pts, int(owner[p]) + 1, cv2.LINE_8, 4)
+            cv2.fillConvexPoly(img, pts, colours[j], cv2.LINE_AA, 4)
+            cv2.fillConvexPoly(idimg, pts, ids[j], cv2.LINE_8, 4)
         # Each agent drawn alone: its pixel count over this camera.
         scratch = np.zeros((cam.height, cam.width), np.uint8)
         by_obj: dict[int, list[np.ndarray]] = {}
