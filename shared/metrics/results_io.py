@@ -91,54 +91,51 @@ def _box_problem(box: Any, token: str, require_score: bool) -> str | None:
     return None
 
 
-def _parse_sample(
-    records: list, token: str, require_score: bool
-) -> tuple[Boxes, np.ndarray, np.ndarray]:
-    """Boxes of one sample; fast array path, falling back to the precise check on any doubt."""
+def _columns(
+    records: list, owners: list[str], require_score: bool
+) -> dict[str, np.ndarray] | None:
+    """All boxes as arrays in one pass per field; None if anything is off (checked slowly then)."""
     n = len(records)
-    if n == 0:
-        return Boxes.empty(), np.zeros(0, np.int64), np.zeros(0)
     try:
-        arrays = {k: np.array([r[k] for r in records]) for k in _VECTORS}
-        names = [r["detection_name"] for r in records]
-        label = np.array([CLASS_INDEX[c] for c in names], dtype=np.int64)
-        attribute = np.array(
+        cols = {k: np.array([r[k] for r in records]) for k in _VECTORS}
+        cols["label"] = np.array([CLASS_INDEX[r["detection_name"]] for r in records], np.int64)
+        cols["attribute"] = np.array(
             [ATTRIBUTE_INDEX[a] if a else -1
              for a in (r.get("attribute_name", "") for r in records)],
             dtype=np.int64,
         )
-        score = np.array([r.get("detection_score", 1.0) for r in records])
-        num_pts = np.array([r.get("num_pts", -1) for r in records])
-        ego = np.array([r.get("ego_translation", (0.0, 0.0, 0.0)) for r in records])
-        ok = all(arrays[k].shape == (n, d) and arrays[k].dtype.kind in "fiu"
-                 for k, d in _VECTORS.items())
-        ok = ok and score.shape == (n,) and score.dtype.kind in "fiu" and np.isfinite(score).all()
-        ok = ok and (not require_score or all("detection_score" in r for r in records))
-        ok = ok and num_pts.dtype.kind in "iu" and ego.shape == (n, 3) and ego.dtype.kind in "fiu"
-        ok = ok and all(np.isfinite(arrays[k]).all() for k in ("translation", "size", "rotation"))
-        ok = ok and bool((arrays["size"] > 0).all())
-        ok = ok and bool(np.abs(arrays["rotation"]).sum(1).all())
-        ok = ok and all(r.get("sample_token", token) == token for r in records)
-        ok = ok and np.isfinite(ego).all()
+        if require_score:
+            cols["score"] = np.array([r["detection_score"] for r in records])
+        else:
+            cols["score"] = np.array([r.get("detection_score", 1.0) for r in records])
+        cols["num_pts"] = np.array([r.get("num_pts", -1) for r in records])
+        cols["ego"] = np.array([r.get("ego_translation", (0.0, 0.0, 0.0)) for r in records])
+        if not all(r.get("sample_token", t) == t for r, t in zip(records, owners, strict=True)):
+            return None
     except (KeyError, TypeError, ValueError, AttributeError):
-        ok = False
-    if not ok:
+        return None
+    shapes = {**_VECTORS, "ego": 3}
+    if any(cols[k].shape != (n, d) or cols[k].dtype.kind not in "fiu" for k, d in shapes.items()):
+        return None
+    if cols["score"].shape != (n,) or cols["score"].dtype.kind not in "fiu":
+        return None
+    if cols["num_pts"].shape != (n,) or cols["num_pts"].dtype.kind not in "iu":
+        return None
+    finite = ("translation", "size", "rotation", "ego", "score")
+    if not all(np.isfinite(cols[k]).all() for k in finite):
+        return None
+    if not (cols["size"] > 0).all() or not np.abs(cols["rotation"]).sum(1).all():
+        return None
+    return cols
+
+
+def _first_problem(results: dict, require_score: bool) -> str:
+    for token, records in results.items():
         for i, r in enumerate(records):
             problem = _box_problem(r, token, require_score)
             if problem:
-                raise ResultsFormatError(f"sample {token!r}, box {i}: {problem}")
-        raise ResultsFormatError(f"sample {token!r}: malformed boxes")
-    boxes = Boxes(
-        center=arrays["translation"].astype(np.float64),
-        size=arrays["size"].astype(np.float64),
-        yaw=quat_to_yaw(arrays["rotation"].astype(np.float64)),
-        velocity=arrays["velocity"].astype(np.float64),
-        label=label,
-        score=score.astype(np.float64),
-        attribute=attribute,
-    )
-    ego_dist = np.sqrt(np.sum(ego[:, :2].astype(np.float64) ** 2, axis=1))
-    return boxes, num_pts.astype(np.int64), ego_dist
+                return f"sample {token!r}, box {i}: {problem}"
+    return "malformed boxes"
 
 
 def parse_results(
@@ -153,19 +150,35 @@ def parse_results(
     meta = content.get("meta") or {}
     if not isinstance(meta, dict):
         raise ResultsFormatError(f"{path}: 'meta' must be an object")
-    tokens, boxes, pts, dists = [], [], [], []
+    tokens = list(results)
     for token, records in results.items():
         if not isinstance(records, list):
             raise ResultsFormatError(f"{path}: sample {token!r}: expected a list of boxes")
-        try:
-            b, n, d = _parse_sample(records, token, require_score)
-        except ResultsFormatError as e:
-            raise ResultsFormatError(f"{path}: {e}") from None
-        tokens.append(token)
-        boxes.append(b)
-        pts.append(n)
-        dists.append(d)
-    return DetectionResults(path, tokens, boxes, pts, dists, meta)
+    counts = [len(results[t]) for t in tokens]
+    records = [r for t in tokens for r in results[t]]
+    owners = [t for t, c in zip(tokens, counts, strict=True) for _ in range(c)]
+    cols = _columns(records, owners, require_score) if records else None
+    if records and cols is None:
+        raise ResultsFormatError(f"{path}: {_first_problem(results, require_score)}")
+    if not records:
+        empty = [Boxes.empty() for _ in tokens]
+        return DetectionResults(path, tokens, empty, [np.zeros(0, np.int64) for _ in tokens],
+                                [np.zeros(0) for _ in tokens], meta)
+    f64 = {k: cols[k].astype(np.float64) for k in (*_VECTORS, "score", "ego")}
+    yaw = quat_to_yaw(f64["rotation"])
+    ego_dist = np.sqrt(np.sum(f64["ego"][:, :2] ** 2, axis=1))
+    cuts = np.cumsum(counts)[:-1]
+
+    def split(a: np.ndarray) -> list[np.ndarray]:
+        return np.split(a, cuts)
+
+    parts = zip(split(f64["translation"]), split(f64["size"]), split(yaw),
+                split(f64["velocity"]), split(cols["label"]), split(f64["score"]),
+                split(cols["attribute"]), strict=True)
+    boxes = [Boxes(center=c, size=z, yaw=y, velocity=v, label=lb, score=sc, attribute=at)
+             for c, z, y, v, lb, sc, at in parts]
+    return DetectionResults(path, tokens, boxes, split(cols["num_pts"].astype(np.int64)),
+                            split(ego_dist), meta)
 
 
 def load_results(path: str | Path, *, require_score: bool = True) -> DetectionResults:
