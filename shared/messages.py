@@ -216,6 +216,11 @@ def boxes_from_wire(d: Any, where: str = "boxes", *, check: bool = True) -> Boxe
 
 def check_boxes(b: Boxes, where: str = "boxes") -> None:
     """Sane values: finite geometry, scores in [0, 1], known classes and attributes."""
+    with np.errstate(all="ignore"):  # inf - inf in a sum is the very thing we detect
+        _check_boxes(b, where)
+
+
+def _check_boxes(b: Boxes, where: str) -> None:
     if len(b) > MAX_BOXES:
         raise _fail(where, f"{len(b)} boxes, at most {MAX_BOXES}")
     if not len(b):
@@ -359,6 +364,12 @@ class Frame(_Msg):
         _set(self, "wall", _int(f"{k}.wall", self.wall, 1))
         _set(self, "channels", _names(f"{k}.channels", self.channels))
         _set(self, "jpegs", _jpegs(f"{k}.jpegs", self.jpegs))
+        with np.errstate(all="ignore"):
+            self._check_cameras(k)
+        _set(self, "last", _bool(f"{k}.last", self.last))
+        _text(f"{k}.sample_token", self.sample_token)
+
+    def _check_cameras(self, k: str) -> None:
         c = len(self.channels)
         if not 1 <= c <= MAX_CAMERAS:
             raise _fail(f"{k}.channels", f"{c} cameras, expected 1..{MAX_CAMERAS}")
@@ -376,8 +387,6 @@ class Frame(_Msg):
             if c and np.abs(arr[:, 3, :] - _LAST_ROW).max() > 1e-6:
                 raise _fail(f"{k}.{name}", "last row is not [0, 0, 0, 1]")
         _finite(f"{k}.intrinsic", self.intrinsic)
-        _set(self, "last", _bool(f"{k}.last", self.last))
-        _text(f"{k}.sample_token", self.sample_token)
 
     def camera(self, i: int) -> Camera:
         return Camera(

@@ -379,6 +379,11 @@ class Inbox(Subscription, Generic[M]):
         with self._cond:
             return self._items.popleft() if self._items else None
 
+    def peek(self) -> M | None:
+        """The next message without taking it (None if there is none)."""
+        with self._cond:
+            return self._items[0] if self._items else None
+
     def __len__(self) -> int:
         return len(self._items)
 

@@ -21,6 +21,7 @@ cannot make the decoder build Python objects. Every malformation raises
 from __future__ import annotations
 
 import math
+import re
 import struct
 import threading
 from typing import Any
@@ -31,6 +32,7 @@ import numpy as np
 ARRAY_EXT = 1
 MAX_NDIM = 8
 _ALLOWED_KINDS = frozenset("biuf")
+_DTYPE_RE = re.compile(rb"[<|][biuf][1-9][0-9]?")
 _U64 = struct.Struct("<Q")
 # Headers repeat (calibration is always 3x3/4x4, boxes vary only in N): parse once.
 _CACHE_SIZE = 4096
@@ -145,12 +147,15 @@ def _array_from_ext(data: memoryview) -> np.ndarray:
 
 def _parse_header(head: bytes, dlen: int) -> tuple[np.dtype, tuple[int, ...], int]:
     raw = head[1 : 1 + dlen]
+    # Match before np.dtype ever sees it: numpy parses some dtype strings with ast.
+    if not _DTYPE_RE.fullmatch(raw):
+        raise WireError(f"array dtype {raw!r} not allowed (little-endian bool/int/uint/float)")
+    dstr = raw.decode("ascii")
     try:
-        dstr = raw.decode("ascii")
         dtype = np.dtype(dstr)
-    except (UnicodeDecodeError, TypeError, ValueError):
-        raise WireError(f"array dtype {raw!r} is not a numpy dtype") from None
-    if dtype.kind not in _ALLOWED_KINDS or dtype.str != dstr or dtype.byteorder == ">":
+    except (TypeError, ValueError):
+        raise WireError(f"array dtype {dstr!r} is not a numpy dtype") from None
+    if dtype.kind not in _ALLOWED_KINDS or dtype.str != dstr:
         raise WireError(f"array dtype {dstr!r} not allowed (little-endian bool/int/uint/float)")
     ndim = head[1 + dlen]
     if ndim > MAX_NDIM:

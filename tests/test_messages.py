@@ -1,0 +1,362 @@
+"""Message schema: round trips, view decoding, and every kind of malformed input."""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+
+import msgpack
+import numpy as np
+import pytest
+
+from lasp.shared import messages as m
+from lasp.shared import wire
+from lasp.shared.boxes import Boxes
+
+T = 1_533_151_603_547_590  # a nuScenes-like data time, µs
+W = 1_700_000_000_000_000  # a wall time, µs
+
+
+def make_boxes(n: int = 5, traj: bool = False, seed: int = 0) -> Boxes:
+    rng = np.random.default_rng(seed)
+    kw = {}
+    if traj:
+        prob = rng.uniform(0.1, 1, (n, 6))
+        kw = dict(traj=rng.normal(size=(n, 6, 12, 2)), traj_prob=prob / prob.sum(1, keepdims=True),
+                  traj_times=np.arange(1, 13) * 0.5)
+    return Boxes(
+        center=rng.normal(size=(n, 3)) * 20, size=rng.uniform(0.5, 4, (n, 3)),
+        yaw=rng.uniform(-np.pi, np.pi, n), velocity=rng.normal(size=(n, 2)),
+        label=rng.integers(0, 10, n), score=rng.uniform(0, 1, n),
+        attribute=rng.integers(-1, 8, n), **kw,
+    )
+
+
+def make_frame(cams: int = 6, jpeg_size: int = 2000, **kw) -> m.Frame:
+    rng = np.random.default_rng(1)
+    pose = np.eye(4)
+    pose[:3, 3] = (600.0, 1600.0, 0.0)
+    cameras = [
+        m.Camera(f"CAM_{i}", T + 1000 * i, b"\xff\xd8" + rng.bytes(jpeg_size) + b"\xff\xd9",
+                 np.array([[1266.0, 0, 816], [0, 1266.0, 491], [0, 0, 1]]), np.eye(4), pose)
+        for i in range(cams)
+    ]
+    fields = dict(run="run1", scene="scene-0061", index=7, t=T, wall=W, last=False,
+                  sample_token="ca9a282c9e77460f8360f564131a8af5")
+    fields.update(kw)
+    return m.Frame.from_cameras(cameras, **fields)
+
+
+def make_detections(n: int = 5, traj: bool = True, **kw) -> m.Detections:
+    fields = dict(worker="worker-0", seq=3, detector="replay", scene="scene-0061", index=7, t0=T,
+                  w_frame=W, w_recv=W + 900, w_start=W + 1000, w_end=W + 51_000,
+                  boxes=make_boxes(n, traj), info={"dropped": 2, "cpu_share": 0.5, "note": "x"})
+    fields.update(kw)
+    return m.Detections(**fields)
+
+
+def all_messages() -> list:
+    return [
+        make_frame(),
+        m.Tick(scene="scene-0061", index=7, t=T, wall=W, last=True),
+        make_detections(traj=True),
+        make_detections(n=0, traj=False),
+        m.Stream(method="zero-hold", scene="scene-0061", index=8, t=T + 83_000, wall=W + 83_100,
+                 boxes=make_boxes(4), t0=T, seq=3, worker="worker-0"),
+        m.Stream(method="kalman", scene="scene-0061", index=0, t=T, wall=W, boxes=Boxes.empty()),
+        m.Control(op="end_of_stream", sender="replayer", wall=W, counts={"frames": 40}),
+        m.Control(op="shutdown", sender="lasp-bench", wall=W, reason="user interrupt"),
+        m.ClockProbe(t1=W),
+        m.ClockReply(t1=W, t2=W + 40, t3=W + 55, w0=W - 10, t0=T, rate=2.0),
+        m.ClockReply(t1=W, t2=W + 40, t3=W + 55),
+    ]
+
+
+def assert_same(a, b) -> None:
+    assert type(a) is type(b)
+    for f in dataclasses.fields(a):
+        x, y = getattr(a, f.name), getattr(b, f.name)
+        if isinstance(x, Boxes):
+            for g in dataclasses.fields(x):
+                u, v = getattr(x, g.name), getattr(y, g.name)
+                if isinstance(u, np.ndarray):
+                    np.testing.assert_array_equal(u, v)
+                    assert u.dtype == v.dtype
+                else:
+                    assert u == v
+        elif isinstance(x, np.ndarray):
+            np.testing.assert_array_equal(x, y)
+            assert x.dtype == y.dtype
+        else:
+            assert x == y, f.name
+
+
+# -- round trips -----------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("msg", all_messages(), ids=lambda x: type(x).__name__)
+def test_round_trip_every_kind(msg):
+    payload = m.encode(msg)
+    assert isinstance(payload, bytes)
+    back = m.decode(payload)
+    assert_same(msg, back)
+    assert m.decode(memoryview(payload), type(msg)).KIND == msg.KIND
+    assert m.decode(bytearray(payload)).KIND == msg.KIND
+
+
+def test_payload_is_a_plain_msgpack_map():
+    raw = msgpack.unpackb(m.encode(make_detections()), ext_hook=lambda code, data: (code, data))
+    assert raw["v"] == m.SCHEMA_VERSION and raw["kind"] == "detections"
+    code, data = raw["boxes"]["center"]
+    assert code == wire.ARRAY_EXT and data[1:4] == b"<f8"
+
+
+def test_decoded_arrays_are_read_only_views():
+    f = m.decode(m.encode(make_frame()), m.Frame)
+    d = m.decode(m.encode(make_detections()), m.Detections)
+    for arr in (f.intrinsic, f.ego_to_global, f.cam_t, d.boxes.center, d.boxes.traj, d.boxes.label):
+        assert not arr.flags.owndata  # a view: numpy did not copy
+        assert not arr.flags.writeable
+        assert arr.flags.aligned and arr.flags.c_contiguous
+    with pytest.raises(ValueError):
+        d.boxes.center[0, 0] = 1.0
+    assert d.boxes.center.copy().flags.writeable
+
+
+def test_frame_camera_views():
+    f = m.decode(m.encode(make_frame(cams=3)), m.Frame)
+    cams = f.cameras
+    assert [c.channel for c in cams] == ["CAM_0", "CAM_1", "CAM_2"]
+    assert cams[2].t == T + 2000
+    assert cams[1].jpeg.startswith(b"\xff\xd8")
+    assert np.shares_memory(cams[1].ego_to_global, f.ego_to_global)
+
+
+def test_wire_arrays_of_every_allowed_kind():
+    for arr in (np.zeros((0, 3)), np.arange(6, dtype=">i4").reshape(2, 3), np.eye(3)[:, :2],
+                np.array(True), np.arange(24.0).reshape(2, 3, 4).transpose(2, 0, 1),
+                np.zeros(5, np.uint8), np.ones((2, 2), np.float32)):
+        back = wire.unpack(wire.pack({"a": arr}))["a"]
+        np.testing.assert_array_equal(back, arr)
+        assert back.dtype == arr.dtype.newbyteorder("<") and back.dtype.byteorder != ">"
+
+
+def test_encode_converts_numpy_scalars():
+    tick = m.Tick(scene="s", index=np.int64(2), t=np.int64(T), wall=np.int64(W),
+                  last=np.bool_(True))
+    assert type(tick.index) is int and type(tick.last) is bool
+    assert m.decode(m.encode(tick)).t == T
+
+
+# -- malformed input: always MessageError ----------------------------------------------------
+
+
+def raw_payload(msg, **changes) -> bytes:
+    d = msg.to_wire()
+    for k, v in changes.items():
+        if v is _DELETE:
+            del d[k]
+        else:
+            d[k] = v
+    return wire.pack(d)
+
+
+_DELETE = object()
+
+
+def test_random_bytes_raise_message_error():
+    rng = np.random.default_rng(7)
+    for n in [0, 1, 2, 3, 8, 100, 5000]:
+        for _ in range(50):
+            with pytest.raises(m.MessageError):
+                m.decode(rng.bytes(n))
+
+
+@pytest.mark.parametrize("msg", all_messages(), ids=lambda x: type(x).__name__)
+def test_every_truncation_raises(msg):
+    payload = m.encode(msg)
+    step = max(1, len(payload) // 400)
+    for cut in range(0, len(payload), step):
+        with pytest.raises(m.MessageError):
+            m.decode(payload[:cut])
+
+
+def test_bit_flips_never_raise_anything_else():
+    rng = np.random.default_rng(3)
+    payloads = [m.encode(x) for x in all_messages()]
+    for _ in range(3000):
+        p = bytearray(payloads[rng.integers(len(payloads))])
+        for _ in range(rng.integers(1, 4)):
+            i = rng.integers(len(p))
+            p[i] ^= 1 << rng.integers(8)
+        with contextlib.suppress(m.MessageError):  # a flip may leave a valid message
+            m.decode(bytes(p))
+
+
+def test_trailing_bytes_and_non_map():
+    ok = m.encode(m.ClockProbe(t1=W))
+    with pytest.raises(m.MessageError, match="trailing"):
+        m.decode(ok + b"\x00")
+    for top in ([1, 2], "frame", 5, None):
+        with pytest.raises(m.MessageError, match="not a map"):
+            m.decode(msgpack.packb(top))
+    with pytest.raises(m.MessageError):
+        m.decode("not bytes")  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize("version", [0, 2, "1", None, True, _DELETE])
+def test_wrong_version(version):
+    with pytest.raises(m.MessageError, match="schema version"):
+        m.decode(raw_payload(m.ClockProbe(t1=W), v=version))
+
+
+def test_wrong_or_unexpected_kind():
+    with pytest.raises(m.MessageError, match="unknown message kind"):
+        m.decode(raw_payload(m.ClockProbe(t1=W), kind="frames"))
+    with pytest.raises(m.MessageError, match="where 'frame' was expected"):
+        m.decode(m.encode(m.ClockProbe(t1=W)), m.Frame)
+    assert m.decode(m.encode(m.ClockProbe(t1=W)), (m.Frame, m.ClockProbe)).t1 == W
+
+
+@pytest.mark.parametrize("field", ["scene", "t", "wall", "index"])
+def test_missing_field(field):
+    with pytest.raises(m.MessageError, match=f"missing field '{field}'"):
+        m.decode(raw_payload(m.Tick(scene="s", index=1, t=T, wall=W), **{field: _DELETE}))
+
+
+def test_optional_fields_may_be_absent_and_extra_keys_are_ignored():
+    p = raw_payload(m.Tick(scene="s", index=1, t=T, wall=W), last=_DELETE, future_field=[1, 2])
+    assert m.decode(p).last is False
+
+
+def test_wrong_dtype_and_shape_of_boxes():
+    det = make_detections()
+    good = det.to_wire()
+
+    def with_box(**arrs):
+        d = dict(good)
+        d["boxes"] = {**good["boxes"], **arrs}
+        return wire.pack(d)
+
+    cases = {
+        "dtype float32": with_box(center=good["boxes"]["center"].astype(np.float32)),
+        "label float": with_box(label=good["boxes"]["label"].astype(np.float64)),
+        "shape": with_box(center=np.zeros((5, 2))),
+        "length": with_box(score=np.zeros(4)),
+        "not array": with_box(yaw=[0.0] * 5),
+        "traj partial": with_box(traj_prob=None),
+        "traj modes": with_box(traj_prob=np.full((5, 5), 0.2)),
+    }
+    for name, payload in cases.items():
+        with pytest.raises(m.MessageError):
+            m.decode(payload)
+            pytest.fail(name)
+
+
+def test_bad_array_extensions():
+    def ext(head: bytes, raw: bytes = b"") -> bytes:
+        return wire.pack({"v": 1, "kind": "clock_probe", "t1": msgpack.ExtType(1, head + raw)})
+
+    def head(dtype: bytes, *dims: int) -> bytes:
+        h = bytes([len(dtype)]) + dtype + bytes([len(dims)]) + b"".join(
+            d.to_bytes(8, "little") for d in dims)
+        return h + b"\0" * (-len(h) % 8)
+
+    bad = {
+        "object dtype": ext(head(b"|O", 1), b"\0" * 8),
+        "big endian": ext(head(b">f8", 1), b"\0" * 8),
+        "not a dtype": ext(head(b"<zz", 1), b"\0" * 8),
+        "size mismatch": ext(head(b"<f8", 3), b"\0" * 16),
+        "huge shape": ext(head(b"<f8", 2**40, 2**40), b""),
+        "truncated header": ext(b"\x03<f"),
+        "unknown ext": wire.pack({"v": 1, "kind": "clock_probe", "t1": msgpack.ExtType(9, b"")}),
+    }
+    for name, payload in bad.items():
+        with pytest.raises(m.MessageError):
+            m.decode(payload)
+            pytest.fail(name)
+
+
+@pytest.mark.parametrize("change", [
+    {"t": -5}, {"t": 2**63 - 1}, {"wall": 0}, {"index": "3"}, {"index": 1.5}, {"last": 1},
+    {"scene": ""}, {"scene": 7},
+])
+def test_insane_tick_values(change):
+    with pytest.raises(m.MessageError):
+        m.decode(raw_payload(m.Tick(scene="s", index=1, t=T, wall=W), **change))
+
+
+def test_insane_frame_values():
+    f = make_frame(cams=2)
+    w = f.to_wire()
+    bad = [
+        {"jpegs": [b"PNG..", w["jpegs"][1]]},
+        {"jpegs": [w["jpegs"][0]]},
+        {"channels": ["CAM_A", "CAM_A"]},
+        {"channels": ["CAM A", "CAM_B"]},
+        {"intrinsic": np.zeros((2, 4, 4))},
+        {"ego_to_global": np.zeros((2, 4, 4))},
+        {"sensor_to_ego": np.full((2, 4, 4), np.nan)},
+        {"cam_t": np.zeros(2, np.float64)},
+        {"run": "a/b"},
+    ]
+    for change in bad:
+        with pytest.raises(m.MessageError):
+            m.decode(wire.pack({**w, **change}))
+            pytest.fail(str(change))
+
+
+def test_insane_box_values_at_construction():
+    b = make_boxes(3)
+    bad = [
+        dataclasses.replace(b, score=np.array([0.5, 1.5, 0.1])),
+        dataclasses.replace(b, center=np.array([[0, 0, np.nan]] * 3)),
+        dataclasses.replace(b, label=np.array([0, 10, 1])),
+        dataclasses.replace(b, attribute=np.array([-2, 0, 1])),
+        dataclasses.replace(b, size=-b.size),
+        dataclasses.replace(b, velocity=np.full((3, 2), np.inf)),
+    ]
+    for boxes in bad:
+        with pytest.raises(m.MessageError):
+            make_detections(boxes=boxes)
+    nan_velocity = dataclasses.replace(b, velocity=np.full((3, 2), np.nan))  # as nuScenes GT
+    make_detections(boxes=nan_velocity)
+
+
+def test_insane_other_values():
+    with pytest.raises(m.MessageError, match="out of order"):
+        make_detections(w_start=W + 800)
+    with pytest.raises(m.MessageError):
+        make_detections(info={"nested": {"a": 1}})
+    with pytest.raises(m.MessageError):
+        make_detections(seq=-1)
+    with pytest.raises(m.MessageError, match="both"):
+        m.Stream(method="x", scene="s", index=0, t=T, wall=W, boxes=Boxes.empty(), t0=T)
+    with pytest.raises(m.MessageError):
+        m.Control(op="reboot", sender="x", wall=W)
+    with pytest.raises(m.MessageError):
+        m.Control(op="end_of_stream", sender="x", wall=W, counts={"frames": -1})
+    with pytest.raises(m.MessageError):
+        m.ClockReply(t1=W, t2=W, t3=W - 1)
+    with pytest.raises(m.MessageError):
+        m.ClockReply(t1=W, t2=W, t3=W, w0=W)
+    with pytest.raises(m.MessageError):
+        m.ClockReply(t1=W, t2=W, t3=W, w0=W, t0=0, rate=0.0)
+    with pytest.raises(m.MessageError):
+        m.encode("not a message")  # type: ignore[arg-type]
+
+
+def test_boxes_wire_helpers():
+    b = make_boxes(4, traj=True)
+    w = m.boxes_to_wire(b)
+    assert set(w) >= {"center", "traj", "traj_prob", "traj_times"}
+    back = m.boxes_from_wire(wire.unpack(wire.pack(w)))
+    np.testing.assert_array_equal(back.traj, b.traj)
+    # float32 / int32 inputs are cast on the way out
+    b32 = dataclasses.replace(b, center=b.center.astype(np.float32), label=b.label.astype(np.int32))
+    assert m.boxes_to_wire(b32)["label"].dtype == np.int64
+    with pytest.raises(m.MessageError):
+        m.boxes_from_wire({"center": np.zeros((1, 3))})
+    with_extra = dataclasses.replace(b, extra={"track_id": np.arange(4)})
+    got = m.boxes_from_wire(wire.unpack(wire.pack(m.boxes_to_wire(with_extra))))
+    np.testing.assert_array_equal(got.extra["track_id"], np.arange(4))
