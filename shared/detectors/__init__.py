@@ -1,0 +1,1 @@
+"""Detector plugins for the detector worker: the interface, a results replayer, LASP (later)."""

@@ -1,0 +1,78 @@
+"""The detector plugin interface: a frame in, boxes in the global frame out.
+
+A plugin is built by name from the registry (`make_detector`), gets `reset()` at
+every scene change and `detect(frame)` for each frame the worker takes. It may
+return multimodal trajectories with its boxes.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Protocol, runtime_checkable
+
+import cv2
+import numpy as np
+
+from ..boxes import Boxes
+
+
+@dataclass(frozen=True)
+class CameraInput:
+    channel: str
+    jpeg: bytes
+    intrinsic: np.ndarray  # (3, 3)
+    sensor_to_ego: np.ndarray  # (4, 4)
+    ego_to_global: np.ndarray  # (4, 4)
+
+    def image(self) -> np.ndarray:
+        """Decoded BGR image; decoding is left to the plugin, which may not need pixels."""
+        img = cv2.imdecode(np.frombuffer(self.jpeg, np.uint8), cv2.IMREAD_COLOR)
+        if img is None:
+            raise ValueError(f"{self.channel}: frame carries an undecodable JPEG")
+        return img
+
+
+@dataclass(frozen=True)
+class FrameInput:
+    scene: str
+    index: int
+    timestamp: int  # us, data time of the frame
+    sample_token: str
+    cameras: tuple[CameraInput, ...]
+    extra: dict = field(default_factory=dict)
+
+
+@runtime_checkable
+class Detector(Protocol):
+    name: str
+
+    def reset(self) -> None: ...
+
+    def detect(self, frame: FrameInput) -> Boxes: ...
+
+
+_REGISTRY: dict[str, Callable[..., Detector]] = {}
+
+
+def register_detector(name: str) -> Callable[[Callable[..., Detector]], Callable[..., Detector]]:
+    def deco(factory: Callable[..., Detector]) -> Callable[..., Detector]:
+        _REGISTRY[name] = factory
+        return factory
+
+    return deco
+
+
+def make_detector(name: str, **options: object) -> Detector:
+    """A detector plugin by name (`replay`, `lasp` once the model lands)."""
+    from . import replay  # noqa: F401  (registers itself)
+
+    if name not in _REGISTRY:
+        raise ValueError(f"unknown detector {name!r}; known: {', '.join(sorted(_REGISTRY))}")
+    return _REGISTRY[name](**options)
+
+
+def available_detectors() -> list[str]:
+    from . import replay  # noqa: F401
+
+    return sorted(_REGISTRY)

@@ -1,0 +1,111 @@
+"""A stand-in detector's results: ground truth with calibrated noise, misses and false alarms.
+
+It lets the streaming benchmark run before a trained model exists, and is always
+labelled as such (meta `source`). Noise grows with distance and occlusion as a
+camera detector's does; deterministic by seed.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+from tqdm import tqdm
+
+from ..boxes import Boxes
+from ..classes import DETECTION_CLASSES
+from ..data.reader import Dataset
+from ..geometry import wrap_angle
+from ..metrics.results_io import write_results
+
+
+@dataclass(frozen=True)
+class NoiseModel:
+    centre_sigma_m: float = 0.15  # at the ego; grows by centre_sigma_per_m per metre
+    centre_sigma_per_m: float = 0.012
+    size_sigma: float = 0.05  # relative
+    yaw_sigma_rad: float = 0.08
+    yaw_flip_rate: float = 0.03
+    velocity_sigma: float = 0.35  # m/s
+    miss_rate: float = 0.08  # at full visibility, near
+    false_alarms_per_frame: float = 3.0
+    max_range_m: float = 55.0
+
+
+def noisy_detections(
+    gt: Boxes,
+    visibility: np.ndarray,
+    ego_xy: np.ndarray,
+    rng: np.random.Generator,
+    noise: NoiseModel,
+) -> Boxes:
+    """One frame's detections from its ground truth."""
+    n = len(gt)
+    dist = np.linalg.norm(gt.center[:, :2] - ego_xy, axis=1)
+    vis = np.clip(visibility, 1, 4)
+    p_miss = noise.miss_rate + (4 - vis) * 0.12 + np.clip(dist - 30, 0, None) * 0.01
+    keep = (rng.random(n) > p_miss) & (dist < noise.max_range_m)
+    sigma = noise.centre_sigma_m + noise.centre_sigma_per_m * dist
+    centre = gt.center + rng.normal(0, 1, (n, 3)) * sigma[:, None] * np.array([1.0, 1.0, 0.3])
+    size = gt.size * np.exp(rng.normal(0, noise.size_sigma, (n, 3)))
+    yaw = gt.yaw + rng.normal(0, noise.yaw_sigma_rad, n)
+    yaw = wrap_angle(np.where(rng.random(n) < noise.yaw_flip_rate, yaw + np.pi, yaw))
+    vel = np.nan_to_num(gt.velocity) + rng.normal(0, noise.velocity_sigma, (n, 2))
+    quality = np.exp(-0.5 * (sigma / 0.6) ** 2) * (0.55 + 0.1 * vis)
+    score = np.clip(quality + rng.normal(0, 0.08, n), 0.05, 0.99)
+    attr = gt.attribute.copy()
+    det = Boxes(centre, size, yaw, vel, gt.label.copy(), score, attr).select(keep)
+    m = rng.poisson(noise.false_alarms_per_frame)
+    if m == 0:
+        return det
+    ang, rad = rng.uniform(-np.pi, np.pi, m), rng.uniform(3, noise.max_range_m, m)
+    label = rng.integers(0, len(DETECTION_CLASSES), m)
+    fa = Boxes(
+        center=np.stack(
+            [ego_xy[0] + rad * np.cos(ang), ego_xy[1] + rad * np.sin(ang), np.ones(m)], 1
+        ),
+        size=np.tile([1.9, 4.5, 1.7], (m, 1)) * rng.uniform(0.3, 1.2, (m, 1)),
+        yaw=rng.uniform(-np.pi, np.pi, m),
+        velocity=rng.normal(0, 1.0, (m, 2)),
+        label=label,
+        score=rng.uniform(0.05, 0.35, m),
+        attribute=np.full(m, -1, np.int64),
+    )
+    return _concat(det, fa)
+
+
+def _concat(a: Boxes, b: Boxes) -> Boxes:
+    return Boxes(
+        *(
+            np.concatenate([getattr(a, k), getattr(b, k)])
+            for k in ("center", "size", "yaw", "velocity", "label", "score", "attribute")
+        )
+    )
+
+
+def write_noisy_results(
+    dataroot: str,
+    out: str,
+    seed: int = 0,
+    noise: NoiseModel | None = None,
+    scenes: list[str] | None = None,
+    progress: bool = False,
+) -> dict:
+    """Results for every frame of the dataroot (keyed by sample token, or the CAM_FRONT
+    sample_data token for sweeps); returns the meta written."""
+    noise = noise or NoiseModel()
+    ds = Dataset(dataroot, scenes=scenes)
+    rng = np.random.default_rng(seed)
+    tokens, boxes = [], []
+    for frame in tqdm(ds.frames, desc="noisy-gt", unit="frame", disable=not progress):
+        gt = ds.ground_truth(frame)
+        visible = gt.num_pts != 0
+        det = noisy_detections(
+            gt.boxes.select(visible), gt.visibility[visible], frame.ego_to_global[:2, 3], rng, noise
+        )
+        key = frame.sample_token if frame.is_key_frame else frame.cameras[0].sample_data_token
+        tokens.append(key)
+        boxes.append(det)
+    meta = {"source": "noisy ground truth (not a detector)", "seed": seed, "noise": asdict(noise)}
+    write_results(out, tokens, boxes, meta)
+    return meta

@@ -1,0 +1,52 @@
+"""The `replay` detector: serves a precomputed nuScenes results file, so any external detector
+can be benchmarked. Per-frame runtimes (ms) in the file's meta are spent as busy compute, so a
+CPU throttle stretches them as it would a real model."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from ..boxes import Boxes
+from ..metrics.results_io import load_results
+from .base import FrameInput, register_detector
+
+
+@register_detector("replay")
+class ReplayDetector:
+    """Boxes of the frame's sample token (or its CAM_FRONT sample_data token for sweeps)."""
+
+    name = "replay"
+
+    def __init__(self, results: str, runtime_scale: float = 1.0) -> None:
+        res = load_results(results)
+        self.path = results
+        self.boxes = dict(zip(res.tokens, res.boxes, strict=True))
+        self.meta = res.meta
+        self.runtime_ms: dict[str, float] = {
+            k: float(v) for k, v in (res.meta.get("runtime_ms") or {}).items()
+        }
+        self.runtime_scale = runtime_scale
+        self.missing = 0
+
+    def reset(self) -> None:
+        pass
+
+    def detect(self, frame: FrameInput) -> Boxes:
+        key = frame.sample_token if frame.sample_token in self.boxes else frame.extra.get("key", "")
+        ms = self.runtime_ms.get(key, 0.0) * self.runtime_scale
+        if ms > 0:
+            _busy(ms / 1e3)
+        if key not in self.boxes:
+            self.missing += 1
+            return Boxes.empty()
+        return self.boxes[key]
+
+
+def _busy(seconds: float) -> None:
+    """Spend CPU (not sleep) for `seconds` of CPU time, so CFS quotas slow it like compute."""
+    start = time.process_time()
+    x = np.ones(64)
+    while time.process_time() - start < seconds:
+        x = x * 1.0000001

@@ -1,0 +1,87 @@
+"""Platform latency profiles (deploy/profiles/*.json): distributions a worker pads its
+processing time to, so a fast machine can stand in for a slow one. Achieved latencies are
+always measured, never taken from the profile."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+PROFILE_DIR = Path(__file__).resolve().parents[1] / "deploy" / "profiles"
+
+
+class ProfileError(ValueError):
+    """A profile file is missing or malformed."""
+
+
+@dataclass(frozen=True)
+class LatencyProfile:
+    name: str
+    median_ms: float
+    sigma: float
+    min_ms: float
+    max_ms: float
+    description: str = ""
+    quantiles_ms: tuple[float, ...] = ()  # an empirical profile: quantiles at 0, 1/(Q-1), .., 1
+
+    def sample_ms(self, rng: np.random.Generator, n: int | None = None) -> np.ndarray | float:
+        """Latency draws in ms: from the recorded quantiles if any, else the lognormal."""
+        if self.quantiles_ms:
+            q = np.asarray(self.quantiles_ms)
+            u = rng.random(n)
+            x = np.interp(u * (len(q) - 1), np.arange(len(q)), q)
+        else:
+            x = self.median_ms * np.exp(self.sigma * rng.standard_normal(n))
+        x = np.clip(x, self.min_ms, self.max_ms)
+        return float(x) if n is None else x
+
+
+def load_profile(name_or_path: str) -> LatencyProfile:
+    """A profile by name (deploy/profiles/NAME.json) or by path."""
+    path = Path(name_or_path)
+    if not path.suffix:
+        path = PROFILE_DIR / f"{name_or_path}.json"
+    if not path.is_file():
+        known = sorted(p.stem for p in PROFILE_DIR.glob("*.json"))
+        raise ProfileError(f"{path}: no such latency profile (known: {', '.join(known)})")
+    try:
+        d = json.loads(path.read_text())
+        prof = LatencyProfile(
+            name=str(d["name"]),
+            median_ms=float(d["median_ms"]),
+            sigma=float(d.get("sigma", 0.0)),
+            min_ms=float(d.get("min_ms", 0.0)),
+            max_ms=float(d.get("max_ms", 1e9)),
+            description=str(d.get("description", "")),
+            quantiles_ms=tuple(float(x) for x in d.get("quantiles_ms", ())),
+        )
+    except (json.JSONDecodeError, KeyError, TypeError, ValueError) as exc:
+        raise ProfileError(f"{path}: malformed latency profile ({exc})") from None
+    if prof.median_ms <= 0 or prof.sigma < 0 or prof.min_ms > prof.max_ms:
+        raise ProfileError(f"{path}: needs median_ms > 0, sigma >= 0 and min_ms <= max_ms")
+    if prof.quantiles_ms and any(np.diff(prof.quantiles_ms) < 0):
+        raise ProfileError(f"{path}: quantiles_ms must be non-decreasing")
+    return prof
+
+
+def profile_from_latencies(name: str, latencies_ms: np.ndarray, description: str) -> dict:
+    """A profile document measured from a run's processing latencies (for `lasp profile record`)."""
+    x = np.asarray(latencies_ms, dtype=np.float64)
+    x = x[np.isfinite(x) & (x > 0)]
+    if len(x) < 5:
+        raise ProfileError(f"need at least 5 measured latencies to record a profile, got {len(x)}")
+    logs = np.log(x)
+    return {
+        "name": name,
+        "description": description,
+        "distribution": "empirical",
+        "median_ms": float(np.median(x)),
+        "sigma": float(np.std(logs)),
+        "min_ms": float(x.min()),
+        "max_ms": float(x.max()),
+        "quantiles_ms": np.quantile(x, np.linspace(0, 1, 21)).round(3).tolist(),
+        "samples": len(x),
+    }
