@@ -149,8 +149,8 @@ def _driver_detection(gt_path: str, pred_path: str, ego_path: str | None) -> dic
 
 if __name__ == "__main__":
     if len(sys.argv) >= 4 and sys.argv[1] == "detection":
-        out = _driver_detection(sys.argv[2], sys.argv[3], sys.argv[4] if len(sys.argv) > 4 else None)
-        print(json.dumps(out))
+        ego_file = sys.argv[4] if len(sys.argv) > 4 else None
+        print(json.dumps(_driver_detection(sys.argv[2], sys.argv[3], ego_file)))
     else:
         py, why = devkit_python()
         print(py or why)

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
 from lasp.shared.metrics import evaluate_detection
 from lasp.shared.metrics.results_io import load_results, write_results
 from lasp.shared.metrics.synthetic import random_case
