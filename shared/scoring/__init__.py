@@ -1,0 +1,1 @@
+"""Streaming evaluation: the durable run log, what-had-arrived matching, reports."""

@@ -1,0 +1,174 @@
+"""The final report of a run: JSON (everything), Markdown (the table people read) and PNG plots."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+METHOD_ORDER = ("zero-hold", "constant-velocity", "kalman", "trajectory")
+
+
+def _f(x: float | None, digits: int = 3) -> str:
+    return "—" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{x:.{digits}f}"
+
+
+def method_rows(report: dict) -> list[dict]:
+    """One row per method, in a stable order: the bench table."""
+    names = sorted(
+        report.get("methods", {}),
+        key=lambda m: (METHOD_ORDER.index(m) if m in METHOD_ORDER else 99, m),
+    )
+    workers = report.get("workers", {})
+    w = next(iter(workers.values()), {})
+    rows = []
+    for m in names:
+        e = report["methods"][m]
+        rows.append(
+            {
+                "method": m,
+                "online_mAP": e["online"].get("mAP"),
+                "online_NDS": e["online"].get("NDS"),
+                "online_mATE": e["online"].get("mATE"),
+                "offline_mAP": e["offline"].get("mAP"),
+                "ratio": e.get("online_offline_ratio"),
+                "latency_p50_ms": w.get("worker_latency_ms", {}).get("p50"),
+                "latency_p95_ms": w.get("worker_latency_ms", {}).get("p95"),
+                "drop_rate": w.get("drop_rate"),
+                "age_p50_ms": e["detection_age_ms"].get("p50"),
+            }
+        )
+    return rows
+
+
+def format_table(report: dict) -> str:
+    """The per-method table as Markdown (also printed by `lasp bench`)."""
+    head = (
+        "| method | online mAP | online NDS | online mATE | offline mAP | online/offline "
+        "| latency p50 (ms) | latency p95 (ms) | drop rate | detection age p50 (ms) |"
+    )
+    lines = [head, "|" + "---|" * 10]
+    for r in method_rows(report):
+        lines.append(
+            f"| {r['method']} | {_f(r['online_mAP'])} | {_f(r['online_NDS'])} | "
+            f"{_f(r['online_mATE'])} | {_f(r['offline_mAP'])} | {_f(r['ratio'])} | "
+            f"{_f(r['latency_p50_ms'], 1)} | {_f(r['latency_p95_ms'], 1)} | "
+            f"{_f(r['drop_rate'])} | {_f(r['age_p50_ms'], 1)} |"
+        )
+    return "\n".join(lines)
+
+
+def markdown(report: dict) -> str:
+    lines = [f"# LASP-Stream run `{report.get('run')}`", ""]
+    if report.get("detector"):
+        lines += [f"**Detector:** {report['detector']}", ""]
+    if report.get("error"):
+        lines += [f"**Error:** {report['error']}", ""]
+    lines += [
+        f"Queries: {report.get('queries')}, grace {report.get('grace_ms')} ms. "
+        "Online = what had arrived by each query time (stale answers count, missing ones "
+        "are empty); offline = the same detections scored at their own frame times.",
+        "",
+        format_table(report),
+        "",
+    ]
+    for name, w in report.get("workers", {}).items():
+        lines += [
+            f"## Worker `{name}` ({w.get('detector')})",
+            "",
+            f"- frames processed {w['frames_processed']} of {w['frames_published']} "
+            f"(drop rate {_f(w['drop_rate'])}); CPU share {w.get('cpu_share')}, "
+            f"throttle {w.get('throttle')}",
+        ]
+        for key in (
+            "processing_ms",
+            "worker_latency_ms",
+            "frame_transport_ms",
+            "detection_transport_ms",
+            "end_to_end_ms",
+        ):
+            s = w[key]
+            lines.append(
+                f"- {key.replace('_ms', '').replace('_', ' ')}: p50 {_f(s['p50'], 2)} ms, "
+                f"p95 {_f(s['p95'], 2)} ms, max {_f(s['max'], 2)} ms"
+            )
+        lines.append("")
+    if report.get("trajectory"):
+        t = report["trajectory"]
+        lines += [
+            "## Predicted trajectories",
+            "",
+            f"minADE {_f(t['minADE'])} m, minFDE {_f(t['minFDE'])} m, miss rate "
+            f"{_f(t['miss_rate'])} over {t['count']} matched boxes",
+            "",
+        ]
+    if report.get("malformed"):
+        lines += [f"Malformed messages dropped: {report['malformed']}", ""]
+    lines += ["Plots: `latency.png`, `score_vs_age.png`, `methods.png`.", ""]
+    return "\n".join(lines)
+
+
+def write_report(report: dict, out_dir: str | Path, latencies_ms: dict[str, np.ndarray]) -> Path:
+    """report.json, report.md and the plots into out_dir; returns the Markdown path."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "report.json").write_text(json.dumps(report, indent=1, default=_json_default))
+    md = out / "report.md"
+    md.write_text(markdown(report))
+    _plots(report, out, latencies_ms)
+    return md
+
+
+def _json_default(x: object) -> object:
+    if isinstance(x, np.generic):
+        return x.item()
+    raise TypeError(type(x).__name__)
+
+
+def _plots(report: dict, out: Path, latencies_ms: dict[str, np.ndarray]) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    for name, lat in latencies_ms.items():
+        if len(lat):
+            ax.hist(lat, bins=30, alpha=0.6, label=name)
+    ax.set_xlabel("detector latency, frame receipt to answer (ms)")
+    ax.set_ylabel("frames")
+    ax.set_title("Detector latency")
+    if latencies_ms:
+        ax.legend()
+    fig.tight_layout()
+    fig.savefig(out / "latency.png", dpi=110)
+    plt.close(fig)
+
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    for method, e in report.get("methods", {}).items():
+        rows = e.get("mAP_by_age_ms") or []
+        if rows:
+            x = [(r["age_ms"][0] + (r["age_ms"][1] or r["age_ms"][0] + 200)) / 2 for r in rows]
+            ax.plot(x, [r["mAP"] for r in rows], marker="o", label=method)
+    ax.set_xlabel("age of the detection used at the query (ms)")
+    ax.set_ylabel("online mAP")
+    ax.set_title("Score vs detection age")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out / "score_vs_age.png", dpi=110)
+    plt.close(fig)
+
+    rows = method_rows(report)
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    x = np.arange(len(rows))
+    ax.bar(x - 0.2, [r["online_mAP"] or 0 for r in rows], 0.4, label="online mAP")
+    ax.bar(x + 0.2, [r["offline_mAP"] or 0 for r in rows], 0.4, label="offline mAP")
+    ax.set_xticks(x, [r["method"] for r in rows], rotation=15)
+    ax.set_ylabel("mAP")
+    ax.set_title("Online vs offline per method")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(out / "methods.png", dpi=110)
+    plt.close(fig)
