@@ -18,10 +18,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..boxes import Boxes
+from ..classes import DETECTION_CLASSES
 from ..data.errors import DatasetError
 from ..data.reader import Dataset
 from ..messages import Control, Detections, MessageError, Stream, Tick, decode
-from ..metrics import evaluate_detection
+from ..metrics import DetectionConfig, evaluate_detection, in_range
 from ..metrics.trajectory import evaluate_trajectories
 from .runlog import META_TOPIC, LogRecord, meta_of
 
@@ -183,7 +184,30 @@ def select_outputs(
     return out
 
 
-def _metrics(gt_cache: GroundTruthCache, keys: list[tuple[str, int]], preds: list[Boxes]) -> dict:
+def scored_classes(gt_cache: GroundTruthCache, keys: list[tuple[str, int]]) -> tuple[str, ...]:
+    """Classes with ground truth (in range, seen) at any query: what mAP and NDS average over.
+
+    The devkit averages over all ten classes, scoring a class without ground truth as AP 0;
+    a short synthetic run need not contain every class, so such classes are left out
+    (and listed in the report) rather than counted as failures.
+    """
+    present: set[int] = set()
+    for key in keys:
+        g = gt_cache.get(*key)
+        if g is None or not len(g[0]):
+            continue
+        boxes, pts, ego = g
+        ok = in_range(boxes, np.linalg.norm(boxes.center[:, :2] - ego, axis=1)) & (pts != 0)
+        present.update(np.unique(boxes.label[ok]).tolist())
+    return tuple(c for i, c in enumerate(DETECTION_CLASSES) if i in present)
+
+
+def _metrics(
+    gt_cache: GroundTruthCache,
+    keys: list[tuple[str, int]],
+    preds: list[Boxes],
+    config: DetectionConfig | None = None,
+) -> dict:
     gts, pts, ego, keep_pred = [], [], [], []
     for key, pred in zip(keys, preds, strict=True):
         g = gt_cache.get(*key)
@@ -196,7 +220,7 @@ def _metrics(gt_cache: GroundTruthCache, keys: list[tuple[str, int]], preds: lis
     if not gts:
         return {"samples": 0}
     m = evaluate_detection(
-        gts, keep_pred, ego_xy=np.asarray(ego), gt_num_pts=pts, on_excess="truncate"
+        gts, keep_pred, config, ego_xy=np.asarray(ego), gt_num_pts=pts, on_excess="truncate"
     )
     d = m.to_dict()
     return {
@@ -251,12 +275,18 @@ def score_run(
         "scorer_offset_us": clock.offset_us,
     }
     keys = [(q.scene, q.t) for q in queries]
-    offline = _offline(run, gt_cache)
+    classes = scored_classes(gt_cache, keys)
+    report["classes"] = list(classes)
+    if not classes:
+        report["error"] = "no ground truth at any query time"
+        return report
+    config = DetectionConfig(class_names=classes)
+    offline = _offline(run, gt_cache, config)
     report["workers"] = _worker_stats(run, clock, len(queries))
     for method, streams in sorted(run.streams.items()):
         chosen = select_outputs(queries, streams, clock, grace_ms * 1e3)
         preds = [s.boxes if s is not None else Boxes.empty() for s, _ in chosen]
-        online = _metrics(gt_cache, keys, preds)
+        online = _metrics(gt_cache, keys, preds, config)
         age = np.array(
             [
                 q.t - s.t0
@@ -280,7 +310,7 @@ def score_run(
             ),
         }
         if with_age_bins:
-            entry["mAP_by_age_ms"] = _by_age(gt_cache, queries, chosen)
+            entry["mAP_by_age_ms"] = _by_age(gt_cache, queries, chosen, config)
         report["methods"][method] = entry
     report["offline"] = {w: o["metrics"] for w, o in offline.items()}
     report["trajectory"] = _trajectories(run, gt_cache)
@@ -292,19 +322,22 @@ def _ratio(a: float | None, b: float | None) -> float | None:
     return None if a is None or b is None or b <= 0 else float(a / b)
 
 
-def _offline(run: RunData, gt_cache: GroundTruthCache) -> dict[str, dict]:
+def _offline(run: RunData, gt_cache: GroundTruthCache, config: DetectionConfig) -> dict[str, dict]:
     by_worker: dict[str, list[Detections]] = defaultdict(list)
     for _, d in run.detections:
         by_worker[d.worker].append(d)
     out = {}
     for worker, dets in by_worker.items():
         keys = [(d.scene, d.t0) for d in dets]
-        out[worker] = {"metrics": _metrics(gt_cache, keys, [d.boxes for d in dets])}
+        out[worker] = {"metrics": _metrics(gt_cache, keys, [d.boxes for d in dets], config)}
     return out
 
 
 def _by_age(
-    gt_cache: GroundTruthCache, queries: list[Tick], chosen: list[tuple[Stream | None, bool]]
+    gt_cache: GroundTruthCache,
+    queries: list[Tick],
+    chosen: list[tuple[Stream | None, bool]],
+    config: DetectionConfig,
 ) -> list[dict]:
     age = np.array(
         [
@@ -321,6 +354,7 @@ def _by_age(
             gt_cache,
             [(queries[i].scene, queries[i].t) for i in sel],
             [chosen[i][0].boxes for i in sel],
+            config,
         )
         rows.append(
             {
