@@ -350,13 +350,12 @@ class WorldPopulation:
         )
         self.occupied.append(xy)
 
-    def spawn_work_zone(self) -> None:
+    def spawn_work_zone(self, cls: str) -> None:
         """Cones or barriers in a line on a road's shoulder, often with a construction vehicle."""
         rng, net = self.rng, self.net
         road = self._pick_road()
         centre = net.roads[road].centre
         side = float(rng.choice([-1.0, 1.0]))
-        cls = "traffic_cone" if rng.random() < 0.55 else "barrier"
         count = int(rng.integers(5, 11) if cls == "traffic_cone" else rng.integers(3, 7))
         spacing = rng.uniform(2.0, 3.5) if cls == "traffic_cone" else rng.uniform(2.6, 3.0)
         start = rng.uniform(2, max(3.0, centre.length - count * spacing - 2))
@@ -405,7 +404,8 @@ def _chaikin(points: np.ndarray, iterations: int) -> np.ndarray:
 def populate(rng: np.random.Generator, net: RoadNetwork, duration: float) -> WorldPopulation:
     """The scene's cast, in nuScenes-like proportions."""
     pop = WorldPopulation(rng, net, duration)
-    near_ego = {"car": 5, "truck": 1, "bicycle": 1, "motorcycle": 1}
+    # Every class should meet the ego in a scene: a few agents start on its own road.
+    near_ego = {"car": 5, "truck": 2, "bus": 1, "bicycle": 1, "motorcycle": 1}
     for cls, n in near_ego.items():
         for _ in range(n):
             pop.spawn_driver(cls, on_ego_road=True)
@@ -427,8 +427,8 @@ def populate(rng: np.random.Generator, net: RoadNetwork, duration: float) -> Wor
         pop.spawn_walker(wander=k % 3 == 0)
     for k in range(12):
         pop.spawn_idle_pedestrian(sitting=k % 3 == 0)
-    for _ in range(4):
-        pop.spawn_work_zone()
+    for cls in ("traffic_cone", "barrier", "traffic_cone", "barrier"):
+        pop.spawn_work_zone(cls)
     return pop
 
 
