@@ -37,7 +37,6 @@ TIME_MAX = 2**62  # µs; anything above is not a timestamp (year 146,000)
 MAX_CAMERAS = 16
 MAX_BOXES = 100_000
 CONTROL_OPS = ("end_of_stream", "shutdown")
-_LAST_ROW = np.array([0.0, 0.0, 0.0, 1.0])
 NONE = -1  # Stream.t0 / Stream.seq when no detection was available yet
 
 __all__ = [
@@ -269,28 +268,39 @@ class _Msg:
     # fields whose wire value needs conversion: name -> (to_wire, from_wire(value, where))
     _CODECS: ClassVar[dict[str, tuple[Any, Any]]] = {}
 
+    @classmethod
+    def _spec(cls) -> tuple[tuple[str, bool, Any, Any], ...]:
+        """(name, optional, to_wire, from_wire) per field, computed once per class."""
+        spec = _SPECS.get(cls)
+        if spec is None:
+            spec = tuple(
+                (f.name, f.default is not MISSING or f.default_factory is not MISSING,
+                 *cls._CODECS.get(f.name, (None, None)))
+                for f in fields(cls)  # type: ignore[arg-type]
+            )
+            _SPECS[cls] = spec
+        return spec
+
     def to_wire(self) -> dict[str, Any]:
         d: dict[str, Any] = {"v": SCHEMA_VERSION, "kind": self.KIND}
-        for f in fields(self):  # type: ignore[arg-type]
-            v = getattr(self, f.name)
-            codec = self._CODECS.get(f.name)
-            d[f.name] = codec[0](v) if codec else v
+        for name, _opt, out, _in in self._spec():
+            v = getattr(self, name)
+            d[name] = out(v) if out else v
         return d
 
     @classmethod
     def from_wire(cls, d: Mapping[str, Any]) -> _Msg:
         kw = {}
-        for f in fields(cls):  # type: ignore[arg-type]
-            if f.name not in d:
-                if f.default is not MISSING or f.default_factory is not MISSING:
+        for name, optional, _out, into in cls._spec():
+            if name not in d:
+                if optional:
                     continue  # has a default: optional on the wire
-                raise MessageError(f"{cls.KIND}: missing field {f.name!r}")
-            codec = cls._CODECS.get(f.name)
-            if codec and codec[1]:
-                kw[f.name] = codec[1](d[f.name], f"{cls.KIND}.{f.name}")
-            else:
-                kw[f.name] = d[f.name]
+                raise MessageError(f"{cls.KIND}: missing field {name!r}")
+            kw[name] = into(d[name], f"{cls.KIND}.{name}") if into else d[name]
         return cls(**kw)
+
+
+_SPECS: dict[type, tuple[tuple[str, bool, Any, Any], ...]] = {}
 
 
 def _jpegs(where: str, v: Any) -> tuple[bytes, ...]:
@@ -356,37 +366,32 @@ class Frame(_Msg):
     }
 
     def __post_init__(self) -> None:
-        k = "frame"
-        _name(f"{k}.run", self.run)
-        _text(f"{k}.scene", self.scene, empty=False)
-        _set(self, "index", _int(f"{k}.index", self.index))
-        _set(self, "t", _int(f"{k}.t", self.t))
-        _set(self, "wall", _int(f"{k}.wall", self.wall, 1))
-        _set(self, "channels", _names(f"{k}.channels", self.channels))
-        _set(self, "jpegs", _jpegs(f"{k}.jpegs", self.jpegs))
-        with np.errstate(all="ignore"):
-            self._check_cameras(k)
-        _set(self, "last", _bool(f"{k}.last", self.last))
-        _text(f"{k}.sample_token", self.sample_token)
-
-    def _check_cameras(self, k: str) -> None:
+        _name("frame.run", self.run)
+        _text("frame.scene", self.scene, empty=False)
+        _set(self, "index", _int("frame.index", self.index))
+        _set(self, "t", _int("frame.t", self.t))
+        _set(self, "wall", _int("frame.wall", self.wall, 1))
+        _set(self, "channels", _names("frame.channels", self.channels))
+        _set(self, "jpegs", _jpegs("frame.jpegs", self.jpegs))
+        _set(self, "last", _bool("frame.last", self.last))
+        _text("frame.sample_token", self.sample_token)
         c = len(self.channels)
         if not 1 <= c <= MAX_CAMERAS:
-            raise _fail(f"{k}.channels", f"{c} cameras, expected 1..{MAX_CAMERAS}")
+            raise _fail("frame.channels", f"{c} cameras, expected 1..{MAX_CAMERAS}")
         if len(set(self.channels)) != c:
-            raise _fail(f"{k}.channels", "duplicate camera channel")
+            raise _fail("frame.channels", "duplicate camera channel")
         if len(self.jpegs) != c:
-            raise _fail(f"{k}.jpegs", f"{len(self.jpegs)} images for {c} cameras")
-        _array(f"{k}.cam_t", self.cam_t, np.int64, (c,))
-        if c and (self.cam_t.min() < 0 or self.cam_t.max() > TIME_MAX):
-            raise _fail(f"{k}.cam_t", "not a data time")
-        _array(f"{k}.intrinsic", self.intrinsic, np.float64, (c, 3, 3))
-        for name in ("sensor_to_ego", "ego_to_global"):
-            arr = _array(f"{k}.{name}", getattr(self, name), np.float64, (c, 4, 4))
-            _finite(f"{k}.{name}", arr)
-            if c and np.abs(arr[:, 3, :] - _LAST_ROW).max() > 1e-6:
-                raise _fail(f"{k}.{name}", "last row is not [0, 0, 0, 1]")
-        _finite(f"{k}.intrinsic", self.intrinsic)
+            raise _fail("frame.jpegs", f"{len(self.jpegs)} images for {c} cameras")
+        _array("frame.cam_t", self.cam_t, np.int64, (c,))
+        _array("frame.intrinsic", self.intrinsic, np.float64, (c, 3, 3))
+        _array("frame.sensor_to_ego", self.sensor_to_ego, np.float64, (c, 4, 4))
+        _array("frame.ego_to_global", self.ego_to_global, np.float64, (c, 4, 4))
+        # Few numpy calls on purpose: this runs twice per frame on the hot path.
+        if self.cam_t.min() < 0:
+            raise _fail("frame.cam_t", "negative data time")
+        with np.errstate(all="ignore"):
+            for name in ("intrinsic", "sensor_to_ego", "ego_to_global"):
+                _finite(f"frame.{name}", getattr(self, name))
 
     def camera(self, i: int) -> Camera:
         return Camera(

@@ -52,24 +52,25 @@ def _header_len(dlen: int, ndim: int) -> int:
 
 
 def _array_ext(arr: np.ndarray) -> msgpack.ExtType:
-    if arr.dtype.kind not in _ALLOWED_KINDS:
-        raise TypeError(f"arrays of dtype {arr.dtype} cannot travel (bool/int/uint/float only)")
-    if arr.ndim > MAX_NDIM:
-        raise TypeError(f"arrays of more than {MAX_NDIM} dimensions cannot travel")
-    if arr.dtype.byteorder == ">" or (arr.dtype.byteorder == "=" and not np.little_endian):
-        arr = arr.astype(arr.dtype.newbyteorder("<"))
-    key = (arr.dtype.str, arr.shape)
-    head = _PACK_CACHE.get(key)
+    dt = arr.dtype
+    key = (dt.str, arr.shape)
+    head = _PACK_CACHE.get(key)  # a hit also means dtype and ndim were checked before
     if head is None:
+        if dt.kind not in _ALLOWED_KINDS:
+            raise TypeError(f"arrays of dtype {dt} cannot travel (bool/int/uint/float only)")
+        if arr.ndim > MAX_NDIM:
+            raise TypeError(f"arrays of more than {MAX_NDIM} dimensions cannot travel")
+        if dt.str[0] == ">":
+            return _array_ext(arr.astype(dt.newbyteorder("<")))
         head = _make_header(*key)
         if len(_PACK_CACHE) >= _CACHE_SIZE:
             _PACK_CACHE.clear()
         _PACK_CACHE[key] = head
+    if not arr.flags.c_contiguous:
+        arr = np.ascontiguousarray(arr)
     # One allocation: join copies straight from the array's buffer (head + tobytes()
     # made two large allocations, and the allocator's trim/grow cost 100 µs at 230 kB).
-    arr = np.ascontiguousarray(arr)
-    raw = memoryview(arr).cast("B") if arr.size else b""
-    return msgpack.ExtType(ARRAY_EXT, b"".join((head, raw)))
+    return msgpack.ExtType(ARRAY_EXT, b"".join((head, arr.data.cast("B")) if arr.size else (head,)))
 
 
 def _make_header(dstr: str, shape: tuple[int, ...]) -> bytes:
@@ -142,7 +143,7 @@ def _array_from_ext(data: memoryview) -> np.ndarray:
     dtype, shape, nbytes = parsed
     if n - hlen != nbytes:
         raise WireError(f"array {dtype.str}{shape} needs {nbytes} bytes, has {n - hlen}")
-    return np.frombuffer(data, dtype=dtype, offset=hlen).reshape(shape)
+    return np.ndarray(shape, dtype, buffer=data, offset=hlen)  # a view, one numpy call
 
 
 def _parse_header(head: bytes, dlen: int) -> tuple[np.dtype, tuple[int, ...], int]:

@@ -295,9 +295,10 @@ def test_insane_frame_values():
         {"channels": ["CAM_A", "CAM_A"]},
         {"channels": ["CAM A", "CAM_B"]},
         {"intrinsic": np.zeros((2, 4, 4))},
-        {"ego_to_global": np.zeros((2, 4, 4))},
+        {"ego_to_global": np.full((2, 4, 4), np.inf)},
         {"sensor_to_ego": np.full((2, 4, 4), np.nan)},
         {"cam_t": np.zeros(2, np.float64)},
+        {"cam_t": np.array([-1, 5])},
         {"run": "a/b"},
     ]
     for change in bad:
