@@ -324,3 +324,17 @@ def test_blocked_recv_is_interruptible_by_ctrl_c():
         proc.send_signal(signal.SIGINT)
         assert proc.wait(timeout=20) == 0, proc.stderr.read()
         assert proc.stdout.read().strip() == "interrupted"
+
+
+def test_clients_talk_through_a_router_bus():
+    port = free_port()
+    router = BusConfig(mode="router", listen=(f"tcp/127.0.0.1:{port}",), connect=(),
+                       multicast_scouting=False)
+    client = BusConfig(mode="client", connect=(f"tcp/127.0.0.1:{port}",), multicast_scouting=False)
+    with Bus(router, RUN, "router"), Bus(client, RUN, "c1") as c1, Bus(client, RUN, "c2") as c2:
+        inbox = c2.subscribe(c2.topics.stream())
+        pub = c1.publisher(c1.topics.stream("cv"))
+        assert pub.wait_matched(10)
+        pub.put(m.Stream(method="cv", scene="s", index=0, t=T, wall=now_us(), boxes=Boxes.empty()))
+        assert inbox.recv(timeout=10).method == "cv"
+        assert c2.watch_alive().wait("c1", True, 10)
