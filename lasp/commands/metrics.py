@@ -25,10 +25,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--gt", required=True, help="GT boxes as a results JSON (scores optional)")
     p.add_argument("--pred", required=True, help="predictions as a nuScenes results JSON")
     p.add_argument("--out", help="also write the metrics JSON to this file")
-    p.add_argument("--truncate", action="store_true",
-                   help="keep the 500 best-scoring boxes of a sample instead of refusing the file")
-    p.add_argument("--ignore-unknown-samples", action="store_true",
-                   help="drop (and count) predictions for samples that are not in the GT")
+    p.add_argument(
+        "--truncate",
+        action="store_true",
+        help="keep the 500 best-scoring boxes of a sample instead of refusing the file",
+    )
+    p.add_argument(
+        "--ignore-unknown-samples",
+        action="store_true",
+        help="drop (and count) predictions for samples that are not in the GT",
+    )
     p.set_defaults(func=run)
 
 
@@ -60,8 +66,10 @@ def run(args: argparse.Namespace) -> int:
     unknown = [t for t in pred.tokens if t not in index]
     if unknown and not args.ignore_unknown_samples:
         shown = ", ".join(repr(t) for t in unknown[:3])
-        return _fail(f"{args.pred}: {len(unknown)} sample(s) are not in {args.gt}, e.g. {shown} "
-                     "(--ignore-unknown-samples drops them)")
+        return _fail(
+            f"{args.pred}: {len(unknown)} sample(s) are not in {args.gt}, e.g. {shown} "
+            "(--ignore-unknown-samples drops them)"
+        )
     if not args.truncate:  # the devkit checks the file as submitted, before any filter
         try:
             cap_boxes_per_sample(pred.boxes, cfg.max_boxes_per_sample, "error", pred.tokens)
@@ -89,12 +97,14 @@ def run(args: argparse.Namespace) -> int:
         return _fail(str(e))
 
     out = metrics.to_dict()
-    out["counts"].update({
-        "gt_boxes_in_file": gt.num_boxes,
-        "pred_boxes_in_file": pred.num_boxes,
-        "samples_without_predictions": len(missing),
-        "unknown_samples_ignored": len(unknown),
-    })
+    out["counts"].update(
+        {
+            "gt_boxes_in_file": gt.num_boxes,
+            "pred_boxes_in_file": pred.num_boxes,
+            "samples_without_predictions": len(missing),
+            "unknown_samples_ignored": len(unknown),
+        }
+    )
     out["files"] = {"gt": args.gt, "pred": args.pred}
     text = json.dumps(out, indent=2)
     if args.out:

@@ -8,6 +8,7 @@ camera detector's does; deterministic by seed.
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
+from pathlib import Path
 
 import numpy as np
 from tqdm import tqdm
@@ -107,5 +108,6 @@ def write_noisy_results(
         tokens.append(key)
         boxes.append(det)
     meta = {"source": "noisy ground truth (not a detector)", "seed": seed, "noise": asdict(noise)}
+    Path(out).parent.mkdir(parents=True, exist_ok=True)
     write_results(out, tokens, boxes, meta)
     return meta

@@ -2,9 +2,10 @@
 
 For method m and query time t_q the scorer uses m's answer for t_q if it had
 arrived by w(t_q) + grace, else the latest earlier answer of m that had (stale,
-as in streaming AP), else nothing. w(t) = W0 + (t - T0) / rate is the replayer's
-epoch; arrival times are the scorer's receive times moved onto the replayer's
-clock by the measured offset. Offline scores the same detections at their own
+as in streaming AP), else nothing. w(t_q) = W0 + (t_q - T0) / rate is the
+replayer's schedule, carried by each tick (its `wall`; one epoch per scene);
+arrival times are the scorer's receive times moved onto the replayer's clock by
+the measured offset. Offline scores the same detections at their own
 frame times. Everything is recomputed from the log, so `lasp score --log` gives
 the numbers the live scorer gave.
 """
@@ -135,28 +136,24 @@ class GroundTruthCache:
 
 @dataclass(frozen=True)
 class Clock:
-    """The replayer's epoch, and this scorer's offset to the replayer's clock."""
+    """Each query's deadline is its tick's scheduled wall time w(t_q) on the replayer's
+    clock (one epoch per scene); arrivals are moved onto that clock by the scorer's offset."""
 
-    w0: int
-    t0: int
-    rate: float
     offset_us: int  # replayer clock minus scorer clock
+    due: dict[tuple[str, int], int]  # (scene, t) -> scheduled wall time of that sweep
 
-    def wall_of(self, t: np.ndarray | int) -> np.ndarray:
-        return self.w0 + (np.asarray(t, np.int64) - self.t0) / self.rate
+    def wall_of(self, scene: str, t: int) -> float:
+        w = self.due.get((scene, int(t)))
+        return float("nan") if w is None else float(w)
 
 
-def run_clock(run: RunData) -> Clock | None:
-    ep = run.meta.get("epoch")
-    if not ep:
-        return None
-    return Clock(
-        int(ep["w0"]), int(ep["t0"]), float(ep["rate"]), int(run.meta.get("clock_offset_us", 0))
-    )
+def run_clock(run: RunData) -> Clock:
+    due = {(tick.scene, tick.t): tick.wall for _, tick in run.ticks}
+    return Clock(int(run.meta.get("clock_offset_us", 0)), due)
 
 
 def select_outputs(
-    queries: list[Tick], streams: list[tuple[int, Stream]], clock: Clock, grace_us: float
+    queries: list[Tick], streams: list[tuple[int, Stream]], offset_us: int, grace_us: float
 ) -> list[tuple[Stream | None, bool]]:
     """For each query, the stream answer that had arrived by its deadline (and whether it is
     stale: an answer for an earlier query time)."""
@@ -166,7 +163,7 @@ def select_outputs(
     arrays = {}
     for scene, items in by_scene.items():
         t = np.array([s.t for _, s in items], np.int64)
-        arrival = np.array([recv for recv, _ in items], np.int64) + clock.offset_us
+        arrival = np.array([recv for recv, _ in items], np.int64) + offset_us
         arrays[scene] = (t, arrival, [s for _, s in items])
     out: list[tuple[Stream | None, bool]] = []
     for q in queries:
@@ -174,7 +171,7 @@ def select_outputs(
             out.append((None, False))
             continue
         t, arrival, items = arrays[q.scene]
-        deadline = clock.wall_of(q.t) + grace_us
+        deadline = q.wall + grace_us
         ok = (t <= q.t) & (arrival <= deadline)
         if not ok.any():
             out.append((None, False))
@@ -263,17 +260,10 @@ def score_run(
         "methods": {},
         "workers": {},
     }
-    if clock is None:
-        report["error"] = (
-            "the log holds no run epoch (the scorer never reached the replayer's clock)"
-        )
+    if not queries:
+        report["error"] = "the log holds no ticks: nothing was played or nothing reached the scorer"
         return report
-    report["epoch"] = {
-        "w0": clock.w0,
-        "t0": clock.t0,
-        "rate": clock.rate,
-        "scorer_offset_us": clock.offset_us,
-    }
+    report["scorer_clock_offset_us"] = clock.offset_us
     keys = [(q.scene, q.t) for q in queries]
     classes = scored_classes(gt_cache, keys)
     report["classes"] = list(classes)
@@ -284,7 +274,7 @@ def score_run(
     offline = _offline(run, gt_cache, config)
     report["workers"] = _worker_stats(run, clock, len(queries))
     for method, streams in sorted(run.streams.items()):
-        chosen = select_outputs(queries, streams, clock, grace_ms * 1e3)
+        chosen = select_outputs(queries, streams, clock.offset_us, grace_ms * 1e3)
         preds = [s.boxes if s is not None else Boxes.empty() for s, _ in chosen]
         online = _metrics(gt_cache, keys, preds, config)
         age = np.array(
@@ -306,7 +296,9 @@ def score_run(
             "unanswered": int(sum(s is None for s, _ in chosen)),
             "detection_age_ms": _stats_ms(age),
             "answer_delay_ms": _stats_ms(
-                np.array([recv + clock.offset_us - clock.wall_of(s.t) for recv, s in streams])
+                np.array(
+                    [recv + clock.offset_us - clock.wall_of(s.scene, s.t) for recv, s in streams]
+                )
             ),
         }
         if with_age_bins:
@@ -389,7 +381,9 @@ def _worker_stats(run: RunData, clock: Clock, n_queries: int) -> dict:
                 np.array([x.w_recv for x in d]) + off_w - np.array([x.w_frame for x in d])
             ),
             "detection_transport_ms": _stats_ms(recv + clock.offset_us - w_end),
-            "end_to_end_ms": _stats_ms(recv + clock.offset_us - clock.wall_of([x.t0 for x in d])),
+            "end_to_end_ms": _stats_ms(
+                recv + clock.offset_us - np.array([clock.wall_of(x.scene, x.t0) for x in d])
+            ),
             "cpu_share": _last_info(d, "cpu_share"),
             "throttle": _last_info(d, "throttle"),
         }

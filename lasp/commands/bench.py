@@ -1,0 +1,98 @@
+"""`lasp bench`: the full streaming benchmark, every service its own process, one table.
+
+With no arguments it generates the shipped synthetic world if it is missing and
+runs on its val scenes with the default detector: the `replay` plugin serving
+noisy ground truth under an Orin-like latency profile (labelled as such in the report).
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+import time
+from pathlib import Path
+
+BENCH_WORLD = {"scenes": 6, "seed": 0, "split_val": 1 / 3}
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("bench", help="run the streaming benchmark (the compose topology, locally)")
+    p.add_argument("--data", default="data/synth", help="dataroot (generated if missing)")
+    p.add_argument("--runs", default="runs", help="folder of run folders")
+    p.add_argument("--run", default=None, help="run id (default bench-<time>)")
+    p.add_argument("--compose", default=None, help="compose file (default: the repo's)")
+    p.add_argument("--cpus", default=None, help="detector CPU share (LASP_CPUS)")
+    p.add_argument("--profile", default=None, help="latency profile (LASP_PROFILE), e.g. orin")
+    p.add_argument("--rate", default=None, help="playback rate (LASP_RATE)")
+    p.add_argument("--split", default=None, help="scenes to play (LASP_SPLIT, default val)")
+    p.add_argument("--grace-ms", default=None, help="scoring grace (LASP_GRACE_MS)")
+    p.add_argument(
+        "--env", action="append", default=[], metavar="KEY=VALUE", help="any other compose variable"
+    )
+    p.add_argument("--timeout", type=float, default=900.0, help="seconds before giving up")
+    p.set_defaults(func=_bench)
+
+
+def _bench(args: argparse.Namespace) -> int:
+    from lasp.services.launcher import BenchConfig, run_bench
+    from lasp.shared.compose import ComposeError
+    from lasp.shared.scoring.report import format_table
+
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s bench %(message)s")
+    data = Path(args.data)
+    if not (data / "splits.json").is_file():
+        if data.exists() and any(data.iterdir()):
+            print(
+                f"error: {data} exists but is not a generated world (no splits.json)",
+                file=sys.stderr,
+            )
+            return 2
+        from lasp.shared.synth.generate import SynthConfig, generate
+
+        print(f"generating the synthetic world in {data} ({BENCH_WORLD})", file=sys.stderr)
+        generate(SynthConfig(out=str(data), **BENCH_WORLD), progress=True)
+    env = {}
+    for key, val in (
+        ("LASP_CPUS", args.cpus),
+        ("LASP_PROFILE", args.profile),
+        ("LASP_RATE", args.rate),
+        ("LASP_SPLIT", args.split),
+        ("LASP_GRACE_MS", args.grace_ms),
+    ):
+        if val is not None:
+            env[key] = str(val)
+    for item in args.env:
+        if "=" not in item:
+            print(f"error: --env wants KEY=VALUE, got {item!r}", file=sys.stderr)
+            return 2
+        k, v = item.split("=", 1)
+        env[k] = v
+    from lasp.services.launcher import REPO
+
+    cfg = BenchConfig(
+        data=data,
+        runs=Path(args.runs),
+        run=args.run or time.strftime("bench-%Y%m%d-%H%M%S"),
+        compose=Path(args.compose) if args.compose else REPO / "docker-compose.yml",
+        env=env,
+        timeout_s=args.timeout,
+    )
+    try:
+        result = run_bench(cfg)
+    except (ComposeError, RuntimeError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    if result.report is None:
+        print(
+            f"error: no report was written; see the logs in {result.run_dir / 'logs'}",
+            file=sys.stderr,
+        )
+        return 1
+    r = result.report
+    print()
+    if r.get("detector"):
+        print(f"detector: {r['detector']}")
+    print(format_table(r))
+    print(f"\nreport: {result.run_dir / 'report.md'} (plots and report.json beside it)")
+    return 0

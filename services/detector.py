@@ -1,0 +1,234 @@
+"""`lasp serve detector`: runs a detector plugin on the newest frame whenever it is free.
+
+Frames arrive on a latest-wins inbox, so while a frame is being processed newer
+ones replace each other and only the newest is taken next (the others are
+dropped and counted). The worker may be limited to a CPU share (`--cpus`, the
+kernel's CFS quota where possible) and/or padded to a latency drawn from a
+platform profile (`--profile orin`). Achieved latencies are measured and sent
+with every result.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import threading
+import time
+
+from .common import add_common_arguments, service
+
+log = logging.getLogger("lasp.services.detector")
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    add_common_arguments(p)
+    env = os.environ.get
+    p.add_argument("--name", default=env("LASP_WORKER", "detector-0"), help="worker name")
+    p.add_argument("--detector", default=env("LASP_DETECTOR", "replay"), help="plugin name")
+    p.add_argument(
+        "--results",
+        default=env("LASP_RESULTS"),
+        help="results file for the replay plugin (env LASP_RESULTS)",
+    )
+    p.add_argument("--checkpoint", default=env("LASP_CHECKPOINT"), help="model checkpoint")
+    p.add_argument(
+        "--cpus",
+        type=float,
+        default=float(env("LASP_CPUS", "0") or 0),
+        help="CPU share (e.g. 0.5); 0 = unlimited (env LASP_CPUS)",
+    )
+    p.add_argument(
+        "--profile",
+        default=env("LASP_PROFILE") or None,
+        help="latency profile name or file, e.g. orin (env LASP_PROFILE)",
+    )
+    p.add_argument("--seed", type=int, default=0, help="seed of the latency profile draws")
+
+
+def _plugin_options(args: argparse.Namespace) -> dict:
+    if args.detector == "replay":
+        if not args.results:
+            raise ValueError("the replay detector needs --results FILE (or LASP_RESULTS)")
+        return {"results": args.results}
+    return {"checkpoint": args.checkpoint} if args.checkpoint else {}
+
+
+class _Frames:
+    """The latest-wins frame inbox, remembering when each frame arrived."""
+
+    def __init__(self, bus) -> None:
+        from lasp.shared.clock import now_us
+        from lasp.shared.messages import Frame
+        from lasp.shared.transport import Inbox
+
+        class Stamped(Inbox):
+            def _on_sample(self, sample) -> None:
+                arrival = now_us()
+                msg = self._decoder(sample)
+                if msg is None:
+                    return
+                with self._cond:
+                    if self._items:
+                        self._items.clear()
+                        self.overwritten += 1
+                    self._items.append((arrival, msg))
+                    self._cond.notify()
+
+        self.inbox = Stamped(bus, bus.topics.frames, Frame, latest=True, capacity=1)
+
+    def take(self, timeout: float):
+        return self.inbox.recv(timeout)
+
+
+def run(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from lasp.shared.clock import ClockError, measure_offset, now_us
+    from lasp.shared.detectors.base import CameraInput, FrameInput, make_detector
+    from lasp.shared.messages import Control, Detections
+    from lasp.shared.metrics.results_io import ResultsFormatError
+    from lasp.shared.profiles import ProfileError, load_profile
+    from lasp.shared.throttle import ShareMeter, limit_cpu
+    from lasp.shared.transport import BusClosed
+
+    try:
+        profile = load_profile(args.profile) if args.profile else None
+        detector = make_detector(args.detector, **_plugin_options(args))
+    except (ValueError, ProfileError, ResultsFormatError, OSError) as exc:
+        log.error("%s", exc)
+        return 2
+    throttle = limit_cpu(args.cpus or None, args.name)
+    rng = np.random.default_rng(args.seed)
+    meter = ShareMeter()
+    try:
+        with service(args, args.name) as rt:
+            bus, tm = rt.bus, rt.telemetry
+            latency = tm.histogram(
+                "lasp_detector_latency_seconds", "Frame receipt to result sent (achieved)"
+            )
+            compute = tm.histogram("lasp_detector_compute_seconds", "Time inside the plugin")
+            processed = tm.counter("lasp_detector_frames_processed_total", "Frames processed")
+            dropped_c = tm.counter(
+                "lasp_detector_frames_dropped_total",
+                "Frames replaced by newer ones before they could be taken",
+            )
+            share_g = tm.gauge("lasp_detector_cpu_share", "Achieved CPU share while processing")
+            frames = _Frames(bus)
+            out = bus.publisher(bus.topics.detections(args.name))
+            ended = threading.Event()
+            offset = {"us": 0}
+
+            def on_control(c) -> None:
+                if c.op == "shutdown" or (c.op == "end_of_stream" and c.sender == "replayer"):
+                    ended.set()
+
+            def measure() -> None:
+                try:
+                    offset["us"] = measure_offset(bus, args.run).offset_us
+                    log.info("clock offset to the replayer: %d us", offset["us"])
+                except ClockError as exc:
+                    log.warning("no clock offset (%s); assuming 0", exc)
+
+            bus.on(bus.topics.control, on_control)
+            log.info(
+                "%s ready: plugin %s, throttle %s, profile %s",
+                args.name,
+                detector.name,
+                throttle.describe(),
+                profile.name if profile else "none",
+            )
+            seq, scene, last_index, dropped = 0, None, -1, 0
+            while not rt.stop.is_set():
+                try:
+                    got = frames.take(0.2)
+                except BusClosed:
+                    break
+                if got is None:
+                    if ended.is_set():
+                        break
+                    continue
+                arrival, frame = got
+                if seq == 0:
+                    threading.Thread(target=measure, daemon=True).start()
+                if frame.scene != scene:
+                    detector.reset()
+                    scene, last_index = frame.scene, -1
+                skipped = max(0, frame.index - last_index - 1) if last_index >= 0 else frame.index
+                dropped += skipped
+                dropped_c.inc(skipped)
+                last_index = frame.index
+                w_start = now_us()
+                with meter.measure():
+                    try:
+                        boxes = detector.detect(_frame_input(frame, CameraInput, FrameInput))
+                    except Exception:
+                        log.exception(
+                            "detector failed on %s/%d; frame skipped", frame.scene, frame.index
+                        )
+                        continue
+                compute_s = (now_us() - w_start) / 1e6
+                throttle.after_compute(compute_s)
+                if profile is not None:
+                    target = w_start + int(profile.sample_ms(rng) * 1e3)
+                    while now_us() < target:
+                        time.sleep(max(0.0, (target - now_us()) / 1e6))
+                w_end = now_us()
+                share = meter.share
+                out.put(
+                    Detections(
+                        worker=args.name,
+                        seq=seq,
+                        detector=detector.name,
+                        scene=frame.scene,
+                        index=frame.index,
+                        t0=frame.t,
+                        w_frame=frame.wall,
+                        w_recv=arrival,
+                        w_start=w_start,
+                        w_end=w_end,
+                        boxes=boxes,
+                        info={
+                            "dropped": dropped,
+                            "compute_ms": round(compute_s * 1e3, 3),
+                            "cpu_share": round(share, 4) if share else 0.0,
+                            "throttle": throttle.describe(),
+                            "clock_offset_us": offset["us"],
+                            "profile": profile.name if profile else "",
+                        },
+                    )
+                )
+                seq += 1
+                processed.inc()
+                latency.observe((w_end - arrival) / 1e6)
+                compute.observe(compute_s)
+                if share:
+                    share_g.set(share)
+            bus.publish(
+                bus.topics.control,
+                Control(
+                    op="end_of_stream",
+                    sender=args.name,
+                    wall=now_us(),
+                    counts={"processed": seq, "dropped": dropped},
+                ),
+            )
+            log.info(
+                "done: %d frames processed, %d dropped, CPU share %.2f (%s)",
+                seq,
+                dropped,
+                meter.share or 0.0,
+                throttle.describe(),
+            )
+            time.sleep(0.2)
+    finally:
+        throttle.release()
+    return 0
+
+
+def _frame_input(frame, CameraInput, FrameInput):
+    cams = tuple(
+        CameraInput(c.channel, c.jpeg, c.intrinsic, c.sensor_to_ego, c.ego_to_global)
+        for c in frame.cameras
+    )
+    return FrameInput(frame.scene, frame.index, frame.t, frame.sample_token, cams)

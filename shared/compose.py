@@ -1,0 +1,192 @@
+"""Reading docker-compose.yml: interpolation, and the same topology as local processes.
+
+`lasp bench` runs what compose would run, from the same file: each service's
+command and environment, with `${VAR:-default}` interpolated, volume targets
+mapped back to their host paths, service host names mapped to 127.0.0.1,
+`--metrics-port` values moved to free ports, and `cpus:` handed to the service
+as LASP_CPUS (the detector worker applies it as a CFS quota, as compose does).
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import socket
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import yaml
+
+_VAR = re.compile(
+    r"\$(?:\$|\{([A-Za-z_][A-Za-z0-9_]*)(?:(:?[-?])([^}]*))?\}|([A-Za-z_][A-Za-z0-9_]*))"
+)
+
+
+class ComposeError(ValueError):
+    """The compose file cannot be read or describes something the local launcher cannot run."""
+
+
+def interpolate(value: str, env: dict[str, str]) -> str:
+    """Compose's variable substitution: $VAR, ${VAR}, ${VAR:-default}, ${VAR-default}, $$."""
+
+    def sub(m: re.Match) -> str:
+        if m.group(0) == "$$":
+            return "$"
+        name = m.group(1) or m.group(4)
+        op, default = m.group(2), m.group(3) or ""
+        val = env.get(name)
+        if op == ":-":
+            return val if val else default
+        if op == "-":
+            return default if val is None else val
+        if op in (":?", "?"):
+            if not val:
+                raise ComposeError(f"variable {name} is required: {default}")
+            return val
+        return val or ""
+
+    return _VAR.sub(sub, value)
+
+
+def _walk(x, env):
+    if isinstance(x, str):
+        return interpolate(x, env)
+    if isinstance(x, list):
+        return [_walk(v, env) for v in x]
+    if isinstance(x, dict):
+        return {k: _walk(v, env) for k, v in x.items()}
+    return x
+
+
+def load_compose(path: str | Path, env: dict[str, str]) -> dict:
+    """The compose document with anchors merged and variables substituted."""
+    p = Path(path)
+    try:
+        doc = yaml.safe_load(p.read_text())
+    except OSError as exc:
+        raise ComposeError(f"{p}: cannot read: {exc.strerror}") from None
+    except yaml.YAMLError as exc:
+        raise ComposeError(f"{p}: not valid YAML: {exc}") from None
+    if not isinstance(doc, dict) or not isinstance(doc.get("services"), dict):
+        raise ComposeError(f"{p}: no services")
+    return _walk(doc, env)
+
+
+@dataclass
+class LocalService:
+    name: str
+    argv: list[str]
+    env: dict[str, str]
+    one_shot: bool = False  # others wait for it to complete
+    depends_on: list[str] = field(default_factory=list)
+    metrics_port: int | None = None
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def local_plan(doc: dict, project_dir: Path, keep_ports: bool = False) -> list[LocalService]:
+    """The services to start locally, in dependency order (skipping `lasp.bench: skip`)."""
+    services = doc["services"]
+    names = [n for n, s in services.items() if (s.get("labels") or {}).get("lasp.bench") != "skip"]
+    one_shot = {
+        dep
+        for s in services.values()
+        for dep, cond in _depends(s).items()
+        if cond == "service_completed_successfully"
+    }
+    hosts = set(services)
+    out = []
+    for name in _order(names, services):
+        svc = services[name]
+        command = svc.get("command")
+        if isinstance(command, str):
+            command = command.split()
+        if not command:
+            raise ComposeError(f"service {name} has no command")
+        mounts = _mounts(svc.get("volumes") or [], project_dir)
+        env = {k: _localise(str(v), mounts, hosts) for k, v in _environment(svc).items()}
+        argv = [_localise(str(a), mounts, hosts) for a in command]
+        port = None
+        if "--metrics-port" in argv:
+            i = argv.index("--metrics-port") + 1
+            port = int(argv[i]) if keep_ports else free_port()
+            argv[i] = str(port)
+        if "cpus" in svc and "--cpus" not in argv:
+            env["LASP_CPUS"] = str(svc["cpus"])
+        if argv[0] == "lasp":
+            argv = [sys.executable, "-m", "lasp.cli", *argv[1:]]
+        out.append(
+            LocalService(
+                name, argv, env, name in one_shot, [d for d in _depends(svc) if d in names], port
+            )
+        )
+    return out
+
+
+def _depends(svc: dict) -> dict[str, str]:
+    d = svc.get("depends_on") or {}
+    if isinstance(d, list):
+        return {k: "service_started" for k in d}
+    return {k: (v or {}).get("condition", "service_started") for k, v in d.items()}
+
+
+def _order(names: list[str], services: dict) -> list[str]:
+    done: list[str] = []
+    visiting: set[str] = set()
+
+    def visit(n: str) -> None:
+        if n in done:
+            return
+        if n in visiting:
+            raise ComposeError(f"dependency cycle at {n}")
+        visiting.add(n)
+        for d in _depends(services[n]):
+            if d in names:
+                visit(d)
+        visiting.discard(n)
+        done.append(n)
+
+    for n in names:
+        visit(n)
+    return done
+
+
+def _environment(svc: dict) -> dict[str, str]:
+    env = svc.get("environment") or {}
+    if isinstance(env, list):
+        env = dict(
+            item.split("=", 1) if "=" in item else (item, os.environ.get(item, "")) for item in env
+        )
+    return {k: "" if v is None else str(v) for k, v in env.items()}
+
+
+def _mounts(volumes: list, project_dir: Path) -> list[tuple[str, str]]:
+    out = []
+    for v in volumes:
+        if isinstance(v, dict):
+            src, dst = v.get("source"), v.get("target")
+        else:
+            parts = str(v).split(":")
+            if len(parts) < 2:
+                continue
+            src, dst = parts[0], parts[1]
+        if not src or not dst:
+            continue
+        host = Path(src) if os.path.isabs(src) else (project_dir / src)
+        out.append((dst.rstrip("/"), str(host.resolve())))
+    return sorted(out, key=lambda m: -len(m[0]))  # longest container path first
+
+
+def _localise(value: str, mounts: list[tuple[str, str]], hosts: set[str]) -> str:
+    for dst, src in mounts:
+        if value == dst or value.startswith(dst + "/"):
+            value = src + value[len(dst) :]
+            break
+    for host in hosts:  # tcp/router:7447 -> tcp/127.0.0.1:7447
+        value = value.replace(f"/{host}:", "/127.0.0.1:")
+    return value
