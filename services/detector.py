@@ -167,8 +167,8 @@ def run(args: argparse.Namespace) -> int:
                             "detector failed on %s/%d; frame skipped", frame.scene, frame.index
                         )
                         continue
-                compute_s = (now_us() - w_start) / 1e6
-                throttle.after_compute(compute_s)
+                    compute_s = (now_us() - w_start) / 1e6
+                    throttle.after_compute(compute_s)  # the duty-cycle fallback idles here
                 if profile is not None:
                     target = w_start + int(profile.sample_ms(rng) * 1e3)
                     while now_us() < target:

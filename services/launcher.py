@@ -114,7 +114,7 @@ def run_bench(cfg: BenchConfig) -> BenchResult:
     """Launch the topology, wait for the report, stop everything."""
     run_dir = cfg.runs / cfg.run
     run_dir.mkdir(parents=True, exist_ok=True)
-    router_port = free_port()
+    router_port = int(cfg.env.get("LASP_ROUTER_PORT") or free_port())
     variables = {
         **os.environ,
         "LASP_RUN": cfg.run,

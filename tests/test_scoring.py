@@ -11,13 +11,13 @@ from lasp.shared.boxes import Boxes
 from lasp.shared.data.reader import Dataset
 from lasp.shared.messages import Detections, Stream, Tick, encode
 from lasp.shared.scoring.runlog import RunLogError, RunLogWriter, read_log
-from lasp.shared.scoring.streaming import Clock, parse_records, score_run, select_outputs
+from lasp.shared.scoring.streaming import parse_records, score_run, select_outputs
 
 W0 = 1_800_000_000_000_000
 
 
-def _tick(scene: str, index: int, t: int, clock: Clock) -> Tick:
-    return Tick(scene=scene, index=index, t=t, wall=int(clock.wall_of(t)))
+def _tick(scene: str, index: int, t: int, t_first: int = 0) -> Tick:
+    return Tick(scene=scene, index=index, t=t, wall=W0 + t - t_first)
 
 
 def _stream(method: str, tick: Tick, boxes: Boxes, t0: int, wall: int) -> Stream:
@@ -35,16 +35,15 @@ def _stream(method: str, tick: Tick, boxes: Boxes, t0: int, wall: int) -> Stream
 
 
 def test_selection_uses_what_had_arrived_by_the_deadline() -> None:
-    clock = Clock(w0=W0, t0=0, rate=1.0, offset_us=0)
-    ticks = [_tick("s", i, i * 100_000, clock) for i in range(4)]
+    ticks = [_tick("s", i, i * 100_000) for i in range(4)]
     b = Boxes.empty()
     # answer for t=0 on time, t=1 late by 200 ms, t=2 on time, none for t=3
     streams = [
-        (int(clock.wall_of(0)) + 1_000, _stream("m", ticks[0], b, 0, 1)),
-        (int(clock.wall_of(100_000)) + 200_000, _stream("m", ticks[1], b, 0, 1)),
-        (int(clock.wall_of(200_000)) + 5_000, _stream("m", ticks[2], b, 0, 1)),
+        (ticks[0].wall + 1_000, _stream("m", ticks[0], b, 0, 1)),
+        (ticks[1].wall + 200_000, _stream("m", ticks[1], b, 0, 1)),
+        (ticks[2].wall + 5_000, _stream("m", ticks[2], b, 0, 1)),
     ]
-    chosen = select_outputs(ticks, streams, clock, grace_us=50_000)
+    chosen = select_outputs(ticks, streams, 0, grace_us=50_000)
     assert [(s.t if s else None, stale) for s, stale in chosen] == [
         (0, False),
         (0, True),
@@ -52,7 +51,7 @@ def test_selection_uses_what_had_arrived_by_the_deadline() -> None:
         (200_000, True),
     ]
     # with the late answer now inside a wide grace it is used fresh
-    chosen = select_outputs(ticks, streams, clock, grace_us=300_000)
+    chosen = select_outputs(ticks, streams, 0, grace_us=300_000)
     assert chosen[1][0].t == 100_000 and not chosen[1][1]
 
 
@@ -60,14 +59,13 @@ def test_score_run_rewards_fresh_answers(synth_root: Path, tmp_path: Path) -> No
     ds = Dataset(synth_root)
     scene = ds.scenes[0]
     t_first = scene.frames[0].timestamp
-    clock = Clock(w0=W0, t0=t_first, rate=1.0, offset_us=0)
     log = tmp_path / "run.log"
     with RunLogWriter(log) as w:
         w.append_meta(
             {"run": "t", "epoch": {"w0": W0, "t0": t_first, "rate": 1.0}, "clock_offset_us": 0}
         )
         for f in scene.frames:
-            tick = _tick(scene.token, f.index, f.timestamp, clock)
+            tick = _tick(scene.token, f.index, f.timestamp, t_first)
             w.append("lasp/t/ticks", encode(tick), recv_wall=tick.wall)
             truth = ds.ground_truth(f)
             gt = truth.boxes.select(truth.num_pts != 0)  # what a perfect camera detector sees

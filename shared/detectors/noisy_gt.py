@@ -31,6 +31,10 @@ class NoiseModel:
     miss_rate: float = 0.08  # at full visibility, near
     false_alarms_per_frame: float = 3.0
     max_range_m: float = 55.0
+    # A camera detector's errors persist over frames (the same occlusion, the same depth
+    # ambiguity): centre errors follow an AR(1) per instance with this frame-to-frame
+    # correlation, so a tracker cannot simply average them away.
+    frame_correlation: float = 0.9
 
 
 def noisy_detections(
@@ -39,15 +43,18 @@ def noisy_detections(
     ego_xy: np.ndarray,
     rng: np.random.Generator,
     noise: NoiseModel,
+    unit_error: np.ndarray | None = None,
 ) -> Boxes:
-    """One frame's detections from its ground truth."""
+    """One frame's detections from its ground truth; `unit_error` (N, 3) are the boxes'
+    standard-normal centre errors (fresh draws if not given)."""
     n = len(gt)
     dist = np.linalg.norm(gt.center[:, :2] - ego_xy, axis=1)
     vis = np.clip(visibility, 1, 4)
     p_miss = noise.miss_rate + (4 - vis) * 0.12 + np.clip(dist - 30, 0, None) * 0.01
     keep = (rng.random(n) > p_miss) & (dist < noise.max_range_m)
     sigma = noise.centre_sigma_m + noise.centre_sigma_per_m * dist
-    centre = gt.center + rng.normal(0, 1, (n, 3)) * sigma[:, None] * np.array([1.0, 1.0, 0.3])
+    unit = rng.normal(0, 1, (n, 3)) if unit_error is None else unit_error
+    centre = gt.center + unit * sigma[:, None] * np.array([1.0, 1.0, 0.3])
     size = gt.size * np.exp(rng.normal(0, noise.size_sigma, (n, 3)))
     yaw = gt.yaw + rng.normal(0, noise.yaw_sigma_rad, n)
     yaw = wrap_angle(np.where(rng.random(n) < noise.yaw_flip_rate, yaw + np.pi, yaw))
@@ -98,11 +105,20 @@ def write_noisy_results(
     ds = Dataset(dataroot, scenes=scenes)
     rng = np.random.default_rng(seed)
     tokens, boxes = [], []
+    rho = noise.frame_correlation
+    error = rng.normal(0, 1, (len(ds.tracks.instance_tokens), 3))  # AR(1) state per instance
     for frame in tqdm(ds.frames, desc="noisy-gt", unit="frame", disable=not progress):
         gt = ds.ground_truth(frame)
         visible = gt.num_pts != 0
+        inst = gt.instance[visible]
+        error[inst] = rho * error[inst] + np.sqrt(1 - rho**2) * rng.normal(0, 1, (len(inst), 3))
         det = noisy_detections(
-            gt.boxes.select(visible), gt.visibility[visible], frame.ego_to_global[:2, 3], rng, noise
+            gt.boxes.select(visible),
+            gt.visibility[visible],
+            frame.ego_to_global[:2, 3],
+            rng,
+            noise,
+            unit_error=error[inst],
         )
         key = frame.sample_token if frame.is_key_frame else frame.cameras[0].sample_data_token
         tokens.append(key)

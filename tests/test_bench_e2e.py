@@ -1,0 +1,167 @@
+"""The whole topology as real processes over real Zenoh: the streaming benchmark end to end."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import threading
+import time
+from pathlib import Path
+
+import pytest
+from synth_world import make_world
+from zenoh_helpers import free_port, wait_for
+
+from lasp.services.launcher import BenchConfig, BenchResult, run_bench
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module")
+def world(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """Two 6-second scenes; the val one (6 s, 72 sweeps) is played."""
+    return make_world(
+        tmp_path_factory.mktemp("bench-world"),
+        scenes=2,
+        duration=6.0,
+        width=160,
+        height=90,
+        split_val=0.5,
+    )
+
+
+def _fixed_profile(path: Path, ms: float) -> Path:
+    path.write_text(
+        json.dumps(
+            {"name": f"fixed{ms:g}", "median_ms": ms, "sigma": 0.0, "min_ms": ms, "max_ms": ms}
+        )
+    )
+    return path
+
+
+def _start(world: Path, tmp: Path, run: str, **env: str) -> tuple[threading.Thread, dict, int]:
+    port = free_port()
+    cfg = BenchConfig(
+        data=world,
+        runs=tmp / "runs",
+        run=run,
+        timeout_s=180,
+        env={"LASP_ROUTER_PORT": str(port), **env},
+    )
+    box: dict = {}
+    th = threading.Thread(target=lambda: box.setdefault("result", run_bench(cfg)), daemon=True)
+    th.start()
+    return th, box, port
+
+
+def _pids(tmp: Path, run: str) -> dict:
+    path = tmp / "runs" / run / "pids.json"
+    try:
+        return json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError):
+        return {}
+
+
+_GARBAGE = textwrap.dedent("""
+    import os, sys, time
+    sys.path.insert(0, {tests!r})
+    from zenoh_helpers import connect_config
+    from lasp.shared.transport import Bus
+    bus = Bus(connect_config({port}), {run!r})
+    keys = [bus.topics.frames, bus.topics.ticks, bus.topics.detections("detector-0"),
+            bus.topics.stream("zero-hold"), bus.topics.control]
+    end = time.monotonic() + 3.0
+    n = 0
+    while time.monotonic() < end:
+        for k in keys:
+            bus.publisher(k).put_bytes(os.urandom(40 + n % 200))
+        n += 1
+        time.sleep(0.05)
+    bus.close()
+    print(n)
+""")
+
+
+def test_fixed_latency_run_garbage_and_rescore(world: Path, tmp_path: Path) -> None:
+    profile = _fixed_profile(tmp_path / "fixed.json", 250.0)
+    th, box, port = _start(world, tmp_path, "fixed", LASP_PROFILE=str(profile))
+    assert wait_for(lambda: "replayer" in _pids(tmp_path, "fixed"), 60)
+    time.sleep(1.5)
+    script = _GARBAGE.format(tests=str(Path(__file__).parent), port=port, run="fixed")
+    garbage = subprocess.run(
+        [sys.executable, "-c", script], capture_output=True, text=True, timeout=60
+    )
+    assert garbage.returncode == 0, garbage.stderr
+    th.join(180)
+    result: BenchResult = box["result"]
+    report = result.report
+    assert report is not None, "no report"
+    assert all(code == 0 for code in result.exit_codes.values()), result.exit_codes
+    m = report["methods"]
+    zh, cv = m["zero-hold"], m["constant-velocity"]
+    # a fixed 250 ms latency on moving traffic: extrapolating beats holding, online < offline
+    assert zh["online"]["mAP"] < cv["online"]["mAP"]
+    assert zh["online"]["mATE"] > cv["online"]["mATE"]
+    assert zh["online"]["mAP"] < zh["offline"]["mAP"]
+    w = report["workers"]["detector-0"]
+    assert w["processing_ms"]["p50"] == pytest.approx(250.0, abs=15.0)
+    assert 0.3 < w["drop_rate"] < 0.9  # a 250 ms worker takes about every third 83 ms frame
+    assert zh["detection_age_ms"]["p50"] > 250.0
+    # garbage on every topic was counted and survived
+    assert sum(report["malformed"].values()) > 0
+    logs = result.run_dir / "logs"
+    assert "malformed" in (logs / "compensator-zero-hold.log").read_text()
+    assert "malformed" in (logs / "detector.log").read_text()
+    # the durable log re-scores to the very same numbers
+    out = tmp_path / "rescored"
+    res = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "lasp.cli",
+            "score",
+            "--log",
+            str(result.run_dir / "run.log"),
+            "--out",
+            str(out),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert res.returncode == 0, res.stderr
+    again = json.loads((out / "report.json").read_text())
+    for method, entry in m.items():
+        assert again["methods"][method]["online"] == entry["online"]
+        assert again["methods"][method]["offline"] == entry["offline"]
+    for name in ("report.md", "latency.png", "score_vs_age.png", "methods.png"):
+        assert (result.run_dir / name).stat().st_size > 0
+
+
+def test_killing_the_detector_mid_run_still_gives_a_complete_report(
+    world: Path, tmp_path: Path
+) -> None:
+    th, box, _ = _start(world, tmp_path, "kill", LASP_PROFILE="rtx3090")
+    assert wait_for(lambda: "replayer" in _pids(tmp_path, "kill"), 60)
+    log = tmp_path / "runs" / "kill" / "logs" / "detector.log"
+    assert wait_for(lambda: log.is_file() and "clock offset" in log.read_text(), 60)
+    time.sleep(2.0)
+    os.kill(_pids(tmp_path, "kill")["detector"], signal.SIGKILL)
+    th.join(180)
+    result: BenchResult = box["result"]
+    report = result.report
+    assert report is not None
+    assert result.exit_codes["detector"] == -signal.SIGKILL
+    w = report["workers"]["detector-0"]
+    assert w["frames_processed"] < 0.7 * w["frames_published"]
+    assert "detector-0" not in (report["finished"] or [])
+    for method, entry in report["methods"].items():
+        # after the kill every answer is built from the last detection: the gap shows as age
+        assert entry["detection_age_ms"]["max"] > 1500.0, method
+        assert entry["answered"] == report["queries"]
+    zh = report["methods"]["zero-hold"]
+    assert zh["online"]["mAP"] < zh["offline"]["mAP"]
