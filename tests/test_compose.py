@@ -1,0 +1,53 @@
+"""docker-compose.yml read by `lasp bench`: interpolation and the local process plan."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import pytest
+
+from lasp.services.launcher import REPO
+from lasp.shared.compose import ComposeError, interpolate, load_compose, local_plan
+
+
+def test_interpolation_follows_compose_rules() -> None:
+    env = {"A": "1", "EMPTY": ""}
+    assert interpolate("${A}-$A-${B:-x}-${B-y}-${EMPTY:-d}-${EMPTY-e}-$$A", env) == "1-1-x-y-d--$A"
+    with pytest.raises(ComposeError, match="B is required: give B"):
+        interpolate("${B:?give B}", env)
+
+
+def test_the_repo_topology_as_local_processes(tmp_path: Path) -> None:
+    env = {"LASP_DATA_HOST": str(tmp_path / "world"), "LASP_RUNS_HOST": str(tmp_path / "runs"),
+           "LASP_ROUTER_PORT": "7999", "LASP_CPUS": "0.5", "LASP_RUN": "r1"}
+    doc = load_compose(REPO / "docker-compose.yml", env)
+    plan = {s.name: s for s in local_plan(doc, REPO)}
+    order = list(plan)
+    assert "prometheus" not in plan and "grafana" not in plan  # labelled lasp.bench: skip
+    assert order[0] == "router" and order[-1] == "replayer"
+    assert order.index("inputs") < order.index("detector") and plan["inputs"].one_shot
+    det = plan["detector"]
+    assert det.env["LASP_CPUS"] == "0.5"  # compose's cpus: becomes the worker's CFS quota
+    assert det.env["LASP_ZENOH_CONNECT"] == "tcp/127.0.0.1:7999"
+    assert det.env["LASP_DATA"] == str((tmp_path / "world").resolve())
+    assert det.argv[:3] == [sys.executable, "-m", "lasp.cli"]
+    assert str((tmp_path / "runs").resolve() / "inputs" / "noisy_gt.json") in det.argv
+    scorer = plan["scorer"]
+    assert str((tmp_path / "runs").resolve() / "r1") in scorer.argv
+    ports = [s.metrics_port for s in plan.values() if s.metrics_port]
+    assert len(ports) == len(set(ports)) >= 7  # every service exports metrics, on its own port
+    assert "tcp/0.0.0.0:7999" in plan["router"].argv
+
+
+def test_broken_compose_files_are_named(tmp_path: Path) -> None:
+    bad = tmp_path / "c.yml"
+    bad.write_text("services: [")
+    with pytest.raises(ComposeError, match="c.yml: not valid YAML"):
+        load_compose(bad, {})
+    bad.write_text("version: '3'\n")
+    with pytest.raises(ComposeError, match="no services"):
+        load_compose(bad, {})
+    bad.write_text("services:\n  a:\n    image: x\n")
+    with pytest.raises(ComposeError, match="service a has no command"):
+        local_plan(load_compose(bad, {}), tmp_path)
