@@ -138,6 +138,30 @@ def test_fixed_latency_run_garbage_and_rescore(world: Path, tmp_path: Path) -> N
     for method, entry in m.items():
         assert again["methods"][method]["online"] == entry["online"]
         assert again["methods"][method]["offline"] == entry["offline"]
+    # the platform profile recorded from this run is the latency it was padded to
+    prof = tmp_path / "recorded.json"
+    res = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "lasp.cli",
+            "profile",
+            "record",
+            "--log",
+            str(result.run_dir / "run.log"),
+            "--name",
+            "here",
+            "--measure",
+            "processing",
+            "--out",
+            str(prof),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert res.returncode == 0, res.stderr
+    assert json.loads(prof.read_text())["median_ms"] == pytest.approx(250.0, abs=15.0)
     for name in ("report.md", "latency.png", "score_vs_age.png", "methods.png"):
         assert (result.run_dir / name).stat().st_size > 0
 

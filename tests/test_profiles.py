@@ -1,0 +1,49 @@
+"""Latency profiles: the shipped ones load, draws follow them, bad files are named."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from lasp.shared.profiles import ProfileError, load_profile, profile_from_latencies
+
+
+@pytest.mark.parametrize("name", ["orin", "gtx1060", "rtx3090"])
+def test_shipped_profiles_draw_around_their_median(name: str) -> None:
+    p = load_profile(name)
+    x = p.sample_ms(np.random.default_rng(0), 4000)
+    assert np.median(x) == pytest.approx(p.median_ms, rel=0.05)
+    assert x.min() >= p.min_ms and x.max() <= p.max_ms
+    assert p.description
+
+
+def test_orin_is_slowest_and_rtx3090_fastest() -> None:
+    med = {n: load_profile(n).median_ms for n in ("orin", "gtx1060", "rtx3090")}
+    assert med["orin"] > med["gtx1060"] > med["rtx3090"]
+
+
+def test_recorded_profile_round_trip(tmp_path: Path) -> None:
+    x = np.random.default_rng(1).lognormal(np.log(120), 0.2, 500)
+    doc = profile_from_latencies("rec", x, "test")
+    path = tmp_path / "rec.json"
+    path.write_text(json.dumps(doc))
+    p = load_profile(str(path))
+    draws = p.sample_ms(np.random.default_rng(2), 4000)
+    assert np.median(draws) == pytest.approx(np.median(x), rel=0.05)
+    with pytest.raises(ProfileError, match="at least 5"):
+        profile_from_latencies("x", np.array([1.0, 2.0]), "")
+
+
+def test_bad_profiles_are_named(tmp_path: Path) -> None:
+    with pytest.raises(ProfileError, match="no such latency profile.*orin"):
+        load_profile("nope")
+    bad = tmp_path / "bad.json"
+    bad.write_text("{")
+    with pytest.raises(ProfileError, match="bad.json: malformed"):
+        load_profile(str(bad))
+    bad.write_text(json.dumps({"name": "b", "median_ms": -1}))
+    with pytest.raises(ProfileError, match="median_ms > 0"):
+        load_profile(str(bad))
