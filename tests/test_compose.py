@@ -43,7 +43,7 @@ def test_the_repo_topology_as_local_processes(tmp_path: Path) -> None:
 def test_broken_compose_files_are_named(tmp_path: Path) -> None:
     bad = tmp_path / "c.yml"
     bad.write_text("services: [")
-    with pytest.raises(ComposeError, match="c.yml: not valid YAML"):
+    with pytest.raises(ComposeError, match=r"c\.yml: not valid YAML"):
         load_compose(bad, {})
     bad.write_text("version: '3'\n")
     with pytest.raises(ComposeError, match="no services"):

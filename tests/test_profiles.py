@@ -38,11 +38,11 @@ def test_recorded_profile_round_trip(tmp_path: Path) -> None:
 
 
 def test_bad_profiles_are_named(tmp_path: Path) -> None:
-    with pytest.raises(ProfileError, match="no such latency profile.*orin"):
+    with pytest.raises(ProfileError, match=r"no such latency profile.*orin"):
         load_profile("nope")
     bad = tmp_path / "bad.json"
     bad.write_text("{")
-    with pytest.raises(ProfileError, match="bad.json: malformed"):
+    with pytest.raises(ProfileError, match=r"bad\.json: malformed"):
         load_profile(str(bad))
     bad.write_text(json.dumps({"name": "b", "median_ms": -1}))
     with pytest.raises(ProfileError, match="median_ms > 0"):
