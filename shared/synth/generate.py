@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import multiprocessing as mp
 import os
+import sys
 import time
 from collections import Counter
 from dataclasses import asdict, dataclass
@@ -184,6 +185,7 @@ def generate(cfg: SynthConfig, progress: bool = True) -> dict:
         desc="synth",
         disable=not progress,
         dynamic_ncols=True,
+        mininterval=0.2 if sys.stderr.isatty() else 10.0,  # a log file gets a line per 10 s
     ) as bar:
         for k in range(cfg.scenes):
             t0 = time.perf_counter()
