@@ -8,7 +8,17 @@ name: lasp-stream
 x-lasp-service: &lasp-service
   image: lasp-stream:latest
   build: .
-  ipc: host  # Zenoh's shared memory between containers on one host
+  # Every service runs from the one image (Dockerfile), chosen by its command. The image's
+  # user is uid 10001; LASP_UID/LASP_GID let the containers write ./runs as your own user.
+  user: "${LASP_UID:-10001}:${LASP_GID:-10001}"
+  # ipc: host — Zenoh moves large payloads (a 6-camera frame is megabytes) through POSIX
+  # shared memory in /dev/shm when sender and receiver are on one host. Each container has
+  # its own IPC namespace and /dev/shm by default, so without a shared one every frame would
+  # be copied over the TCP link through the router (measured: 3 MB one-way 0.3 ms with shared
+  # memory, 2.6 ms without). Services on other hosts still use TCP; LASP_ZENOH_SHM=false
+  # turns shared memory off. (ipc: shareable on the router with ipc: "service:router"
+  # elsewhere would confine it to the stack, at the cost of a start-order constraint.)
+  ipc: host
   environment: &lasp-env
     LASP_RUN: ${LASP_RUN:-bench}
     LASP_DATA: /data
@@ -16,6 +26,7 @@ x-lasp-service: &lasp-service
     LASP_ZENOH_CONNECT: tcp/router:${LASP_ROUTER_PORT:-7447}
     LASP_ZENOH_MULTICAST: "false"
     LASP_ZENOH_LEASE_MS: "1000"
+    LASP_ZENOH_SHM: ${LASP_ZENOH_SHM:-true}
   volumes:
     - ${LASP_DATA_HOST:-./data/synth}:/data:ro
     - ${LASP_RUNS_HOST:-./runs}:/runs
@@ -53,6 +64,7 @@ services:
     environment:
       <<: *lasp-env
       LASP_DETECTOR_LABEL: ${LASP_DETECTOR_LABEL:-replay of noisy ground truth (not a detector)}
+      LASP_LIVE_EVERY: ${LASP_LIVE_EVERY:-5}  # seconds between live mAP/NDS gauges
     healthcheck: &metrics-health
       test: ["CMD", "python", "-c", "import urllib.request as u; u.urlopen('http://127.0.0.1:9101/metrics', timeout=2)"]
       interval: 5s
@@ -76,19 +88,31 @@ services:
   compensator-zero-hold:
     <<: *lasp-service
     command: ["lasp", "serve", "compensator", "--method", "zero-hold", "--metrics-port", "9103"]
+    healthcheck:
+      <<: *metrics-health
+      test: ["CMD", "python", "-c", "import urllib.request as u; u.urlopen('http://127.0.0.1:9103/metrics', timeout=2)"]
 
   compensator-constant-velocity:
     <<: *lasp-service
     command: ["lasp", "serve", "compensator", "--method", "constant-velocity",
               "--metrics-port", "9104"]
+    healthcheck:
+      <<: *metrics-health
+      test: ["CMD", "python", "-c", "import urllib.request as u; u.urlopen('http://127.0.0.1:9104/metrics', timeout=2)"]
 
   compensator-kalman:
     <<: *lasp-service
     command: ["lasp", "serve", "compensator", "--method", "kalman", "--metrics-port", "9105"]
+    healthcheck:
+      <<: *metrics-health
+      test: ["CMD", "python", "-c", "import urllib.request as u; u.urlopen('http://127.0.0.1:9105/metrics', timeout=2)"]
 
   compensator-trajectory:
     <<: *lasp-service
     command: ["lasp", "serve", "compensator", "--method", "trajectory", "--metrics-port", "9106"]
+    healthcheck:
+      <<: *metrics-health
+      test: ["CMD", "python", "-c", "import urllib.request as u; u.urlopen('http://127.0.0.1:9106/metrics', timeout=2)"]
 
   replayer:
     <<: *lasp-service
@@ -96,6 +120,9 @@ services:
               "--rate", "${LASP_RATE:-1.0}",
               "--wait-for", "scorer,detector-0,compensator-zero-hold,compensator-constant-velocity,compensator-kalman,compensator-trajectory",
               "--metrics-port", "9107"]
+    healthcheck:
+      <<: *metrics-health
+      test: ["CMD", "python", "-c", "import urllib.request as u; u.urlopen('http://127.0.0.1:9107/metrics', timeout=2)"]
     depends_on:
       router: {condition: service_healthy}
       scorer: {condition: service_started}
@@ -105,12 +132,31 @@ services:
       compensator-kalman: {condition: service_started}
       compensator-trajectory: {condition: service_started}
 
+  # Monitoring: not part of a local `lasp bench` run (label lasp.bench: skip). For a local
+  # run, point a Prometheus at deploy/prometheus/local.yml instead (see that file).
   prometheus:
     image: prom/prometheus:v2.53.0
-    command: ["--config.file=/etc/prometheus/prometheus.yml"]
+    # The scrape config is a template: every target gets the label run=$LASP_RUN, which the
+    # dashboard's run variable selects (Prometheus itself does not expand variables).
+    environment:
+      LASP_RUN: ${LASP_RUN:-bench}
+    entrypoint: ["/bin/sh", "-c"]
+    command:
+      - >-
+        sed "s/__LASP_RUN__/$${LASP_RUN}/g" /etc/prometheus/prometheus.yml
+        > /prometheus/prometheus.run.yml &&
+        exec /bin/prometheus --config.file=/prometheus/prometheus.run.yml
+        --storage.tsdb.path=/prometheus --storage.tsdb.retention.time=${LASP_PROMETHEUS_RETENTION:-15d}
+        --web.listen-address=:9090
     volumes:
       - ./deploy/prometheus/prometheus.yml:/etc/prometheus/prometheus.yml:ro
-    ports: ["9090:9090"]
+      - prometheus-data:/prometheus
+    ports: ["${LASP_PROMETHEUS_PORT:-9090}:9090"]
+    healthcheck:
+      test: ["CMD", "wget", "-q", "-O", "/dev/null", "http://127.0.0.1:9090/-/ready"]
+      interval: 5s
+      timeout: 3s
+      retries: 12
     labels:
       lasp.bench: skip  # monitoring, not part of a local `lasp bench` run
 
@@ -119,10 +165,22 @@ services:
     environment:
       GF_AUTH_ANONYMOUS_ENABLED: "true"
       GF_AUTH_ANONYMOUS_ORG_ROLE: Viewer
+      GF_DASHBOARDS_DEFAULT_HOME_DASHBOARD_PATH: /etc/lasp/dashboards/lasp-run.json
     volumes:
       - ./deploy/grafana/provisioning:/etc/grafana/provisioning:ro
-      - ./deploy/grafana/dashboards:/var/lib/grafana/dashboards:ro
-    ports: ["3000:3000"]
-    depends_on: [prometheus]
+      - ./deploy/grafana/dashboards:/etc/lasp/dashboards:ro
+      - grafana-data:/var/lib/grafana
+    ports: ["${LASP_GRAFANA_PORT:-3000}:3000"]
+    depends_on:
+      prometheus: {condition: service_healthy}
+    healthcheck:
+      test: ["CMD", "wget", "-q", "-O", "/dev/null", "http://127.0.0.1:3000/api/health"]
+      interval: 5s
+      timeout: 3s
+      retries: 12
     labels:
       lasp.bench: skip
+
+volumes:
+  prometheus-data:
+  grafana-data:

@@ -45,7 +45,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="seconds to wait after end of stream for live services to finish",
     )
     p.add_argument(
-        "--live-every", type=float, default=5.0, help="seconds between live scores (0 = off)"
+        "--live-every", type=float, default=float(env("LASP_LIVE_EVERY") or 5.0),
+        help="seconds between live scores (0 = off; env LASP_LIVE_EVERY)",
     )
     p.add_argument(
         "--detector-label",
