@@ -101,10 +101,7 @@ def sample_size(rng: np.random.Generator, cls: str) -> np.ndarray:
 
 
 def _road_point(net: RoadNetwork, road: int, s: float, lateral: float) -> tuple[np.ndarray, float]:
-    c = net.roads[road].centre
-    p, h = c.sample(np.array(s))
-    normal = np.array([-np.sin(h), np.cos(h)])
-    return p + lateral * normal, float(h)
+    return _path_point(net.roads[road].centre, s, lateral)
 
 
 class WorldPopulation:
@@ -192,6 +189,7 @@ class WorldPopulation:
             pace=self._pace(),
         )
         self.ego_route_start = path.points[0]
+        self.ego_junctions = junctions
         self.occupied.append(path.sample(np.array(s0))[0])
         return ego
 
@@ -350,18 +348,31 @@ class WorldPopulation:
         )
         self.occupied.append(xy)
 
-    def spawn_work_zone(self, cls: str) -> None:
-        """Cones or barriers in a line on a road's shoulder, often with a construction vehicle."""
+    def spawn_work_zone(self, cls: str, on_ego_route: bool = False) -> None:
+        """Cones or barriers in a line on a road's shoulder, often with a construction vehicle.
+
+        `on_ego_route` puts the zone beside the ego's own lane ahead of it (away from
+        intersections), so every scene has such objects within their evaluation range.
+        """
         rng, net = self.rng, self.net
-        road = self._pick_road()
-        centre = net.roads[road].centre
-        side = float(rng.choice([-1.0, 1.0]))
         count = int(rng.integers(5, 11) if cls == "traffic_cone" else rng.integers(3, 7))
         spacing = rng.uniform(2.0, 3.5) if cls == "traffic_cone" else rng.uniform(2.6, 3.0)
-        start = rng.uniform(2, max(3.0, centre.length - count * spacing - 2))
-        lateral = side * (CARRIAGEWAY_HALF + SHOULDER * 0.45)
+        if on_ego_route:
+            path = self.ego.path
+            start = self._clear_stretch(count * spacing)
+            if start is None:
+                return
+            shoulder = -(LANE_WIDTH + SHOULDER * 0.45)  # the reference runs between the lanes
+            beyond = -(LANE_WIDTH + SHOULDER + SIDEWALK + 4.0)
+        else:
+            road = self._pick_road()
+            path = net.roads[road].centre
+            start = rng.uniform(2, max(3.0, path.length - count * spacing - 2))
+            side = float(rng.choice([-1.0, 1.0]))
+            shoulder = side * (CARRIAGEWAY_HALF + SHOULDER * 0.45)
+            beyond = side * (CARRIAGEWAY_HALF + SHOULDER + SIDEWALK + 4.0)
         for k in range(count):
-            xy, h = _road_point(net, road, start + k * spacing, lateral)
+            xy, h = _path_point(path, start + k * spacing, shoulder)
             if not self._free(xy, 1.0):
                 continue
             size = sample_size(rng, cls)
@@ -369,26 +380,42 @@ class WorldPopulation:
             self.statics.append(_Static(cls, size, xy, float(yaw), -1))
             self.occupied.append(xy)
         if rng.random() < 0.7:
-            xy, h = _road_point(
-                net,
-                road,
-                start + count * spacing / 2,
-                side * (CARRIAGEWAY_HALF + SHOULDER + SIDEWALK + 4.0),
-            )
+            xy, h = _path_point(path, start + count * spacing / 2, beyond)
             if self._free(xy, 4.0):
-                attr = ATTRIBUTE_INDEX[
-                    "vehicle.parked" if rng.random() < 0.5 else "vehicle.stopped"
-                ]
-                self.statics.append(
-                    _Static(
-                        "construction_vehicle",
-                        sample_size(rng, "construction_vehicle"),
-                        xy,
-                        float(h + rng.uniform(-0.5, 0.5)),
-                        attr,
-                    )
-                )
+                parked = rng.random() < 0.5
+                attr = ATTRIBUTE_INDEX["vehicle.parked" if parked else "vehicle.stopped"]
+                size = sample_size(rng, "construction_vehicle")
+                yaw = float(h + rng.uniform(-0.5, 0.5))
+                self.statics.append(_Static("construction_vehicle", size, xy, yaw, attr))
                 self.occupied.append(xy)
+
+    def spawn_parked_on_ego_route(self, cls: str) -> None:
+        """A parked vehicle on the shoulder of the ego's road ahead."""
+        size = sample_size(self.rng, cls)
+        for _ in range(10):
+            s = self._clear_stretch(size[1])
+            if s is None:
+                return
+            xy, h = _path_point(self.ego.path, s, -(LANE_WIDTH + SHOULDER / 2 + 0.3))
+            if self._free(xy, size[1] / 2 + 1.5):
+                self.statics.append(_Static(cls, size, xy, h, ATTRIBUTE_INDEX["vehicle.parked"]))
+                self.occupied.append(xy)
+                return
+
+    def _clear_stretch(self, length: float) -> float | None:
+        """An arc length on the ego's route ahead with `length` m clear of intersections."""
+        ego = self.ego
+        for _ in range(30):
+            s = ego.s0 + self.rng.uniform(20.0, max(25.0, 5.0 * self.duration))
+            clash = (self.ego_junctions > s - 35.0) & (self.ego_junctions < s + length + 8.0)
+            if not clash.any() and s + length < ego.path.length:
+                return s
+        return None
+
+
+def _path_point(path: Path, s: float, lateral: float) -> tuple[np.ndarray, float]:
+    p, h = path.sample(np.array(s))
+    return p + lateral * np.array([-np.sin(h), np.cos(h)]), float(h)
 
 
 def _chaikin(points: np.ndarray, iterations: int) -> np.ndarray:
@@ -427,7 +454,10 @@ def populate(rng: np.random.Generator, net: RoadNetwork, duration: float) -> Wor
         pop.spawn_walker(wander=k % 3 == 0)
     for k in range(12):
         pop.spawn_idle_pedestrian(sitting=k % 3 == 0)
-    for cls in ("traffic_cone", "barrier", "traffic_cone", "barrier"):
+    pop.spawn_work_zone("traffic_cone", on_ego_route=True)
+    pop.spawn_work_zone("barrier", on_ego_route=True)
+    pop.spawn_parked_on_ego_route("trailer")
+    for cls in ("traffic_cone", "barrier"):
         pop.spawn_work_zone(cls)
     return pop
 
