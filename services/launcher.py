@@ -6,6 +6,12 @@ everyone's liveliness before playing. The run ends when the scorer has written
 its report; the others are then stopped (SIGTERM, then SIGKILL). Each service's
 output goes to `<run>/logs/<service>.log`; `<run>/targets.json` lists the
 metrics endpoints (Prometheus file_sd format) and `<run>/pids.json` the processes.
+
+A run with a `placement` (lasp.shared.netns) puts services on separate test hosts
+(network namespaces): each is started with `ip netns exec`, dials the router at its
+host's address, and has shared memory off (hosts do not share memory, and Zenoh
+would otherwise pass frames through /dev/shm, which namespaces share, around the link).
+If the router or the replayer fails, the run cannot complete: it is stopped at once.
 """
 
 from __future__ import annotations
@@ -20,8 +26,12 @@ import subprocess
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from lasp.shared.compose import ComposeError, LocalService, free_port, load_compose, local_plan
+
+if TYPE_CHECKING:
+    from lasp.shared.netns import Placement
 
 log = logging.getLogger("lasp.bench")
 REPO = Path(__file__).resolve().parents[1]
@@ -36,6 +46,8 @@ class BenchConfig:
     env: dict[str, str] = field(default_factory=dict)  # compose variables (LASP_CPUS, ...)
     timeout_s: float = 600.0
     keep_ports: bool = False
+    project_dir: Path | None = None  # relative volume paths (default: the compose file's folder)
+    placement: Placement | None = None  # services on separate test hosts (network namespaces)
 
 
 @dataclass
@@ -43,6 +55,7 @@ class BenchResult:
     run_dir: Path
     report: dict | None
     exit_codes: dict[str, int | None]
+    error: str | None = None  # why the run was stopped early (timeout, a vital service failed)
 
 
 class ProcessGroup:
@@ -97,17 +110,35 @@ def _signal_group(p: subprocess.Popen, sig: int) -> None:
         os.killpg(p.pid, sig)
 
 
-def _wait_port(port: int, proc: subprocess.Popen, timeout: float) -> None:
+def _wait_port(
+    port: int, proc: subprocess.Popen, timeout: float, placement: Placement | None = None
+) -> None:
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         if proc.poll() is not None:
             raise RuntimeError(f"the router exited with code {proc.returncode}")
+        if placement is not None:
+            if placement.can_connect("router", port):
+                return
+            time.sleep(0.1)
+            continue
         try:
             with socket.create_connection(("127.0.0.1", port), 0.5):
                 return
         except OSError:
             time.sleep(0.1)
     raise RuntimeError(f"the router did not listen on port {port} within {timeout} s")
+
+
+VITAL = ("router", "replayer")  # without them the run cannot complete
+
+
+def _last_line(path: Path) -> str:
+    try:
+        lines = path.read_text(errors="replace").strip().splitlines()
+    except OSError:
+        return ""
+    return lines[-1][:300] if lines else ""
 
 
 def run_bench(cfg: BenchConfig) -> BenchResult:
@@ -124,7 +155,9 @@ def run_bench(cfg: BenchConfig) -> BenchResult:
         **cfg.env,
     }
     doc = load_compose(cfg.compose, variables)
-    plan = local_plan(doc, cfg.compose.parent, cfg.keep_ports)
+    plan = local_plan(doc, cfg.project_dir or cfg.compose.parent, cfg.keep_ports)
+    if cfg.placement is not None:
+        plan = [cfg.placement.place(svc) for svc in plan]
     names = {s.name for s in plan}
     for needed in ("router", "scorer", "replayer"):
         if needed not in names:
@@ -133,7 +166,10 @@ def run_bench(cfg: BenchConfig) -> BenchResult:
         json.dumps(
             [
                 {
-                    "targets": [f"127.0.0.1:{s.metrics_port}"],
+                    "targets": [
+                        f"{cfg.placement.address_of(s.name) if cfg.placement else '127.0.0.1'}"
+                        f":{s.metrics_port}"
+                    ],
                     "labels": {"service": s.name, "run": cfg.run},
                 }
                 for s in plan
@@ -155,21 +191,29 @@ def run_bench(cfg: BenchConfig) -> BenchResult:
                         f"{group.logs / (svc.name + '.log')}"
                     )
             if svc.name == "router":
-                _wait_port(router_port, proc, 30.0)
+                _wait_port(router_port, proc, 30.0, cfg.placement)
         scorer = group.procs["scorer"]
         deadline = time.monotonic() + cfg.timeout_s
         reported: set[str] = set()
-        while scorer.poll() is None:
+        error = None
+        while scorer.poll() is None and error is None:
             if time.monotonic() > deadline:
-                log.error("timeout after %.0f s: stopping the run", cfg.timeout_s)
+                error = f"timeout after {cfg.timeout_s:.0f} s"
+                log.error("%s: stopping the run", error)
                 break
             for name, p in group.procs.items():
                 if p.poll() not in (None, 0) and name not in reported:
                     log.warning("%s exited with code %s", name, p.returncode)
                     reported.add(name)
+                    if name in VITAL:
+                        last = _last_line(group.logs / f"{name}.log")
+                        error = f"{name} exited with code {p.returncode}" + (
+                            f": {last}" if last else ""
+                        )
+                        log.error("%s: stopping the run", error)
             time.sleep(0.2)
     finally:
         group.stop()
     report_path = run_dir / "report.json"
     report = json.loads(report_path.read_text()) if report_path.is_file() else None
-    return BenchResult(run_dir, report, group.exit_codes())
+    return BenchResult(run_dir, report, group.exit_codes(), error)

@@ -272,7 +272,8 @@ def score_run(
         return report
     config = DetectionConfig(class_names=classes)
     offline = _offline(run, gt_cache, config)
-    report["workers"] = _worker_stats(run, clock, len(queries))
+    report["played_s"] = _played_s(queries)
+    report["workers"] = _worker_stats(run, clock, len(queries), report["played_s"])
     for method, streams in sorted(run.streams.items()):
         chosen = select_outputs(queries, streams, clock.offset_us, grace_ms * 1e3)
         preds = [s.boxes if s is not None else Boxes.empty() for s, _ in chosen]
@@ -359,7 +360,21 @@ def _by_age(
     return rows
 
 
-def _worker_stats(run: RunData, clock: Clock, n_queries: int) -> dict:
+def _played_s(queries: list[Tick]) -> float:
+    """Seconds of wall time the replayer played: per scene, first to last tick plus one
+    frame interval (what the worker had to keep up with)."""
+    total = 0.0
+    by_scene: dict[str, list[int]] = defaultdict(list)
+    for q in queries:
+        by_scene[q.scene].append(q.wall)
+    for walls in by_scene.values():
+        w = np.sort(np.asarray(walls, np.int64))
+        step = float(np.median(np.diff(w))) if len(w) > 1 else 0.0
+        total += (float(w[-1] - w[0]) + step) / 1e6
+    return total
+
+
+def _worker_stats(run: RunData, clock: Clock, n_queries: int, played_s: float = 0.0) -> dict:
     out = {}
     by_worker: dict[str, list[tuple[int, Detections]]] = defaultdict(list)
     for recv, d in run.detections:
@@ -373,6 +388,8 @@ def _worker_stats(run: RunData, clock: Clock, n_queries: int) -> dict:
         out[worker] = {
             "detector": d[0].detector,
             "frames_processed": len(d),
+            # streaming frame rate: frames the worker answered per second of play
+            "fps": len(d) / played_s if played_s > 0 else None,
             "frames_published": published,
             "drop_rate": float(1 - len(d) / published) if published else None,
             "processing_ms": _stats_ms(np.array([x.w_end - x.w_start for x in d])),
@@ -386,6 +403,7 @@ def _worker_stats(run: RunData, clock: Clock, n_queries: int) -> dict:
             ),
             "cpu_share": _last_info(d, "cpu_share"),
             "throttle": _last_info(d, "throttle"),
+            "clock_offset_us": _last_info(d, "clock_offset_us"),  # the worker's, to the replayer
         }
     return out
 

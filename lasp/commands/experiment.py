@@ -1,0 +1,82 @@
+"""`lasp experiment --grid FILE`: a matrix of full benchmark runs, one table and plots.
+
+Each point of the grid (CPU share x latency profile x network link x other compose
+variables) is a complete `lasp bench` run; the compensators of `methods` run side by
+side on each point's one detector stream. Writes experiment.json, experiment.md and
+experiment.png / score_vs_fps.png / ratio.png into --out. See services/experiment.py
+for the grid format and deploy/experiments/ for examples.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+from pathlib import Path
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "experiment",
+        help="run a grid of benchmark runs (CPU share x profile x network x method)",
+        description=__doc__.split("\n\n")[0],
+    )
+    p.add_argument("--grid", required=True, help="grid file (YAML or JSON)")
+    p.add_argument("--data", default="data/synth", help="dataroot (the shipped world if missing)")
+    p.add_argument("--out", default=None, help="output folder (default runs/experiments/<name>)")
+    p.add_argument("--dry-run", action="store_true", help="list the points and exit")
+    p.add_argument("--verbose", action="store_true", help="show the launcher's log lines")
+    p.set_defaults(func=_experiment)
+
+
+def _experiment(args: argparse.Namespace) -> int:
+    from lasp.services.experiment import (
+        GridError,
+        check_prerequisites,
+        grid_summary,
+        load_grid,
+        run_experiment,
+        table,
+    )
+
+    logging.basicConfig(
+        level=logging.INFO if args.verbose else logging.WARNING,
+        format="%(asctime)s experiment %(message)s",
+    )
+    try:
+        grid = load_grid(args.grid)
+        if args.dry_run:
+            print(grid_summary(grid))
+            return 0
+        check_prerequisites(grid)
+    except GridError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    data = Path(args.data)
+    if not (data / "splits.json").is_file():
+        if data.exists() and any(data.iterdir()):
+            print(f"error: {data} exists but is not a dataroot (no splits.json)", file=sys.stderr)
+            return 2
+        from lasp.commands.bench import BENCH_WORLD
+        from lasp.shared.synth.generate import SynthConfig, generate
+
+        print(f"generating the synthetic world in {data} ({BENCH_WORLD})", file=sys.stderr)
+        generate(SynthConfig(out=str(data), **BENCH_WORLD), progress=True)
+    out = Path(args.out) if args.out else Path("runs") / "experiments" / grid.name
+
+    def progress(line: str) -> None:
+        print(line, file=sys.stderr, flush=True)
+
+    try:
+        result = run_experiment(grid, data, out, progress=progress)
+    except GridError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    print()
+    print(table(result))
+    failed = [p["id"] for p in result["points"] if p["status"] != "ok"]
+    print(f"\nexperiment: {out / 'experiment.md'} (experiment.json and plots beside it)")
+    if failed:
+        print(f"{len(failed)} of {len(result['points'])} points failed: {', '.join(failed)}")
+        return 1
+    return 0
