@@ -285,7 +285,7 @@ class WorldPopulation:
                     lateral = -lateral
                     s = float(np.clip(s + rng.uniform(-4, 4), 0, centre.length))
                     pts.append(_road_point(net, road, s, lateral)[0])
-            waypoints = np.asarray(pts)
+            waypoints = _weave(rng, np.asarray(pts))
         path = Path.from_points(_chaikin(waypoints, 3))
         if path.length < 2 or not self._free(path.points[0], 1.2):
             return
@@ -416,6 +416,19 @@ class WorldPopulation:
 def _path_point(path: Path, s: float, lateral: float) -> tuple[np.ndarray, float]:
     p, h = path.sample(np.array(s))
     return p + lateral * np.array([-np.sin(h), np.cos(h)]), float(h)
+
+
+def _weave(
+    rng: np.random.Generator, points: np.ndarray, step: float = 3.5, sigma: float = 0.4
+) -> np.ndarray:
+    """Waypoints every `step` m with sideways jitter: people weave around each other and
+    obstacles instead of walking ruler-straight."""
+    path = Path.from_points(points)
+    s = np.append(np.arange(0.0, path.length, step), path.length)
+    xy, h = path.sample(s)
+    off = rng.normal(0.0, sigma, len(s))
+    off[[0, -1]] = 0.0
+    return xy + off[:, None] * np.stack([-np.sin(h), np.cos(h)], axis=1)
 
 
 def _chaikin(points: np.ndarray, iterations: int) -> np.ndarray:
