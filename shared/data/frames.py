@@ -5,10 +5,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 from ..geometry import make_pose
+from ..images import decode_jpeg
 from .errors import DatasetError
 from .tables import Tables
 
@@ -33,8 +33,7 @@ class CameraView:
 
     def load_image(self) -> np.ndarray:
         """The decoded image (H, W, 3) uint8 BGR."""
-        data = np.frombuffer(self.jpeg_bytes(), np.uint8)
-        img = cv2.imdecode(data, cv2.IMREAD_COLOR)
+        img = decode_jpeg(self.jpeg_bytes())
         if img is None:
             raise DatasetError(f"{self.path}: not a decodable image")
         return img

@@ -11,10 +11,10 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Protocol, runtime_checkable
 
-import cv2
 import numpy as np
 
 from ..boxes import Boxes
+from ..images import decode_jpeg
 
 
 @dataclass(frozen=True)
@@ -27,7 +27,7 @@ class CameraInput:
 
     def image(self) -> np.ndarray:
         """Decoded BGR image; decoding is left to the plugin, which may not need pixels."""
-        img = cv2.imdecode(np.frombuffer(self.jpeg, np.uint8), cv2.IMREAD_COLOR)
+        img = decode_jpeg(self.jpeg)
         if img is None:
             raise ValueError(f"{self.channel}: frame carries an undecodable JPEG")
         return img

@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..classes import ATTRIBUTES, CLASS_TO_CATEGORY, DETECTION_CLASSES
+from ..data.tables import REQUIRED_TABLES
 from ..geometry import yaw_to_quat
 from .rig import Camera
 
@@ -28,28 +29,11 @@ def visibility_token(fraction: np.ndarray) -> np.ndarray:
 
 @dataclass
 class TableSet:
-    """The thirteen nuScenes tables being filled, plus the train/val scene names."""
+    """The thirteen nuScenes tables being filled (the reader's required ones, and map)."""
 
     seed: int
     tables: dict[str, list[dict]] = field(
-        default_factory=lambda: {
-            name: []
-            for name in (
-                "category",
-                "attribute",
-                "visibility",
-                "instance",
-                "sensor",
-                "calibrated_sensor",
-                "ego_pose",
-                "log",
-                "scene",
-                "sample",
-                "sample_data",
-                "sample_annotation",
-                "map",
-            )
-        }
+        default_factory=lambda: {name: [] for name in (*REQUIRED_TABLES, "map")}
     )
 
     def add_vocabulary(self, cams: list[Camera]) -> None:
