@@ -11,6 +11,9 @@
    the same QoS (DROP, express, ring channel of one), interleaved in blocks so
    both see the same machine state. Run once with shared memory on and once
    off (both ends). Goal: library p50 <= 1.5 x bare p50.
+   A third path is the replayer's: the frame is encoded before it is due with
+   ``wall`` = its due time, and only ``put`` at that time (what the replayer
+   does), so it measures due time to decoded receipt.
 2. Jitter of a 12 Hz replayer-like loop (publish a frame and a tick per period)
    with plain ``time.sleep``, with ``sleep_until`` (sleep to 1 ms before, then
    spin), and with ``sleep_until`` plus messages encoded ahead of their due
@@ -90,6 +93,7 @@ def pct(xs: list[float] | np.ndarray) -> dict:
 def receiver(port: int, shm: bool) -> None:
     bare: list[tuple[int, int, bool]] = []  # seq, latency µs, payload came in shared memory
     lib: list[tuple[int, int]] = []
+    pre: list[tuple[int, int]] = []
     with Bus(config(port, shm, listen=True), RUN, "bench-rx") as bus:
         stop = threading.Event()
         bus.on(bus.topics.control, lambda c: stop.set())
@@ -118,7 +122,9 @@ def receiver(port: int, shm: bool) -> None:
             f = frames.recv(timeout=0.2)
             if f is not None and f.scene == "latency":  # not the jitter loop's frames
                 lib.append((f.index, now_us() - f.wall))
-        json.dump({"bare": bare, "lib": lib}, sys.stdout)
+            elif f is not None and f.scene == "latency-pre":
+                pre.append((f.index, now_us() - f.wall))
+        json.dump({"bare": bare, "lib": lib, "pre": pre}, sys.stdout)
         sys.stdout.flush()
 
 
@@ -144,7 +150,7 @@ def latency_run(shm: bool, n: int, hz: float, block: int, jpeg_kb: int,
             # the same bytes for the bare path: one encoded frame behind a 16-byte header
             body = m.encode(m.Frame(scene="latency", index=0, wall=now_us(), **parts))
             period_us = round(1e6 / hz)
-            seq = {"bare": 0, "lib": 0}
+            seq = {"bare": 0, "lib": 0, "pre": 0}
             size = 0
             build: list[int] = []  # construct + validate + encode, publisher side
             next_w = now_us()
@@ -152,6 +158,9 @@ def latency_run(shm: bool, n: int, hz: float, block: int, jpeg_kb: int,
             while min(seq.values()) < n:
                 for _ in range(block):
                     next_w += period_us
+                    if mode == "pre":  # the replayer's way: encode ahead, wall = due time
+                        ahead = m.encode(m.Frame(scene="latency-pre", index=seq["pre"],
+                                                 wall=next_w, **parts))
                     if timer == "spin":
                         sleep_until(next_w)
                     else:
@@ -159,6 +168,8 @@ def latency_run(shm: bool, n: int, hz: float, block: int, jpeg_kb: int,
                     i = seq[mode]
                     if mode == "bare":
                         bare_pub.put(HEADER.pack(i, now_us()) + body)
+                    elif mode == "pre":
+                        frames.put_bytes(ahead)
                     else:
                         w = now_us()
                         msg = m.Frame(scene="latency", index=i, wall=w, **parts)
@@ -167,7 +178,7 @@ def latency_run(shm: bool, n: int, hz: float, block: int, jpeg_kb: int,
                         frames.put_bytes(payload)
                         size = len(payload)
                     seq[mode] += 1
-                mode = "lib" if mode == "bare" else "bare"
+                mode = {"bare": "lib", "lib": "pre", "pre": "bare"}[mode]
             time.sleep(0.5)
             jitter = {strategy: jitter_loop(frames, ticks, parts, strategy, jitter_s)
                       for strategy in ("sleep", "sleep+spin", "pre-encode")} if jitter_s > 0 else {}
@@ -180,11 +191,12 @@ def latency_run(shm: bool, n: int, hz: float, block: int, jpeg_kb: int,
     rec = json.loads(out)
     bare_lat = [lat for _, lat, _ in rec["bare"]]
     lib_lat = [lat for _, lat in rec["lib"]]
+    pre_lat = [lat for _, lat in rec["pre"]]
     shm_share = float(np.mean([s for *_, s in rec["bare"]])) if rec["bare"] else 0.0
     return {
         "shared_memory": shm, "hz": hz, "payload_bytes": size, "sent_each": n,
         "lib_build_us": pct(build),
-        "bare_us": pct(bare_lat), "lib_us": pct(lib_lat),
+        "bare_us": pct(bare_lat), "lib_us": pct(lib_lat), "pre_us": pct(pre_lat),
         "bare_lost": n - len(bare_lat), "lib_lost": n - len(lib_lat),
         "bare_payloads_in_shm": shm_share, "jitter_us": jitter, "timer": timer,
     }
@@ -259,8 +271,11 @@ def main() -> None:
         print(f"  lasp bus    p50 {lb['p50']:7.0f} us  p99 {lb['p99']:7.0f} us  "
               f"mean {lb['mean']:7.0f} us  lost {r['lib_lost']}   "
               f"(of which build+validate+encode p50 {r['lib_build_us']['p50']:.0f} us)")
+        pr = r["pre_us"]
         print(f"  ratio       p50 {lb['p50'] / b['p50']:.2f}x   p99 {lb['p99'] / b['p99']:.2f}x"
               f"   (goal p50 <= 1.5x)")
+        print(f"  replayer path (encoded ahead, wall = due time): p50 {pr['p50']:7.0f} us  "
+              f"p99 {pr['p99']:7.0f} us  ratio p50 {pr['p50'] / b['p50']:.2f}x")
         for strategy, j in r["jitter_us"].items():
             print(f"  12 Hz loop [{strategy:10s}] wake lateness p50 {j['wake']['p50']:6.0f} us "
                   f"p99 {j['wake']['p99']:6.0f} us max {j['wake']['max']:6.0f} us | publish done "
