@@ -45,7 +45,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="seconds to wait after end of stream for live services to finish",
     )
     p.add_argument(
-        "--live-every", type=float, default=float(env("LASP_LIVE_EVERY") or 5.0),
+        "--live-every",
+        type=float,
+        default=float(env("LASP_LIVE_EVERY") or 5.0),
         help="seconds between live scores (0 = off; env LASP_LIVE_EVERY)",
     )
     p.add_argument(
@@ -174,11 +176,19 @@ def run(args: argparse.Namespace) -> int:
         threading.Thread(target=clock_offset, daemon=True).start()
         log.info("scoring run %s into %s", args.run, out)
         last_live = time.monotonic()
+        replayer_seen = False
         while not rt.stop.is_set() and not rec.replayer_done.wait(0.25):
             if args.live_every > 0 and time.monotonic() - last_live > args.live_every:
                 gauges.update(rec.snapshot(), ds, args.grace_ms)
                 last_live = time.monotonic()
-        if rec.replayer_done.is_set():
+            up = "replayer" in alive.alive
+            if replayer_seen and not up:
+                # it died without its end of stream: score what arrived rather than wait forever
+                log.warning("the replayer vanished before its end of stream; scoring what arrived")
+                writer.append_meta({"replayer_vanished": True})
+                break
+            replayer_seen |= up
+        if rec.replayer_done.is_set() or replayer_seen:
             _await_finish(rec, alive, args.finish_timeout, rt.stop)
         writer.append_meta({"finished": sorted(rec.finished), "alive_at_end": sorted(alive.alive)})
         alive.close()
