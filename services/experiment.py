@@ -626,6 +626,7 @@ def plot(result: dict, out: Path) -> list[Path]:
 
     methods = result["methods"]
     colours = {m: f"C{i}" for i, m in enumerate(methods)}
+    markers = {m: "osD^vP*X"[i % 8] for i, m in enumerate(methods)}  # coinciding lines show
     nets = sorted({p["axes"]["net"] for p in result["points"]})
     styles = {n: s for n, s in zip(nets, itertools.cycle(["-", "--", ":", "-."]), strict=False)}
     written = []
@@ -636,7 +637,8 @@ def plot(result: dict, out: Path) -> list[Path]:
             ax.plot(
                 [x for x, _ in pts],
                 [e[key] for _, e in pts],
-                marker="o",
+                marker=markers[m],
+                markersize=7 if markers[m] == "o" else 5,
                 color=colours[m],
                 linestyle=styles[net],
                 label=label,
