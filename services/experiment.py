@@ -474,7 +474,18 @@ def run_experiment(
     progress(f"experiment {grid.name}: {len(pts)} points, methods {', '.join(grid.methods)}")
     for point in pts:
         progress(f"[{point.index}/{len(pts)}] {point.id} {point.label}: running")
-        rec = run_point(grid, point, data, out, derived, detectors)
+        try:
+            rec = run_point(grid, point, data, out, derived, detectors)
+        except Exception as exc:  # a bug must not lose the other points: record it, go on
+            rec = {
+                "id": point.id, "label": point.label, "run": f"{grid.name}-{point.id}",
+                "run_dir": str(out / "runs" / f"{grid.name}-{point.id}"),
+                "logs": str(out / "runs" / f"{grid.name}-{point.id}" / "logs"),
+                "axes": {"cpus": point.cpus, "profile": point.profile, "net": point.net.name,
+                         "net_detail": point.net.describe(), **point.vary},
+                "status": "failed", "error": f"internal error: {type(exc).__name__}: {exc}",
+                "duration_s": 0.0,
+            }  # fmt: skip
         result["points"].append(rec)
         progress(f"[{point.index}/{len(pts)}] {point.id} " + _progress_line(rec, grid.methods))
         _write(result, out)  # after every point, so a stopped experiment keeps what it did

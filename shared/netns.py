@@ -148,15 +148,10 @@ class LinkShape:
 
     def tc_commands(self, dev: str) -> list[list[str]]:
         """The `tc` argument lists that put this shape on `dev` (run inside its namespace)."""
-        tbf = [
-            "tbf",
-            "rate",
-            f"{self.rate_mbit:g}mbit",
-            "burst",
-            f"{self.burst_kbit:g}kbit",
-            "latency",
-            f"{self.queue_ms:g}ms",
-        ]
+        tbf = []
+        if self.rate_mbit is not None:
+            tbf = ["tbf", "rate", f"{self.rate_mbit:g}mbit", "burst", f"{self.burst_kbit:g}kbit",
+                   "latency", f"{self.queue_ms:g}ms"]  # fmt: skip
         if self.delay_ms and self.rate_mbit is not None:
             return [
                 [

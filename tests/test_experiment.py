@@ -72,6 +72,24 @@ def test_bad_grids_are_refused_with_the_reason(tmp_path: Path, doc: dict, messag
     assert message in str(err.value)
 
 
+def test_link_shapes_become_tc_commands() -> None:
+    from lasp.shared.netns import LinkShape
+
+    assert LinkShape().tc_commands("v") == []  # the bare veth
+    assert LinkShape(rate_mbit=8).tc_commands("v") == [
+        ["tc", "qdisc", "add", "dev", "v", "root", "tbf", "rate", "8mbit", "burst", "32kbit",
+         "latency", "400ms"]
+    ]  # fmt: skip
+    assert LinkShape(delay_ms=20).tc_commands("v") == [
+        ["tc", "qdisc", "add", "dev", "v", "root", "netem", "delay", "20ms"]
+    ]
+    both = LinkShape(rate_mbit=4, delay_ms=20).tc_commands("v")
+    assert [c[5:7] for c in both] == [["root", "handle"], ["parent", "1:1"]]
+    assert "netem" in both[0] and "tbf" in both[1]
+    with pytest.raises(ValueError, match="rate_mbit"):
+        LinkShape(rate_mbit=0)
+
+
 def test_methods_choose_the_compensators_started(tmp_path: Path) -> None:
     doc, detectors = derive_compose(["zero-hold", "kalman"])
     names = set(doc["services"])
