@@ -13,6 +13,8 @@ ARG TORCH_INDEX=https://download.pytorch.org/whl/cpu
 ARG UID=10001
 ARG GID=10001
 
+# MPLCONFIGDIR, XDG_CACHE_HOME and USER keep working when compose runs the image as another
+# uid (LASP_UID, which has no passwd entry and no writable home).
 ENV PYTHONUNBUFFERED=1 \
     PYTHONDONTWRITEBYTECODE=1 \
     PIP_NO_CACHE_DIR=1 \
@@ -20,7 +22,8 @@ ENV PYTHONUNBUFFERED=1 \
     VIRTUAL_ENV=/opt/venv \
     PATH=/opt/venv/bin:$PATH \
     MPLCONFIGDIR=/tmp/matplotlib \
-    XDG_CACHE_HOME=/tmp/cache
+    XDG_CACHE_HOME=/tmp/cache \
+    USER=lasp
 
 RUN groupadd --gid "$GID" lasp \
     && useradd --uid "$UID" --gid "$GID" --no-create-home --home-dir /app --shell /usr/sbin/nologin lasp \

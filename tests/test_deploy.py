@@ -269,6 +269,57 @@ def test_promtool_accepts_the_prometheus_configs(tmp_path: Path) -> None:
         assert res.returncode == 0, res.stdout + res.stderr
 
 
+def test_the_compose_prometheus_command_starts_prometheus_with_the_run_label(
+    tmp_path: Path,
+) -> None:
+    """The compose entrypoint (sed the run into the config, exec prometheus) run for real, with
+    container paths mapped to tmp and the server on a loopback port."""
+    prometheus = _prometheus_tool("prometheus")
+    (script,) = load_compose(COMPOSE, {"LASP_RUN": "composerun"})["services"]["prometheus"][
+        "command"
+    ]
+    port = free_port()
+    for old, new in (
+        ("/etc/prometheus/prometheus.yml", str(PROM_COMPOSE)),
+        ("/prometheus/prometheus.run.yml", str(tmp_path / "prometheus.run.yml")),
+        ("--storage.tsdb.path=/prometheus", f"--storage.tsdb.path={tmp_path / 'data'}"),
+        ("exec /bin/prometheus", f"exec {prometheus}"),
+        ("--web.listen-address=:9090", f"--web.listen-address=127.0.0.1:{port}"),
+    ):
+        assert old in script, f"the compose prometheus command no longer has {old!r}"
+        script = script.replace(old, new)
+    log = tmp_path / "prometheus.log"
+    with open(log, "wb") as out:
+        proc = subprocess.Popen(["/bin/sh", "-c", script], env={**os.environ,
+                                "LASP_RUN": "composerun"}, stdout=out,
+                                stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                start_new_session=True)
+    try:
+        def ready() -> bool:
+            assert proc.poll() is None, log.read_text()[-2000:]
+            try:
+                with urllib.request.urlopen(f"http://127.0.0.1:{port}/-/ready", timeout=2):
+                    return True
+            except (urllib.error.URLError, OSError):
+                return False
+
+        assert wait_for(ready, 60, 0.2), "Prometheus did not become ready within 60 s"
+        expected = dict.fromkeys(_metrics_services(load_compose(COMPOSE, {})), "composerun")
+        lasp: dict[str, str] = {}
+
+        def discovered() -> bool:  # the scrape manager picks targets up a few seconds later
+            lasp.clear()
+            lasp.update({t["labels"]["service"]: t["labels"]["run"]
+                         for t in _api(port, "/api/v1/targets")["activeTargets"]
+                         if t["labels"]["job"] == "lasp"})
+            return lasp == expected
+
+        wait_for(discovered, 30, 0.5)
+        assert lasp == expected
+    finally:
+        _stop(proc)
+
+
 # -- Grafana -------------------------------------------------------------------------------
 
 
@@ -365,7 +416,7 @@ def test_prometheus_scrapes_a_bench_run_and_answers_every_dashboard_query(
     tmp_path: Path,
 ) -> None:
     prometheus = _prometheus_tool("prometheus")
-    world = make_world(tmp_path / "world", scenes=2, duration=8.0, width=160, height=90,
+    world = make_world(tmp_path / "world", scenes=2, duration=10.0, width=160, height=90,
                        split_val=0.5)
     run = "promrun"
     # Prometheus from the shipped local config, scraping every second, the run linked in
