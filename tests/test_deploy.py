@@ -168,8 +168,11 @@ def _api(port: int, path: str, **params: str) -> dict:
     url = f"http://127.0.0.1:{port}{path}"
     if params:
         url += "?" + urllib.parse.urlencode(params)
-    with urllib.request.urlopen(url, timeout=10) as r:
-        body = json.loads(r.read())
+    try:
+        with urllib.request.urlopen(url, timeout=10) as r:
+            body = json.loads(r.read())
+    except urllib.error.HTTPError as exc:  # Prometheus explains a bad query in the body
+        raise AssertionError(f"{path} {params}: HTTP {exc.code}: {exc.read()[:500]!r}") from None
     assert body.get("status") == "success", body
     return body["data"]
 
