@@ -1,0 +1,1 @@
+"""The LASP model (placeholder docstring, completed below)."""

@@ -1,0 +1,73 @@
+"""A small ResNet-style image encoder (no torchvision), run on all cameras of a batch at once.
+
+Stride 16 single-scale output projected to the decoder width, as StreamPETR's
+P4 feature: enough resolution for 3D queries at CPU cost.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from .config import ModelConfig
+
+# ImageNet statistics, RGB, for 0..255 inputs
+PIXEL_MEAN = (123.675, 116.28, 103.53)
+PIXEL_STD = (58.395, 57.12, 57.375)
+
+
+def conv_bn(
+    cin: int, cout: int, stride: int = 1, kernel: int = 3, relu: bool = True
+) -> nn.Sequential:
+    layers: list[nn.Module] = [
+        nn.Conv2d(cin, cout, kernel, stride, kernel // 2, bias=False),
+        nn.BatchNorm2d(cout),
+    ]
+    if relu:
+        layers.append(nn.ReLU(inplace=True))
+    return nn.Sequential(*layers)
+
+
+class BasicBlock(nn.Module):
+    """ResNet basic block: two 3x3 convs and a (projected where shapes change) shortcut."""
+
+    def __init__(self, cin: int, cout: int, stride: int) -> None:
+        super().__init__()
+        self.body = nn.Sequential(conv_bn(cin, cout, stride), conv_bn(cout, cout, relu=False))
+        self.short = (
+            nn.Identity() if cin == cout and stride == 1
+            else conv_bn(cin, cout, stride, kernel=1, relu=False)
+        )
+        self.act = nn.ReLU(inplace=True)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.act(self.body(x) + self.short(x))
+
+
+class Backbone(nn.Module):
+    """Images (B, N, 3, H, W) RGB 0..255 -> features (B, N, C, H/16, W/16)."""
+
+    def __init__(self, cfg: ModelConfig) -> None:
+        super().__init__()
+        c = cfg.stem_channels
+        self.stem = nn.Sequential(conv_bn(3, c // 2, 2), conv_bn(c // 2, c, 2))
+        stages, cin = [], c
+        for cout, blocks, stride in zip(
+            cfg.stage_channels, cfg.stage_blocks, cfg.stage_strides, strict=True
+        ):
+            layers = [BasicBlock(cin, cout, stride)]
+            layers += [BasicBlock(cout, cout, 1) for _ in range(blocks - 1)]
+            stages.append(nn.Sequential(*layers))
+            cin = cout
+        self.stages = nn.Sequential(*stages)
+        self.neck = nn.Conv2d(cin, cfg.embed_dims, 1)
+        self.register_buffer("mean", torch.tensor(PIXEL_MEAN).view(1, 3, 1, 1), persistent=False)
+        self.register_buffer("std", torch.tensor(PIXEL_STD).view(1, 3, 1, 1), persistent=False)
+        self.stride = cfg.stride
+
+    def forward(self, images: torch.Tensor) -> torch.Tensor:
+        b, n = images.shape[:2]
+        x = images.flatten(0, 1).float()
+        x = (x - self.mean) / self.std
+        x = self.neck(self.stages(self.stem(x)))
+        return x.view(b, n, *x.shape[1:])

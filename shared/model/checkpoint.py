@@ -1,0 +1,50 @@
+"""Checkpoints: weights + config (JSON) + intention points + format version, in one file.
+
+Loading needs nothing but the file: the config rebuilds the network, and the
+intention points (computed from a training split) come back with it.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from .config import ModelConfig
+from .detector import LASPDetector
+
+CHECKPOINT_VERSION = 1
+
+
+def save_checkpoint(path: str | Path, model: LASPDetector, extra: dict[str, Any] | None = None
+                    ) -> None:
+    """Write atomically (temp file then rename); `extra` holds e.g. step, optimiser state."""
+    path = Path(path)
+    payload = {
+        "version": CHECKPOINT_VERSION,
+        "config": model.cfg.to_json(),
+        "intention_points": torch.from_numpy(model.intention_points),
+        "state_dict": {k: v.detach().cpu() for k, v in model.state_dict().items()},
+        "extra": extra or {},
+    }
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save(payload, tmp)
+    tmp.replace(path)
+
+
+def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu"
+                    ) -> tuple[LASPDetector, dict[str, Any]]:
+    """(model in eval mode, extra). Refuses checkpoints of an unknown version."""
+    payload = torch.load(Path(path), map_location=map_location, weights_only=True)
+    version = payload.get("version")
+    if version != CHECKPOINT_VERSION:
+        raise ValueError(f"{path}: checkpoint version {version}, expected {CHECKPOINT_VERSION}")
+    cfg = ModelConfig.from_json(payload["config"])
+    points = np.asarray(payload["intention_points"].numpy(), np.float32)
+    model = LASPDetector(cfg, intention_points=points)
+    model.load_state_dict(payload["state_dict"])
+    model.to(map_location)
+    model.eval()
+    return model, payload["extra"]

@@ -1,0 +1,154 @@
+"""`ModelConfig`: every size and switch of the LASP model in one JSON-serialisable dataclass.
+
+The config travels inside each checkpoint, so a plugin can rebuild exactly the
+network a training run produced; training-only fields (loss weights, denoising,
+`forecast`) live here too so a run is described by one file.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+
+from ..classes import ATTRIBUTES, DETECTION_CLASSES
+
+TEMPORAL_MODES = ("none", "mln", "ode")
+
+
+@dataclass
+class ModelConfig:
+    # -- input
+    image_height: int = 180  # network input size; frames are resized to it (intrinsics too)
+    image_width: int = 320
+    num_cameras: int = 6
+    # detection range in the ego frame: x_min, y_min, z_min, x_max, y_max, z_max (m)
+    pc_range: tuple[float, ...] = (-51.2, -51.2, -5.0, 51.2, 51.2, 3.0)
+    num_classes: int = len(DETECTION_CLASSES)
+    num_attributes: int = len(ATTRIBUTES)
+
+    # -- image encoder (ResNet-style: a /4 stem, then stages; total stride 16)
+    stem_channels: int = 32
+    stage_channels: tuple[int, ...] = (48, 64, 96, 128)
+    stage_blocks: tuple[int, ...] = (1, 1, 2, 2)
+    stage_strides: tuple[int, ...] = (1, 2, 2, 1)
+
+    # -- 3D position embedding (PETR)
+    depth_bins: int = 16
+    depth_min: float = 1.0
+    depth_max: float = 60.0
+
+    # -- sparse query decoder
+    embed_dims: int = 128
+    num_heads: int = 4
+    ffn_dims: int = 256
+    num_layers: int = 3
+    num_queries: int = 256  # learnable new queries per frame
+    dropout: float = 0.0
+
+    # -- memory queue and temporal alignment
+    memory_len: int = 256  # entries kept (several frames' top-k)
+    memory_topk: int = 64  # entries pushed per frame (by score)
+    num_propagated: int = 64  # newest memory entries that rejoin the query set
+    memory_max_age_s: float = 2.0  # entries older than this are dropped
+    temporal: str = "ode"  # "none" | "mln" | "ode"
+    ode_state_dims: int = 64  # size of the hidden state z
+    ode_bases: int = 4  # K basis matrices sharing one orthogonal eigenbasis
+    detach_memory: bool = True  # memory embeddings carry no gradient into older frames
+
+    # -- intention-guided predictive head
+    num_modes: int = 6  # K intention points per class
+    traj_steps: int = 4
+    traj_step_s: float = 0.5  # steps at 0.5, 1.0, 1.5, 2.0 s
+    traj_layers: int = 2
+    traj_topk: int = 100  # queries given trajectories at inference (by score)
+
+    # -- training-only switches (read by the training loop and the loss)
+    forecast: bool = False  # supervise frame t with the labels at t + forecast_tau_s
+    forecast_tau_s: float = 0.0  # 0: use the clip's own next-frame interval as tau
+    dn_groups: int = 3  # query-denoising groups (0 disables)
+    dn_box_noise: float = 0.4  # centre noise, fraction of the box half size
+    dn_label_noise: float = 0.2  # probability of a flipped class label
+    aux_dense: bool = True  # 2D centre heatmap + depth auxiliary head on the image features
+    focal_alpha: float = 0.25
+    focal_gamma: float = 2.0
+    loss_cls: float = 2.0
+    loss_box: float = 0.25
+    loss_attr: float = 0.2
+    loss_traj: float = 0.2
+    loss_mode: float = 0.5
+    loss_dense: float = 1.0
+    # per box-code weights: x, y, z, log w, log l, log h, sin, cos, vx, vy
+    code_weights: tuple[float, ...] = (1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 0.2, 0.2)
+    match_cls: float = 2.0
+    match_box: float = 0.25
+
+    extra: dict = field(default_factory=dict)  # free-form notes (e.g. the command that trained)
+
+    def __post_init__(self) -> None:
+        for name in ("pc_range", "stage_channels", "stage_blocks", "stage_strides", "code_weights"):
+            setattr(self, name, tuple(getattr(self, name)))
+        if self.temporal not in TEMPORAL_MODES:
+            raise ValueError(f"temporal must be one of {TEMPORAL_MODES}, not {self.temporal!r}")
+        if self.embed_dims % self.num_heads:
+            raise ValueError("embed_dims must be divisible by num_heads")
+        if len(self.pc_range) != 6 or len(self.code_weights) != 10:
+            raise ValueError("pc_range needs 6 numbers and code_weights 10")
+        if not len(self.stage_channels) == len(self.stage_blocks) == len(self.stage_strides):
+            raise ValueError("stage_channels, stage_blocks and stage_strides differ in length")
+        if self.num_propagated > self.memory_len:
+            raise ValueError("num_propagated cannot exceed memory_len")
+
+    @property
+    def stride(self) -> int:
+        """Total downsampling of the image encoder (the stem's 4 times the stages')."""
+        out = 4
+        for s in self.stage_strides:
+            out *= s
+        return out
+
+    @property
+    def traj_times(self) -> tuple[float, ...]:
+        return tuple(self.traj_step_s * (i + 1) for i in range(self.traj_steps))
+
+    @property
+    def traj_horizon_s(self) -> float:
+        return self.traj_step_s * self.traj_steps
+
+    # -- JSON
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict) -> ModelConfig:
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ValueError(f"unknown ModelConfig fields: {unknown}")
+        return cls(**data)
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), indent=1, sort_keys=True)
+
+    @classmethod
+    def from_json(cls, text: str) -> ModelConfig:
+        return cls.from_dict(json.loads(text))
+
+    def save(self, path: str | Path) -> None:
+        Path(path).write_text(self.to_json() + "\n")
+
+    @classmethod
+    def load(cls, path: str | Path) -> ModelConfig:
+        return cls.from_json(Path(path).read_text())
+
+
+def tiny_config(**overrides: object) -> ModelConfig:
+    """A few-hundred-kB model for tests and smoke runs (160x90 images)."""
+    base = dict(
+        image_height=90, image_width=160, stem_channels=8, stage_channels=(16, 16, 24, 32),
+        stage_blocks=(1, 1, 1, 1), depth_bins=4, embed_dims=32, num_heads=2, ffn_dims=64,
+        num_layers=2, num_queries=24, memory_len=32, memory_topk=8, num_propagated=8,
+        ode_state_dims=16, ode_bases=2, traj_layers=2, traj_topk=10, dn_groups=2,
+    )
+    base.update(overrides)
+    return ModelConfig(**base)

@@ -1,0 +1,75 @@
+"""Model outputs -> global-frame `Boxes` with multimodal trajectories (what plugins publish)."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from ..boxes import Boxes
+from ..classes import ATTRIBUTE_INDEX, CLASS_ATTRIBUTES, DETECTION_CLASSES
+from .detector import FrameOutput
+from .heads import decode_code
+
+
+def _attribute_mask(num_classes: int, num_attributes: int) -> torch.Tensor:
+    mask = torch.zeros(num_classes, num_attributes, dtype=torch.bool)
+    for c, name in enumerate(DETECTION_CLASSES[:num_classes]):
+        for a in CLASS_ATTRIBUTES[name]:
+            mask[c, ATTRIBUTE_INDEX[a]] = True
+    return mask
+
+
+def decode_boxes(
+    out: FrameOutput,
+    traj_times: tuple[float, ...],
+    batch_index: int = 0,
+    score_threshold: float = 0.0,
+    max_boxes: int | None = None,
+    ego_to_global: np.ndarray | None = None,
+) -> Boxes:
+    """One item's boxes in the global frame, best first, one per query with trajectories.
+
+    The ego pose defaults to the frame's own (`out.ego_to_global`); attributes are
+    chosen among those the predicted class may carry (-1 for cones and barriers).
+    """
+    b = batch_index
+    idx = out.traj_index[b]
+    keep_valid = out.query_valid[b, idx]
+    idx = idx[keep_valid]
+    logits = out.logits[-1, b, idx].float()
+    prob = logits.sigmoid()
+    score, label = prob.max(-1)
+    boxes = decode_code(out.code[-1, b, idx].float())
+    attr_logits = out.attr[-1, b, idx].float()
+    mask = _attribute_mask(logits.shape[-1], attr_logits.shape[-1]).to(attr_logits.device)[label]
+    attr = attr_logits.masked_fill(~mask, -torch.inf).argmax(-1)
+    attr = torch.where(mask.any(-1), attr, torch.full_like(attr, -1))
+    traj = out.traj[-1, b][keep_valid]  # (n, K, S, 2) ego
+    traj_prob = out.traj_logits[-1, b][keep_valid].float().softmax(-1)
+
+    order = torch.argsort(score, descending=True)
+    order = order[score[order] >= score_threshold]
+    if max_boxes is not None:
+        order = order[:max_boxes]
+
+    def np64(x: torch.Tensor) -> np.ndarray:
+        return x[order].detach().cpu().double().numpy()
+
+    pose = (out.ego_to_global[b].detach().cpu().double().numpy()
+            if ego_to_global is None else np.asarray(ego_to_global, np.float64))
+    rot, trans = pose[:3, :3], pose[:3, 3]
+    heading = np.arctan2(rot[1, 0], rot[0, 0])
+    centre = np64(boxes.center)
+    n = len(centre)
+    vel = np.concatenate([np64(boxes.velocity), np.zeros((n, 1))], 1) @ rot.T
+    tr = np64(traj.float())  # (n, K, S, 2)
+    tz = np.broadcast_to(centre[:, None, None, 2:3], (*tr.shape[:-1], 1))
+    tr_g = np.concatenate([tr, tz], -1) @ rot.T + trans
+    yaw = np64(boxes.yaw) + heading
+    return Boxes(
+        center=centre @ rot.T + trans, size=np64(boxes.size),
+        yaw=np.arctan2(np.sin(yaw), np.cos(yaw)), velocity=vel[:, :2],
+        label=np64(label).astype(np.int64), score=np64(score),
+        attribute=np64(attr).astype(np.int64), traj=np.ascontiguousarray(tr_g[..., :2]),
+        traj_prob=np64(traj_prob), traj_times=np.asarray(traj_times, np.float64),
+    )

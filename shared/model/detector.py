@@ -1,0 +1,221 @@
+"""`LASPDetector`: the assembled model, frame by frame with a memory queue.
+
+One frame: cameras -> backbone -> features + 3D PE; queries = [denoising (training)
+| new learnable | propagated from memory, temporally aligned] -> decoder -> heads per
+layer -> trajectories for the final layer's queries -> memory push. `forward_clip`
+runs a training clip through the same code path the streaming `step` uses.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch import nn
+
+from .backbone import Backbone
+from .config import ModelConfig
+from .decoder import Decoder
+from .denoising import DenoisingQueries, attention_allowed, make_denoising
+from .heads import DenseHead, DetectionHead, decode_code
+from .inputs import FrameBatch, FrameTargets
+from .intention import IntentionHead
+from .memory import MemoryQueue, gather_rows
+from .position import PositionEmbedding3D, QueryPositionEmbedding, normalize_points
+from .temporal import make_temporal, motion_features, propagate_reference
+
+
+@dataclass(frozen=True)
+class FrameOutput:
+    """Everything one frame produced; L decoder layers, B items, M matching queries.
+
+    Matching queries are [new (num_queries) | propagated (num_propagated)]; box
+    codes are ego-frame (see heads.encode_boxes); `traj*` cover the queries
+    `traj_index` (all of them in training, the top `traj_topk` at inference).
+    """
+
+    logits: torch.Tensor  # (L, B, M, classes)
+    code: torch.Tensor  # (L, B, M, 10)
+    attr: torch.Tensor  # (L, B, M, attributes)
+    ref_norm: torch.Tensor  # (B, M, 3) reference points, [0, 1] over the range
+    query_valid: torch.Tensor  # (B, M) False for empty memory slots
+    traj: torch.Tensor  # (Lt, B, P, K, S, 2) ego-frame xy at cfg.traj_times
+    traj_logits: torch.Tensor  # (Lt, B, P, K)
+    traj_anchor: torch.Tensor  # (B, P, K, S, 2) intention anchors, ego frame
+    traj_index: torch.Tensor  # (B, P) into the matching queries
+    timestamp: torch.Tensor  # (B,) int64 us, data time of the frame
+    ego_to_global: torch.Tensor  # (B, 4, 4) float64
+    intrinsics: torch.Tensor  # (B, N, 3, 3) (for the dense targets)
+    sensor_to_ego: torch.Tensor  # (B, N, 4, 4)
+    dn: DenoisingQueries | None = None
+    dn_logits: torch.Tensor | None = None  # (L, B, D, classes)
+    dn_code: torch.Tensor | None = None  # (L, B, D, 10)
+    heat: torch.Tensor | None = None  # (B, N, classes, h, w) logits (training only)
+    depth: torch.Tensor | None = None  # (B, N, h, w) log depth (training only)
+
+    def scores(self) -> torch.Tensor:
+        """(B, M) best class probability of each matching query, -1 where invalid."""
+        return self.logits[-1].sigmoid().amax(-1).masked_fill(~self.query_valid, -1.0)
+
+
+class LASPDetector(nn.Module):
+    def __init__(self, cfg: ModelConfig, intention_points: np.ndarray | None = None) -> None:
+        super().__init__()
+        self.cfg = cfg
+        c = cfg.embed_dims
+        self.backbone = Backbone(cfg)
+        self.pe = PositionEmbedding3D(cfg)
+        self.query_pos = QueryPositionEmbedding(c)
+        self.reference_points = nn.Embedding(cfg.num_queries, 3)
+        nn.init.uniform_(self.reference_points.weight, 0.0, 1.0)  # spread over the range
+        self.temporal = make_temporal(cfg)
+        self.decoder = Decoder(c, cfg.num_heads, cfg.ffn_dims, cfg.num_layers, cfg.dropout)
+        self.heads = nn.ModuleList(DetectionHead(cfg) for _ in range(cfg.num_layers))
+        self.intention = IntentionHead(cfg, intention_points)
+        self.dense = DenseHead(cfg) if cfg.aux_dense else None
+        self.dn_label = nn.Embedding(cfg.num_classes, c)
+        self._criterion = None
+
+    # -- state
+    @property
+    def intention_points(self) -> np.ndarray:
+        return self.intention.intention_points.detach().cpu().numpy().copy()
+
+    def set_intention_points(self, points: np.ndarray) -> None:
+        pts = torch.as_tensor(np.asarray(points, np.float32))
+        if pts.shape != self.intention.intention_points.shape:
+            raise ValueError(f"intention points {tuple(pts.shape)}, expected "
+                             f"{tuple(self.intention.intention_points.shape)}")
+        self.intention.intention_points.copy_(pts)
+
+    def init_memory(self, batch: int = 1, device: torch.device | str | None = None) -> MemoryQueue:
+        dev = device if device is not None else self.reference_points.weight.device
+        return MemoryQueue.empty(batch, self.cfg.memory_len, self.cfg.embed_dims, dev)
+
+    # -- one frame
+    def forward_frame(
+        self,
+        batch: FrameBatch,
+        memory: MemoryQueue | None = None,
+        targets: Sequence[FrameTargets] | None = None,
+        traj_index: torch.Tensor | None = None,
+    ) -> tuple[FrameOutput, MemoryQueue]:
+        """One frame for B items; targets (training) add denoising queries."""
+        cfg = self.cfg
+        b = batch.batch
+        feats = self.backbone(batch.images)  # (B, N, C, h, w)
+        h, w = feats.shape[-2:]
+        feat_pos = self.pe(batch.intrinsics.float(), batch.sensor_to_ego.float(), (h, w))
+        tokens = feats.permute(0, 1, 3, 4, 2).reshape(b, -1, cfg.embed_dims)
+        feat_pos = feat_pos.reshape(b, -1, cfg.embed_dims)
+
+        memory = (self.init_memory(b, feats.device) if memory is None else memory)
+        memory = memory.reset(batch.reset)
+        dt, rel, usable = memory.motion(batch.timestamp, batch.ego_to_global, cfg.memory_max_age_s)
+        ref_m, _ = propagate_reference(memory.ref, memory.velocity, dt, rel,
+                                       self.temporal.use_velocity)
+        ref_m = normalize_points(ref_m, cfg.pc_range).clamp(0, 1)
+        emb_m, pos_m = self.temporal.memory(
+            memory.embed, self.query_pos(ref_m), motion_features(rel, memory.velocity, dt), dt
+        )
+        p = cfg.num_propagated
+
+        ref_new = self.reference_points.weight.clamp(0, 1)[None].expand(b, -1, -1)
+        emb_new, pos_new = self.temporal.current(
+            feats.new_zeros(b, cfg.num_queries, cfg.embed_dims), self.query_pos(ref_new)
+        )
+        dn = None
+        if self.training and targets is not None:
+            dn = make_denoising(targets, cfg)
+        embs, poss, refs = [emb_new, emb_m[:, :p]], [pos_new, pos_m[:, :p]], [ref_new, ref_m[:, :p]]
+        if dn is not None:
+            emb_dn, pos_dn = self.temporal.current(self.dn_label(dn.labels),
+                                                   self.query_pos(dn.ref_norm))
+            embs, poss, refs = [emb_dn, *embs], [pos_dn, *poss], [dn.ref_norm, *refs]
+        query, pos, ref = torch.cat(embs, 1), torch.cat(poss, 1), torch.cat(refs, 1)
+        matching_valid = torch.cat(
+            [usable.new_ones(b, cfg.num_queries), usable[:, :p]], 1
+        )
+        allowed = attention_allowed(dn, matching_valid, usable[:, p:])
+        hs = self.decoder(query, pos, tokens, feat_pos, emb_m[:, p:], pos_m[:, p:], allowed)
+
+        outs = [head(hs[i], ref) for i, head in enumerate(self.heads)]
+        logits, code, attr = (torch.stack([o[j] for o in outs]) for j in range(3))
+        d = 0 if dn is None else dn.size
+        final = hs[-1][:, d:]
+        m_logits, m_code = logits[:, :, d:], code[:, :, d:]
+        score = m_logits[-1].detach().sigmoid().amax(-1).masked_fill(~matching_valid, -1.0)
+        if traj_index is None:
+            if self.training:
+                traj_index = torch.arange(final.shape[1], device=feats.device).expand(b, -1)
+            else:
+                traj_index = score.topk(min(cfg.traj_topk, final.shape[1]), dim=1).indices
+        boxes = decode_code(m_code[-1].detach())
+
+        def pick(x: torch.Tensor) -> torch.Tensor:
+            return gather_rows(x, traj_index)
+
+        traj, traj_logits, anchor = self.intention(
+            final, matching_valid, traj_index, pick(boxes.center), pick(boxes.yaw),
+            pick(m_logits[-1].detach().argmax(-1)),
+        )
+        heat = depth = None
+        if self.dense is not None and self.training:
+            heat, depth = self.dense(feats)
+
+        new_memory = memory.push(
+            final.detach() if cfg.detach_memory else final, boxes.center, boxes.velocity,
+            score, batch.timestamp, batch.ego_to_global, cfg.memory_topk, matching_valid,
+        )
+        out = FrameOutput(
+            logits=m_logits, code=m_code, attr=attr[:, :, d:], ref_norm=ref[:, d:],
+            query_valid=matching_valid, traj=traj, traj_logits=traj_logits, traj_anchor=anchor,
+            traj_index=traj_index, timestamp=batch.timestamp, ego_to_global=batch.ego_to_global,
+            intrinsics=batch.intrinsics, sensor_to_ego=batch.sensor_to_ego, dn=dn,
+            dn_logits=None if dn is None else logits[:, :, :d],
+            dn_code=None if dn is None else code[:, :, :d], heat=heat, depth=depth,
+        )
+        return out, new_memory
+
+    def forward(self, batch: FrameBatch, memory: MemoryQueue | None = None
+                ) -> tuple[FrameOutput, MemoryQueue]:
+        return self.forward_frame(batch, memory)
+
+    # -- training
+    def forward_clip(
+        self,
+        frames: Sequence[FrameBatch],
+        targets: Sequence[Sequence[FrameTargets]] | None = None,
+        memory: MemoryQueue | None = None,
+    ) -> tuple[list[FrameOutput], MemoryQueue]:
+        """A clip of T frame batches (item b of every batch is one clip), memory carried."""
+        outputs = []
+        for t, batch in enumerate(frames):
+            out, memory = self.forward_frame(batch, memory, None if targets is None else targets[t])
+            outputs.append(out)
+        assert memory is not None
+        return outputs, memory
+
+    def loss(
+        self,
+        outputs: FrameOutput | Sequence[FrameOutput],
+        targets: Sequence[FrameTargets] | Sequence[Sequence[FrameTargets]],
+    ) -> dict[str, torch.Tensor]:
+        """Loss parts and their weighted sum `loss`, averaged over the clip's frames."""
+        from .losses import LASPCriterion
+
+        if self._criterion is None:
+            self._criterion = LASPCriterion(self.cfg)
+        if isinstance(outputs, FrameOutput):
+            return self._criterion(outputs, targets)  # type: ignore[arg-type]
+        parts = [self._criterion(o, t) for o, t in zip(outputs, targets, strict=True)]
+        return {k: torch.stack([p[k] for p in parts]).mean() for k in parts[0]}
+
+    # -- streaming
+    def step(self, batch: FrameBatch, memory: MemoryQueue | None = None
+             ) -> tuple[FrameOutput, MemoryQueue]:
+        """One streaming frame without autograd; call `eval()` once beforehand."""
+        with torch.inference_mode():
+            return self.forward_frame(batch, memory)

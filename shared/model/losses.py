@@ -1,0 +1,231 @@
+"""The training objective: set-prediction losses per decoder layer, denoising, trajectories,
+auxiliary dense supervision.
+
+- classification: sigmoid focal loss over every valid query (matched -> its class),
+- boxes: weighted L1 on the box code of matched queries (velocity where known),
+- attributes: cross-entropy where the class has attributes,
+- denoising queries: the same class and box losses against their known GT,
+- trajectories: winner-take-all L1 on the mode whose intention anchor is nearest
+  the GT future, plus mode classification towards it, at every trajectory layer,
+- dense: CenterNet Gaussian focal loss on projected centres + L1 on log depth.
+All normalised by the number of GT boxes in the batch (DETR convention).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+import torch.nn.functional as F
+
+from ..classes import DETECTION_CLASSES
+from .config import ModelConfig
+from .detector import FrameOutput
+from .inputs import FrameTargets
+from .matching import hungarian_match
+
+
+def sigmoid_focal_loss(logits: torch.Tensor, target: torch.Tensor, alpha: float = 0.25,
+                       gamma: float = 2.0) -> torch.Tensor:
+    """Summed focal loss; target is one-hot (…, C). alpha < 0 disables the class balance."""
+    p = logits.sigmoid()
+    ce = F.binary_cross_entropy_with_logits(logits, target, reduction="none")
+    p_t = p * target + (1 - p) * (1 - target)
+    loss = ce * (1 - p_t).pow(gamma)
+    if alpha >= 0:
+        loss = loss * (alpha * target + (1 - alpha) * (1 - target))
+    return loss.sum()
+
+
+def gaussian_focal_loss(logits: torch.Tensor, heat: torch.Tensor, alpha: float = 2.0,
+                        gamma: float = 4.0) -> torch.Tensor:
+    """CenterNet's focal loss on a Gaussian target heatmap, per peak (cells equal to 1)."""
+    p = logits.sigmoid().clamp(1e-4, 1 - 1e-4)
+    pos = heat.eq(1).float()
+    pos_loss = -(1 - p).pow(alpha) * p.log() * pos
+    neg_loss = -(1 - heat).pow(gamma) * p.pow(alpha) * (1 - p).log() * (1 - pos)
+    return (pos_loss.sum() + neg_loss.sum()) / pos.sum().clamp(min=1)
+
+
+def dense_targets(
+    targets: Sequence[FrameTargets], intrinsics: torch.Tensor, sensor_to_ego: torch.Tensor,
+    feat_hw: tuple[int, int], stride: int, num_classes: int,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """GT centres projected into every camera: heatmaps (B, N, C, h, w), depth (B, N, h, w).
+
+    Depth is NaN where no centre falls (the nearest box wins a shared cell).
+    """
+    b, n = intrinsics.shape[:2]
+    h, w = feat_hw
+    dev = intrinsics.device
+    heat = torch.zeros(b, n * num_classes, h * w, device=dev)
+    depth = torch.full((b, n * h * w), float("inf"), device=dev)
+    ii, jj = torch.meshgrid(torch.arange(h, device=dev), torch.arange(w, device=dev),
+                            indexing="ij")
+    for i, t in enumerate(targets):
+        if len(t) == 0:
+            continue
+        rot, trans = sensor_to_ego[i, :, :3, :3], sensor_to_ego[i, :, :3, 3]  # (N, 3, 3)
+        cam = torch.einsum("nji,nkj->nki", rot, t.center[None] - trans[:, None])  # (N, G, 3)
+        z = cam[..., 2]
+        uvw = torch.einsum("nij,nkj->nki", intrinsics[i], cam)
+        uv = uvw[..., :2] / z.clamp(min=1e-3)[..., None]
+        cell = torch.round(uv / stride).long()  # cell j is centred on pixel stride * j
+        ok = (z > 0.5) & (cell[..., 0] >= 0) & (cell[..., 0] < w) & (cell[..., 1] >= 0) \
+            & (cell[..., 1] < h)
+        cam_i, box_i = ok.nonzero(as_tuple=True)
+        if len(cam_i) == 0:
+            continue
+        cu, cv = cell[cam_i, box_i, 0], cell[cam_i, box_i, 1]
+        zz = z[cam_i, box_i]
+        focal = intrinsics[i, cam_i, 0, 0]
+        radius = focal * t.size[box_i].amax(-1) / (2 * zz * stride)
+        sigma = (radius / 3).clamp(min=0.4)
+        g = torch.exp(-((jj[None] - cu[:, None, None]) ** 2 + (ii[None] - cv[:, None, None]) ** 2)
+                      / (2 * sigma[:, None, None] ** 2))
+        slot = cam_i * num_classes + t.labels[box_i]
+        g = g.flatten(1)
+        heat[i].scatter_reduce_(0, slot[:, None].expand_as(g), g, "amax")
+        depth[i].scatter_reduce_(0, cam_i * h * w + cv * w + cu, zz, "amin")
+    depth = torch.where(torch.isinf(depth), torch.nan, depth)
+    return heat.view(b, n, num_classes, h, w), depth.view(b, n, h, w)
+
+
+class LASPCriterion:
+    def __init__(self, cfg: ModelConfig) -> None:
+        self.cfg = cfg
+        self.code_weights = torch.tensor(cfg.code_weights)
+        # attributes a class may carry, (classes, attributes)
+        from ..classes import ATTRIBUTE_INDEX, CLASS_ATTRIBUTES
+        mask = torch.zeros(cfg.num_classes, cfg.num_attributes, dtype=torch.bool)
+        for c, name in enumerate(DETECTION_CLASSES[: cfg.num_classes]):
+            for a in CLASS_ATTRIBUTES[name]:
+                mask[c, ATTRIBUTE_INDEX[a]] = True
+        self.attr_mask = mask
+
+    def _box_l1(self, pred: torch.Tensor, gt_code: torch.Tensor, gt_vel: torch.Tensor
+                ) -> torch.Tensor:
+        w = self.code_weights.to(pred.device)
+        diff = (pred - gt_code).abs() * w
+        known = torch.isfinite(gt_vel).all(-1)
+        diff[..., 8:] = diff[..., 8:] * known[..., None]
+        return diff.sum()
+
+    def _set_losses(self, logits: torch.Tensor, code: torch.Tensor, attr: torch.Tensor | None,
+                    pred_idx: list[torch.Tensor], gt_idx: list[torch.Tensor],
+                    targets: Sequence[FrameTargets], valid: torch.Tensor
+                    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Focal, L1 and attribute sums for one layer given an assignment per item."""
+        cfg = self.cfg
+        onehot = torch.zeros_like(logits)
+        box = logits.new_zeros(())
+        attr_terms = []
+        for b, t in enumerate(targets):
+            q, g = pred_idx[b], gt_idx[b]
+            onehot[b, q, t.labels[g]] = 1.0
+            box = box + self._box_l1(code[b, q], t.code()[g], t.velocity[g])
+            if attr is not None:
+                has = t.attribute[g] >= 0
+                if has.any():
+                    lg = attr[b, q[has]].masked_fill(
+                        ~self.attr_mask.to(attr.device)[t.labels[g[has]]], -1e4)
+                    attr_terms.append(F.cross_entropy(lg, t.attribute[g[has]], reduction="sum"))
+        cls = sigmoid_focal_loss(logits[valid], onehot[valid], cfg.focal_alpha, cfg.focal_gamma)
+        attr_sum = torch.stack(attr_terms).sum() if attr_terms else logits.new_zeros(())
+        return cls, box, attr_sum
+
+    def __call__(self, out: FrameOutput, targets: Sequence[FrameTargets]
+                 ) -> dict[str, torch.Tensor]:
+        cfg = self.cfg
+        dev = out.logits.device
+        targets = [t.to(dev) for t in targets]
+        num_gt = max(sum(len(t) for t in targets), 1)
+        w = self.code_weights.to(dev)
+        zero = out.logits.new_zeros(())
+        parts = {"cls": zero, "box": zero, "attr": zero, "dn_cls": zero, "dn_box": zero}
+        layers = out.logits.shape[0]
+        final_match: list[tuple[torch.Tensor, torch.Tensor]] = []
+        for layer in range(layers):
+            matches = [
+                hungarian_match(out.logits[layer, b], out.code[layer, b], t.labels, t.code(), w,
+                                cfg.match_cls, cfg.match_box, cfg.focal_alpha, cfg.focal_gamma,
+                                out.query_valid[b])
+                for b, t in enumerate(targets)
+            ]
+            cls, box, attr = self._set_losses(
+                out.logits[layer], out.code[layer], out.attr[layer],
+                [m[0] for m in matches], [m[1] for m in matches], targets, out.query_valid,
+            )
+            parts["cls"] = parts["cls"] + cls / num_gt
+            parts["box"] = parts["box"] + box / num_gt
+            parts["attr"] = parts["attr"] + attr / num_gt
+            if out.dn is not None and out.dn_logits is not None and out.dn_code is not None:
+                dn = out.dn
+                ar = torch.arange(dn.size, device=dev)
+                q_idx = [ar[dn.valid[b]] for b in range(len(targets))]
+                g_idx = [dn.gt_index[b, dn.valid[b]] for b in range(len(targets))]
+                dcls, dbox, _ = self._set_losses(out.dn_logits[layer], out.dn_code[layer], None,
+                                                 q_idx, g_idx, targets, dn.valid)
+                num_dn = max(int(dn.valid.sum()), 1)
+                parts["dn_cls"] = parts["dn_cls"] + dcls / num_dn
+                parts["dn_box"] = parts["dn_box"] + dbox / num_dn
+            final_match = matches
+        for k in parts:
+            parts[k] = parts[k] / layers
+        parts["traj"], parts["mode"] = self._trajectory(out, targets, final_match)
+        parts["dense"] = self._dense(out, targets) if out.heat is not None else zero
+        parts["loss"] = (
+            cfg.loss_cls * (parts["cls"] + parts["dn_cls"])
+            + cfg.loss_box * (parts["box"] + parts["dn_box"])
+            + cfg.loss_attr * parts["attr"] + cfg.loss_traj * parts["traj"]
+            + cfg.loss_mode * parts["mode"] + cfg.loss_dense * parts["dense"]
+        )
+        return parts
+
+    def _trajectory(self, out: FrameOutput, targets: Sequence[FrameTargets],
+                    matches: list[tuple[torch.Tensor, torch.Tensor]]
+                    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """WTA L1 + mode CE over matched queries that have trajectories and a GT future."""
+        m = out.query_valid.shape[1]
+        dev = out.traj.device
+        preds, logits, anchors, gts, valids = [], [], [], [], []
+        for b, t in enumerate(targets):
+            q, g = matches[b]
+            slot = torch.full((m,), -1, dtype=torch.long, device=dev)
+            slot[out.traj_index[b]] = torch.arange(out.traj_index.shape[1], device=dev)
+            pos = slot[q]
+            keep = (pos >= 0) & t.traj_valid[g].any(-1)
+            pos, g = pos[keep], g[keep]
+            preds.append(out.traj[:, b, pos])  # (Lt, n, K, S, 2)
+            logits.append(out.traj_logits[:, b, pos])
+            anchors.append(out.traj_anchor[b, pos])
+            gts.append(t.traj[g])
+            valids.append(t.traj_valid[g])
+        pred, logit = torch.cat(preds, 1), torch.cat(logits, 1)
+        anchor, gt, valid = torch.cat(anchors), torch.cat(gts), torch.cat(valids)
+        n = gt.shape[0]
+        if n == 0:
+            zero = out.traj.sum() * 0.0
+            return zero, zero
+        # winner: the anchor nearest the GT at its last valid step
+        steps = torch.arange(valid.shape[1], device=dev)
+        last = torch.where(valid, steps, -1).amax(-1)  # (n,)
+        gt_last = gt[torch.arange(n, device=dev), last]  # (n, 2)
+        anchor_last = anchor[torch.arange(n, device=dev), :, last]  # (n, K, 2)
+        winner = (anchor_last - gt_last[:, None]).norm(dim=-1).argmin(-1)  # (n,)
+        best = pred[:, torch.arange(n, device=dev), winner]  # (Lt, n, S, 2)
+        err = (best - gt[None]).abs().sum(-1) * valid[None]  # (Lt, n, S)
+        reg = (err.sum(-1) / valid.sum(-1).clamp(min=1)).mean()
+        mode = F.cross_entropy(logit.flatten(0, 1), winner.repeat(logit.shape[0]))
+        return reg, mode
+
+    def _dense(self, out: FrameOutput, targets: Sequence[FrameTargets]) -> torch.Tensor:
+        assert out.heat is not None and out.depth is not None
+        h, w = out.heat.shape[-2:]
+        heat_t, depth_t = dense_targets(targets, out.intrinsics.float(), out.sensor_to_ego.float(),
+                                        (h, w), self.cfg.stride, self.cfg.num_classes)
+        loss = gaussian_focal_loss(out.heat, heat_t)
+        known = torch.isfinite(depth_t)
+        if known.any():
+            loss = loss + (out.depth[known] - depth_t[known].log()).abs().mean()
+        return loss
