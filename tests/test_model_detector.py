@@ -1,0 +1,259 @@
+"""The assembled LASP model on a generated world: training steps, streaming, decode, checkpoints,
+intention points."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from synth_world import make_world
+
+from lasp.shared.classes import CLASS_INDEX
+from lasp.shared.data.reader import Dataset
+from lasp.shared.geometry import transform_points
+from lasp.shared.model import (
+    LASPDetector,
+    compute_intention_points,
+    decode_boxes,
+    frame_targets,
+    load_checkpoint,
+    make_batch,
+    save_checkpoint,
+    targets_from_boxes,
+    tiny_config,
+)
+from lasp.shared.model.intention import IntentionHead, default_intention_points, kmeans, to_ego
+from lasp.shared.model.losses import LASPCriterion
+
+
+@pytest.fixture(scope="module")
+def world(tmp_path_factory: pytest.TempPathFactory) -> Dataset:
+    root = make_world(tmp_path_factory.mktemp("model_world"), scenes=1, duration=1.0,
+                      width=160, height=90)
+    return Dataset(root)
+
+
+def model_for(temporal: str = "ode", **cfg) -> LASPDetector:
+    torch.manual_seed(0)
+    return LASPDetector(tiny_config(temporal=temporal, **cfg))
+
+
+def test_two_training_steps_on_a_clip_give_finite_losses_and_gradients(world: Dataset) -> None:
+    model = model_for().train()
+    cfg = model.cfg
+    frames = world.frames
+    clip = [frames[0], frames[3]]  # 250 ms apart
+    batches = [make_batch([f], cfg) for f in clip]
+    tgts = [[frame_targets(world, f, cfg)] for f in clip]
+    assert all(len(t[0]) > 0 for t in tgts)
+    opt = torch.optim.AdamW(model.parameters(), lr=1e-3)
+    for _ in range(2):
+        outputs, memory = model.forward_clip(batches, tgts)
+        losses = model.loss(outputs, tgts)
+        expected = {"cls", "box", "attr", "dn_cls", "dn_box", "traj", "mode", "dense", "loss"}
+        assert set(losses) == expected
+        for name, value in losses.items():
+            assert torch.isfinite(value), name
+        for name in ("cls", "box", "dn_cls", "dn_box", "traj", "mode", "dense"):
+            assert losses[name] > 0, name
+        opt.zero_grad()
+        losses["loss"].backward()
+        grads = {n: p.grad for n, p in model.named_parameters()}
+        assert all(g is None or torch.isfinite(g).all() for g in grads.values())
+        for part in ("backbone", "pe", "decoder", "heads", "temporal", "intention", "dense",
+                     "dn_label", "reference_points"):
+            assert any(g is not None and g.abs().sum() > 0
+                       for n, g in grads.items() if n.startswith(part)), part
+        opt.step()
+    # the second frame decoded propagated queries from the first
+    assert outputs[1].query_valid[:, cfg.num_queries:].any()
+    assert memory.valid.sum() > 0
+
+
+def test_matching_queries_never_see_the_denoising_queries(world: Dataset) -> None:
+    model = model_for().train()
+    cfg = model.cfg
+    batch = make_batch([world.frames[0]], cfg)
+    tgt = [frame_targets(world, world.frames[0], cfg)]
+    with torch.no_grad():
+        with_dn, _ = model.forward_frame(batch, None, tgt)
+        without, _ = model.forward_frame(batch, None, None)
+    assert with_dn.dn is not None and without.dn is None
+    assert torch.allclose(with_dn.logits, without.logits, atol=1e-5)
+    assert torch.allclose(with_dn.code, without.code, atol=1e-4)
+
+
+def test_streaming_steps_carry_memory_and_reset_on_request(world: Dataset) -> None:
+    model = model_for().eval()
+    cfg = model.cfg
+    frames = [world.frames[i] for i in (0, 1, 5)]  # 83 ms then 333 ms: irregular
+    memory = None
+    outs = []
+    for f in frames:
+        out, memory = model.step(make_batch([f], cfg), memory)
+        outs.append(out)
+        assert memory.timestamp[0, 0] == f.timestamp
+    assert memory.valid.sum() == min(3 * cfg.memory_topk, cfg.memory_len)
+    fresh, _ = model.step(make_batch([frames[2]], cfg), None)
+    assert (outs[2].logits - fresh.logits).abs().max() > 1e-4  # history made a difference
+    valid = fresh.query_valid[0]
+    assert valid.sum() == cfg.num_queries  # no history: only the new queries count
+    after_reset, mem2 = model.step(make_batch([frames[2]], cfg), memory.reset())
+    assert torch.equal(after_reset.query_valid, fresh.query_valid)
+    assert torch.allclose(after_reset.logits[:, 0, valid], fresh.logits[:, 0, valid], atol=1e-5)
+    assert mem2.valid.sum() == cfg.memory_topk
+    flagged, _ = model.step(make_batch([frames[2]], cfg, reset=[True]), memory)
+    assert torch.allclose(flagged.logits[:, 0, valid], fresh.logits[:, 0, valid], atol=1e-5)
+
+    boxes = decode_boxes(outs[2], cfg.traj_times)
+    assert len(boxes) == cfg.traj_topk
+    assert boxes.traj.shape == (len(boxes), cfg.num_modes, cfg.traj_steps, 2)
+    assert np.allclose(boxes.traj_prob.sum(1), 1.0) and np.all(np.diff(boxes.score) <= 0)
+    ego = frames[2].ego_to_global
+    local = transform_points(np.linalg.inv(ego), boxes.center)
+    assert np.all(np.abs(local[:, :2]) <= 51.2 + 1e-3)  # in range of the ego, in global frame
+    assert np.abs(boxes.center[:, 0] - ego[0, 3]).max() < 52  # ego is ~150 m from the origin
+    assert np.abs(ego[:2, 3]).max() > 60
+
+
+def test_decode_then_targets_round_trips_the_ego_frame(world: Dataset) -> None:
+    model = model_for().eval()
+    cfg = model.cfg
+    frame = world.frames[2]
+    out, _ = model.step(make_batch([frame], cfg))
+    boxes = decode_boxes(out, cfg.traj_times)
+    back = targets_from_boxes(boxes, frame.ego_to_global, cfg, boxes.traj[:, 0],
+                              np.ones(boxes.traj.shape[::2][:2], bool))
+    idx = out.traj_index[0]
+    order = torch.argsort(out.scores()[0, idx], descending=True)
+    code = out.code[-1, 0, idx[order]]
+    assert torch.allclose(back.center, code[:, :3], atol=1e-3)
+    assert torch.allclose(back.size.log(), code[:, 3:6], atol=1e-4)
+    yaw = torch.atan2(code[:, 6], code[:, 7])
+    assert torch.allclose(torch.sin(back.yaw - yaw), torch.zeros(len(yaw)), atol=1e-4)
+    assert torch.allclose(back.velocity, code[:, 8:], atol=1e-4)
+    assert torch.allclose(back.traj, out.traj[-1, 0, order, 0], atol=1e-3)
+    # a detection's attribute is one its class may carry
+    for label, attr in zip(boxes.label, boxes.attribute, strict=True):
+        if label in (CLASS_INDEX["traffic_cone"], CLASS_INDEX["barrier"]):
+            assert attr == -1
+        else:
+            assert attr >= 0
+
+
+def test_checkpoint_round_trip(world: Dataset, tmp_path: Path) -> None:
+    pts = default_intention_points(10, 6, 2.0) + 0.5
+    torch.manual_seed(0)
+    model = LASPDetector(tiny_config(temporal="mln"), intention_points=pts).eval()
+    path = tmp_path / "m.pt"
+    save_checkpoint(path, model, extra={"step": 7, "command": "lasp train ..."})
+    loaded, extra = load_checkpoint(path)
+    assert extra == {"step": 7, "command": "lasp train ..."}
+    assert loaded.cfg == model.cfg and not loaded.training
+    assert np.array_equal(loaded.intention_points, pts)
+    batch = make_batch([world.frames[0]], model.cfg)
+    a, _ = model.step(batch)
+    b, _ = loaded.step(batch)
+    assert torch.equal(a.logits, b.logits) and torch.equal(a.traj, b.traj)
+    raw = torch.load(path, weights_only=True)
+    raw["version"] = 99
+    torch.save(raw, tmp_path / "old.pt")
+    with pytest.raises(ValueError, match="version"):
+        load_checkpoint(tmp_path / "old.pt")
+
+
+def test_kmeans_is_deterministic_and_finds_clusters() -> None:
+    rng = np.random.default_rng(0)
+    centres = np.array([[0.0, 0.0], [20.0, 0.0], [15.0, 8.0]])
+    pts = np.concatenate([c + rng.normal(0, 0.3, (50, 2)) for c in centres])
+    a, b = kmeans(pts, 3, seed=4), kmeans(pts, 3, seed=4)
+    assert np.array_equal(a, b)
+    for c in centres:
+        assert np.linalg.norm(a - c, axis=1).min() < 0.3
+    few = kmeans(np.array([[1.0, 2.0], [1.0, 2.0], [3.0, 0.0]]), 6, seed=0)
+    assert few.shape == (6, 2) and len(np.unique(few, axis=0)) == 2
+
+
+def test_intention_points_from_the_training_split_are_in_the_agents_frame(world: Dataset
+                                                                          ) -> None:
+    pts = compute_intention_points(world, num_modes=6, horizon_s=0.5, seed=1)
+    again = compute_intention_points(world, num_modes=6, horizon_s=0.5, seed=1)
+    assert pts.shape == (10, 6, 2) and pts.dtype == np.float32 and np.array_equal(pts, again)
+    car = pts[CLASS_INDEX["car"]]
+    far = car[np.argmax(np.linalg.norm(car, axis=1))]
+    # in the world the ego's road runs along global -x; in each car's frame motion is forward
+    assert far[0] > 2.0 and abs(far[1]) < far[0]
+
+
+def test_intention_head_modes_start_at_their_points_and_refine_per_layer() -> None:
+    torch.manual_seed(0)
+    cfg = tiny_config()
+    pts = default_intention_points(10, 6, 2.0)
+    head = IntentionHead(cfg, pts)
+    det = torch.randn(1, 5, cfg.embed_dims)
+    centre = torch.tensor([[[10.0, 5.0, 0.0]] * 3])
+    yaw = torch.tensor([[0.0, np.pi / 2, np.pi]])
+    label = torch.tensor([[0, 5, 9]])
+    traj, logits, anchor = head(det, torch.ones(1, 5, dtype=torch.bool),
+                                torch.tensor([[0, 2, 4]]), centre, yaw, label)
+    assert traj.shape == (cfg.traj_layers, 1, 3, 6, 4, 2) and logits.shape == (2, 1, 3, 6)
+    # anchors end at the class's intention points, rotated by the agent's heading
+    end = anchor[0, :, :, -1]
+    expected = to_ego(torch.from_numpy(pts)[label[0]][None], centre[..., :2], yaw)[0]
+    assert torch.allclose(end, expected, atol=1e-4)
+    assert torch.allclose(end[1, 2], torch.tensor([10.0, 5.0 + 16.0]), atol=1e-4)  # turned left
+    assert (traj[1] - traj[0]).abs().max() > 1e-4  # the second layer refines the first
+    traj.sum().backward()
+    assert head.intent_mlp[0].weight.grad.abs().sum() > 0
+
+
+def test_trajectory_loss_is_winner_take_all_on_the_nearest_anchor(world: Dataset) -> None:
+    model = model_for().train()
+    cfg = model.cfg
+    frame = world.frames[0]
+    with torch.no_grad():
+        out, _ = model.forward_frame(make_batch([frame], cfg))
+    t = frame_targets(world, frame, cfg)
+    has = t.traj_valid.any(-1)
+    n = min(int(has.sum()), 20)
+    assert n > 0
+    gt_i = torch.nonzero(has)[:n, 0]
+    matches = [(torch.arange(n), gt_i)]
+    gt = t.traj[gt_i]
+    anchor = gt[:, None].repeat(1, 6, 1, 1) + 100.0  # every anchor far ...
+    anchor[:, 2] = gt  # ... but mode 2's
+    traj = out.traj.clone()
+    traj[:, 0, :n] = anchor + 10.0
+    logits = torch.zeros_like(out.traj_logits)
+    logits[:, 0, :n, 2] = 20.0
+    crit = LASPCriterion(cfg)
+    right = traj.clone()
+    right[:, 0, :n, 2] = gt
+    anchors = out.traj_anchor.clone()
+    anchors[0, :n] = anchor
+    base = replace(out, traj_logits=logits)
+    reg, mode = crit._trajectory(replace(base, traj=right, traj_anchor=anchors), [t], matches)
+    assert reg < 1e-4 and mode < 1e-4
+    wrong = traj.clone()
+    wrong[:, 0, :n, 3] = gt  # a perfect non-winning mode does not count
+    reg, mode = crit._trajectory(replace(base, traj=wrong, traj_anchor=anchors), [t], matches)
+    assert reg > 5.0
+
+
+@pytest.mark.parametrize("temporal", ["none", "mln"])
+def test_every_temporal_mode_trains_and_streams(world: Dataset, temporal: str) -> None:
+    model = model_for(temporal).train()
+    cfg = model.cfg
+    clip = [world.frames[0], world.frames[2]]
+    tg = [[frame_targets(world, f, cfg)] for f in clip]
+    outs, _ = model.forward_clip([make_batch([f], cfg) for f in clip], tg)
+    loss = model.loss(outs, tg)["loss"]
+    loss.backward()
+    assert torch.isfinite(loss)
+    model.eval()
+    out, mem = model.step(make_batch([clip[0]], cfg))
+    out, mem = model.step(make_batch([clip[1]], cfg), mem)
+    assert len(decode_boxes(out, cfg.traj_times, score_threshold=0.0)) == cfg.traj_topk
