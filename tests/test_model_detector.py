@@ -257,3 +257,21 @@ def test_every_temporal_mode_trains_and_streams(world: Dataset, temporal: str) -
     out, mem = model.step(make_batch([clip[0]], cfg))
     out, mem = model.step(make_batch([clip[1]], cfg), mem)
     assert len(decode_boxes(out, cfg.traj_times, score_threshold=0.0)) == cfg.traj_topk
+
+
+def test_a_batch_with_an_empty_item_and_per_item_reset(world: Dataset) -> None:
+    model = model_for().train()
+    cfg = model.cfg
+    f0, f1 = world.frames[0], world.frames[2]
+    t = frame_targets(world, f0, cfg)
+    empty = replace(t, **{k: getattr(t, k)[:0] for k in t.__dataclass_fields__})
+    batch = make_batch([f0, f1], cfg)
+    out, memory = model.forward_frame(batch, None, [t, empty])
+    losses = model.loss(out, [t, empty])
+    assert all(torch.isfinite(v) for v in losses.values()) and losses["box"] > 0
+    losses["loss"].backward()
+    nothing = model.loss(model.forward_frame(batch, None, [empty, empty])[0], [empty, empty])
+    assert nothing["box"] == 0 and nothing["traj"] == 0 and torch.isfinite(nothing["loss"])
+    out, _ = model.forward_frame(make_batch([f1, f0], cfg, reset=[False, True]), memory)
+    propagated = out.query_valid[:, cfg.num_queries:]
+    assert propagated[0].any() and not propagated[1].any()
