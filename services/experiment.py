@@ -10,6 +10,7 @@ complete bench (its own run id and run folder) and summarised from its report:
     net: [local]                   # local, or a link between two test hosts (below)
     methods: [zero-hold, kalman]   # the compensators started and reported
     vary: {LASP_RATE: ["1.0"]}     # any other compose variable, one axis each
+    plot_latency: processing       # or end_to_end: the x axis of the latency plots
     env: {LASP_SPLIT: val}         # compose variables for every point
     timeout_s: 600                 # per point
 
@@ -53,6 +54,11 @@ KNOWN_KEYS = {
     "vary",
     "env",
     "timeout_s",
+    "plot_latency",
+}
+LATENCY_AXES = {  # plot_latency: which measured latency the plots put on their x axis
+    "processing": ("processing_ms_p50", "detector latency p50 (ms)"),
+    "end_to_end": ("end_to_end_ms_p50", "end-to-end latency p50, frame to detection (ms)"),
 }
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT_COMPOSE = REPO / "docker-compose.yml"
@@ -87,6 +93,7 @@ class Grid:
     env: dict[str, str] = field(default_factory=dict)
     timeout_s: float = 600.0
     description: str = ""
+    plot_latency: str = "processing"
 
     @property
     def needs_hosts(self) -> bool:
@@ -205,6 +212,9 @@ def load_grid(path: str | Path) -> Grid:
     for key in [*vary, *env]:
         if key in owned:
             raise GridError(f"{p}: {key} is set by the experiment (use cpus/profiles)")
+    plot_latency = str(doc.get("plot_latency", "processing"))
+    if plot_latency not in LATENCY_AXES:
+        raise GridError(f"{p}: plot_latency is one of {sorted(LATENCY_AXES)}")
     try:
         timeout_s = float(doc.get("timeout_s", 600.0))
     except (TypeError, ValueError):
@@ -221,6 +231,7 @@ def load_grid(path: str | Path) -> Grid:
         env={str(k): str(v) for k, v in env.items()},
         timeout_s=timeout_s,
         description=str(doc.get("description") or ""),
+        plot_latency=plot_latency,
     )
 
 
@@ -467,6 +478,7 @@ def run_experiment(
         "grid_file": str(grid.path),
         "data": str(data),
         "methods": grid.methods,
+        "plot_latency": grid.plot_latency,
         "compose": str(derived),
         "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
         "points": [],
@@ -602,16 +614,17 @@ def markdown(result: dict) -> str:
     nets = {p["axes"]["net"]: p["axes"]["net_detail"] for p in result["points"]}
     lines += ["Net: " + "; ".join(f"{k} = {v}" for k, v in nets.items()), ""]
     lines += [
-        "Plots: `experiment.png` (online mAP, NDS and online/offline ratio against detector "
-        "latency), `score_vs_fps.png` (against streaming frame rate), `ratio.png`.",
+        "Plots: `experiment.png` (online mAP, NDS and online/offline ratio against "
+        f"{LATENCY_AXES[result.get('plot_latency', 'processing')][1][:-5]}), "
+        "`score_vs_fps.png` (against streaming frame rate), `ratio.png`.",
         "",
     ]
     return "\n".join(lines)
 
 
-def _series(result: dict, x_key: str) -> dict[tuple[str, str], list[tuple[float, dict]]]:
-    """(method, net) -> [(x, method entry)] sorted by x, completed points only."""
-    out: dict[tuple[str, str], list[tuple[float, dict]]] = {}
+def _series(result: dict, x_key: str) -> dict[str, list[tuple[float, dict]]]:
+    """method -> [(x, method entry)] sorted by x, completed points only."""
+    out: dict[str, list[tuple[float, dict]]] = {}
     for p in result["points"]:
         s = p.get("summary")
         if p["status"] != "ok" or not s or s.get(x_key) is None:
@@ -619,7 +632,7 @@ def _series(result: dict, x_key: str) -> dict[tuple[str, str], list[tuple[float,
         for m in result["methods"]:
             e = s["methods"].get(m)
             if e:
-                out.setdefault((m, p["axes"]["net"]), []).append(
+                out.setdefault(m, []).append(
                     (
                         float(s[x_key]),
                         {**e, "offline_mAP": s["offline_mAP"], "offline_NDS": s["offline_NDS"]},
@@ -638,21 +651,17 @@ def plot(result: dict, out: Path) -> list[Path]:
     methods = result["methods"]
     colours = {m: f"C{i}" for i, m in enumerate(methods)}
     markers = {m: "osD^vP*X"[i % 8] for i, m in enumerate(methods)}  # coinciding lines show
-    nets = sorted({p["axes"]["net"] for p in result["points"]})
-    styles = {n: s for n, s in zip(nets, itertools.cycle(["-", "--", ":", "-."]), strict=False)}
     written = []
 
     def lines(ax, series, key: str, offline_key: str | None) -> None:
-        for (m, net), pts in series.items():
-            label = m if len(nets) == 1 else f"{m} ({net})"
+        for m, pts in series.items():
             ax.plot(
                 [x for x, _ in pts],
                 [e[key] for _, e in pts],
                 marker=markers[m],
                 markersize=7 if markers[m] == "o" else 5,
                 color=colours[m],
-                linestyle=styles[net],
-                label=label,
+                label=m,
             )
         if offline_key:
             first = next(iter(series.values()), [])
@@ -667,7 +676,8 @@ def plot(result: dict, out: Path) -> list[Path]:
                 )
         ax.grid(alpha=0.3)
 
-    by_lat = _series(result, "processing_ms_p50")
+    x_key, x_label = LATENCY_AXES[result.get("plot_latency", "processing")]
+    by_lat = _series(result, x_key)
     fig, axes = plt.subplots(1, 3, figsize=(13, 3.8))
     for ax, key, off, ylabel in (
         (axes[0], "online_mAP", "offline_mAP", "online mAP"),
@@ -675,10 +685,10 @@ def plot(result: dict, out: Path) -> list[Path]:
         (axes[2], "ratio", None, "online / offline mAP"),
     ):
         lines(ax, by_lat, key, off)
-        ax.set_xlabel("detector latency p50 (ms)")
+        ax.set_xlabel(x_label)
         ax.set_ylabel(ylabel)
     axes[0].legend(fontsize=8)
-    fig.suptitle(f"{result['name']}: streaming scores against detector latency", fontsize=11)
+    fig.suptitle(f"{result['name']}: streaming scores against {x_label[:-5]}", fontsize=11)
     fig.tight_layout()
     fig.savefig(out / "experiment.png", dpi=90)
     plt.close(fig)

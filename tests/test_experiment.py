@@ -64,6 +64,7 @@ def test_grid_axes_make_every_combination(tmp_path: Path) -> None:
         ({"methods": ["zero-hold"], "gpus": [1]}, "unknown keys ['gpus']"),
         ({"methods": ["zero-hold"], "net": [{"rate_mbit": -1}]}, "rate_mbit must be > 0"),
         ({"methods": ["zero-hold"], "env": {"LASP_PROFILE": "orin"}}, "set by the experiment"),
+        ({"methods": ["zero-hold"], "plot_latency": "wall"}, "plot_latency is one of"),
     ],
 )
 def test_bad_grids_are_refused_with_the_reason(tmp_path: Path, doc: dict, message: str) -> None:
