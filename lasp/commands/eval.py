@@ -1,0 +1,69 @@
+"""`lasp eval --data DIR --checkpoint FILE [--split val] [--interval-ms ...]`: offline metrics
+of a LASP checkpoint at regular and irregular frame intervals, plus minADE/minFDE."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+DEFAULT_INTERVALS = ("83", "orin")
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("eval", help="offline nuScenes and trajectory metrics of a checkpoint")
+    p.add_argument("--data", required=True, help="dataroot")
+    p.add_argument("--checkpoint", required=True, help="LASP checkpoint (.pt)")
+    p.add_argument("--split", default="val", help="split to evaluate ('all': every scene)")
+    p.add_argument(
+        "--interval-ms", nargs="+", default=list(DEFAULT_INTERVALS), metavar="SPEC",
+        help="frame intervals: a number of ms (regular, rounded to whole sweeps) or a latency "
+             "profile name/path for irregular intervals (default: 83 orin)",
+    )
+    p.add_argument("--seed", type=int, default=0, help="seed of the irregular intervals")
+    p.add_argument("--score-threshold", type=float, default=0.0)
+    p.add_argument("--threads", type=int, default=None, help="default: the usable CPUs")
+    p.add_argument("--json", default=None, help="also write the metrics JSON to this file")
+    p.add_argument("--table", action="store_true", help="print a table instead of JSON")
+    p.set_defaults(func=_eval)
+
+
+def _error(msg: str) -> int:
+    print(f"error: {msg}", file=sys.stderr)
+    return 2
+
+
+def _eval(args: argparse.Namespace) -> int:
+    from lasp.shared.data.errors import DatasetError
+    from lasp.shared.data.reader import Dataset
+    from lasp.shared.profiles import ProfileError
+
+    if not Path(args.checkpoint).is_file():
+        return _error(f"{args.checkpoint}: no such checkpoint")
+    if not Path(args.data).is_dir():
+        return _error(f"{args.data}: no such dataroot")
+    from lasp.shared.training.evaluate import IntervalSpec, evaluate, format_table, set_threads
+
+    try:
+        specs = [IntervalSpec.parse(s) for s in args.interval_ms]
+        ds = Dataset(args.data, split=None if args.split == "all" else args.split)
+    except (ValueError, ProfileError, DatasetError) as exc:
+        return _error(str(exc).splitlines()[0])
+    if not ds.scenes:
+        return _error(f"{args.data}: split {args.split!r} has no scenes")
+    set_threads(args.threads)
+    from lasp.shared.model import load_checkpoint
+
+    try:
+        model, extra = load_checkpoint(args.checkpoint)
+    except (ValueError, KeyError, RuntimeError, OSError) as exc:
+        return _error(f"{args.checkpoint}: {str(exc).splitlines()[0]}")
+    report = evaluate(model, ds, specs, seed=args.seed, score_threshold=args.score_threshold)
+    report |= {"checkpoint": str(args.checkpoint), "step": extra.get("step"),
+               "split": args.split, "temporal": model.cfg.temporal}
+    text = json.dumps(report, indent=1, default=float)
+    if args.json:
+        Path(args.json).write_text(text + "\n")
+    print(format_table(report) if args.table else text)
+    return 0

@@ -1,0 +1,81 @@
+"""`lasp train --data DIR [--config FILE] [--out DIR] [--resume]`: train the LASP model."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shlex
+import sys
+from pathlib import Path
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("train", help="train the LASP detector on a dataroot's train split")
+    p.add_argument("--data", default=None, help="dataroot (default: the config's `data`)")
+    p.add_argument("--config", default=None, help="TrainConfig file (.json or .yaml)")
+    p.add_argument("--out", default="runs/train", help="folder for checkpoints and the log")
+    p.add_argument("--resume", action="store_true",
+                   help="continue from OUT/checkpoint_last.pt (its config unless --config)")
+    p.add_argument("--steps", type=int, default=None, help="override the config's step count")
+    p.add_argument("--threads", type=int, default=None, help="override the config's threads")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=_train)
+
+
+def _error(msg: str) -> int:
+    print(f"error: {msg}", file=sys.stderr)
+    return 2
+
+
+def _train(args: argparse.Namespace) -> int:
+    from dataclasses import replace
+
+    from lasp.shared.data.errors import DatasetError
+    from lasp.shared.training.config import TrainConfig, TrainConfigError
+
+    out = Path(args.out)
+    try:
+        if args.config:
+            cfg = TrainConfig.load(args.config)
+        elif args.resume:
+            cfg = _config_of_checkpoint(out / "checkpoint_last.pt")
+        else:
+            cfg = TrainConfig()
+        if args.steps is not None:
+            cfg = replace(cfg, steps=args.steps)
+        if args.threads is not None:
+            cfg = replace(cfg, threads=args.threads)
+    except TrainConfigError as exc:
+        return _error(str(exc))
+    data = args.data or cfg.data
+    if not data:
+        return _error("no dataroot: pass --data DIR (or set `data` in the config)")
+    if not Path(data).is_dir():
+        return _error(f"{data}: no such dataroot")
+    from lasp.shared.training.loop import train
+
+    command = "lasp " + " ".join(shlex.quote(a) for a in sys.argv[1:])
+    try:
+        summary = train(cfg, data, out, resume=args.resume, progress=not args.no_progress,
+                        command=command)
+    except (TrainConfigError, DatasetError) as exc:
+        return _error(str(exc))
+    except ValueError as exc:  # e.g. scenes too short for the clip length
+        return _error(str(exc).splitlines()[0])
+    summary.pop("last", None)
+    print(json.dumps(summary, indent=1))
+    return 0
+
+
+def _config_of_checkpoint(path: Path):
+    """The TrainConfig a checkpoint was trained with (for a bare --resume)."""
+    from lasp.shared.training.config import TrainConfig, TrainConfigError
+
+    if not path.is_file():
+        raise TrainConfigError(f"{path}: no checkpoint to resume from")
+    import torch
+
+    extra = torch.load(path, map_location="cpu", weights_only=True).get("extra", {})
+    if "train_config" not in extra:
+        raise TrainConfigError(f"{path}: holds no training config; pass --config")
+    return TrainConfig.from_json(extra["train_config"])

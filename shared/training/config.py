@@ -1,0 +1,118 @@
+"""`TrainConfig`: one file describes a training run (model, data, clips, optimiser, budget).
+
+JSON or YAML (by suffix). The model is given inline (a ModelConfig dict) or as a
+path to a ModelConfig JSON, relative to the config file. Unknown keys are an
+error, so a typo never silently trains the default.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+from ..model.config import ModelConfig
+from .sampling import IntervalConfig
+
+
+class TrainConfigError(ValueError):
+    """A training config that cannot be read or holds bad values."""
+
+
+@dataclass
+class TrainConfig:
+    model: ModelConfig = field(default_factory=ModelConfig)
+    data: str | None = None  # dataroot (the command line's --data wins)
+    split: str = "train"  # split the clips and intention points come from
+    clip_len: int = 3  # frames per clip (memory starts empty per clip)
+    intervals: IntervalConfig = field(default_factory=IntervalConfig)
+    steps: int = 1000  # optimiser steps
+    batch_size: int = 1  # clips per step
+    lr: float = 4e-4  # AdamW
+    weight_decay: float = 0.01
+    warmup_steps: int = 50  # linear warmup, then cosine to min_lr_ratio * lr
+    min_lr_ratio: float = 0.01
+    grad_clip: float = 35.0  # max gradient norm
+    checkpoint_every: int = 100  # steps between checkpoint_last.pt writes
+    seed: int = 0
+    threads: int = 2  # torch.set_num_threads
+    intention_stride: int = 1  # frame stride of the k-means over the training split
+
+    def __post_init__(self) -> None:
+        problems = []
+        if self.clip_len < 1:
+            problems.append("clip_len must be >= 1")
+        if self.steps < 1 or self.batch_size < 1:
+            problems.append("steps and batch_size must be >= 1")
+        if self.lr <= 0 or self.weight_decay < 0 or self.grad_clip <= 0:
+            problems.append("lr and grad_clip must be > 0 and weight_decay >= 0")
+        if self.warmup_steps < 0 or not 0 <= self.min_lr_ratio <= 1:
+            problems.append("warmup_steps must be >= 0 and min_lr_ratio in [0, 1]")
+        if self.checkpoint_every < 1 or self.threads < 1 or self.intention_stride < 1:
+            problems.append("checkpoint_every, threads and intention_stride must be >= 1")
+        if problems:
+            raise TrainConfigError("; ".join(problems))
+
+    def to_dict(self) -> dict[str, Any]:
+        out: dict[str, Any] = {f.name: getattr(self, f.name) for f in fields(self)}
+        out["model"] = self.model.to_dict()
+        out["intervals"] = self.intervals.to_dict()
+        return out
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), indent=1, sort_keys=True)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any], base: Path | None = None) -> TrainConfig:
+        """From a mapping; a string `model` is a ModelConfig JSON path (relative to `base`)."""
+        if not isinstance(data, dict):
+            raise TrainConfigError("a training config must be a mapping")
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise TrainConfigError(f"unknown training config keys: {unknown}")
+        kw = dict(data)
+        try:
+            model = kw.get("model", {})
+            if isinstance(model, str):
+                path = Path(model)
+                if base is not None and not path.is_absolute():
+                    path = base / path
+                kw["model"] = ModelConfig.load(path)
+            elif isinstance(model, dict):
+                kw["model"] = ModelConfig.from_dict(model)
+            kw["intervals"] = IntervalConfig.from_dict(kw.get("intervals", {}))
+            return cls(**kw)
+        except TrainConfigError:
+            raise
+        except (OSError, TypeError, ValueError) as exc:
+            raise TrainConfigError(str(exc).splitlines()[0]) from None
+
+    @classmethod
+    def from_json(cls, text: str) -> TrainConfig:
+        return cls.from_dict(json.loads(text))
+
+    @classmethod
+    def load(cls, path: str | Path) -> TrainConfig:
+        path = Path(path)
+        try:
+            text = path.read_text()
+        except OSError as exc:
+            raise TrainConfigError(f"{path}: {exc.strerror}") from None
+        try:
+            if path.suffix.lower() in (".yaml", ".yml"):
+                import yaml
+
+                data = yaml.safe_load(text) or {}
+            else:
+                data = json.loads(text)
+        except Exception as exc:  # JSON and YAML parse errors, one line either way
+            raise TrainConfigError(f"{path}: cannot parse: {str(exc).splitlines()[0]}") from None
+        try:
+            return cls.from_dict(data, base=path.parent)
+        except TrainConfigError as exc:
+            raise TrainConfigError(f"{path}: {exc}") from None
+
+    def save(self, path: str | Path) -> None:
+        Path(path).write_text(self.to_json() + "\n")

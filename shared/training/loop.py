@@ -1,0 +1,188 @@
+"""The LASP training loop: clips with jittered intervals, AdamW + warmup/cosine, clipping,
+periodic resumable checkpoints and a per-step JSONL log.
+
+Everything a resumed run needs is in `checkpoint_last.pt` (weights, intention
+points, optimiser, scheduler, torch RNG, step, the TrainConfig); the clips of a
+step are a function of (seed, step), so stopping and resuming draws the same data
+an uninterrupted run would. `model.pt` is the same network without the training
+state: the small file to ship and to give the `lasp` plugin.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from ..data.reader import Dataset
+from ..model import (
+    LASPDetector,
+    compute_intention_points,
+    frame_targets,
+    load_checkpoint,
+    make_batch,
+    save_checkpoint,
+)
+from .config import TrainConfig, TrainConfigError
+from .sampling import Clip, ClipSampler, clip_frames, step_rng
+
+LAST = "checkpoint_last.pt"
+MODEL = "model.pt"
+LOG = "train_log.jsonl"
+
+
+def lr_factor(step: int, warmup: int, total: int, min_ratio: float) -> float:
+    """Multiplier of the base lr at `step` (0-based): linear warmup, then cosine decay."""
+    if warmup > 0 and step < warmup:
+        return (step + 1) / warmup
+    span = max(1, total - warmup)
+    progress = min(1.0, (step - warmup) / span)
+    return min_ratio + (1.0 - min_ratio) * 0.5 * (1.0 + math.cos(math.pi * progress))
+
+
+def make_optimizer(model: torch.nn.Module, cfg: TrainConfig) -> torch.optim.AdamW:
+    """AdamW with weight decay on weight matrices only (not norms, biases, embeddings' scales)."""
+    decay, no_decay = [], []
+    for _, p in sorted(model.named_parameters()):
+        if p.requires_grad:
+            (decay if p.ndim >= 2 else no_decay).append(p)
+    return torch.optim.AdamW(
+        [{"params": decay, "weight_decay": cfg.weight_decay},
+         {"params": no_decay, "weight_decay": 0.0}],
+        lr=cfg.lr,
+    )
+
+
+def clip_tensors(ds: Dataset, clips: list[Clip], model_cfg: Any) -> tuple[list, list]:
+    """FrameBatches [t] and targets [t][b] of a batch of clips (labels of the label frames)."""
+    frames = [make_batch(col, model_cfg) for col in clip_frames(clips)]
+    forecast = bool(model_cfg.forecast)
+    targets = [
+        [frame_targets(ds, c.frames[t], model_cfg, label_frame=c.labels[t] if forecast else None)
+         for c in clips]
+        for t in range(len(clips[0].frames))
+    ]
+    return frames, targets
+
+
+def _truncate_log(path: Path, step: int) -> None:
+    """Keep log lines up to `step` (the resumed checkpoint's): later ones are redone."""
+    if not path.is_file():
+        return
+    keep = [ln for ln in path.read_text().splitlines() if ln and json.loads(ln)["step"] <= step]
+    path.write_text("".join(ln + "\n" for ln in keep))
+
+
+def train(
+    cfg: TrainConfig,
+    data: str | Path,
+    out: str | Path,
+    resume: bool = False,
+    progress: bool = True,
+    command: str = "",
+    on_step: Callable[[dict], None] | None = None,
+) -> dict:
+    """Train to `cfg.steps`; returns a summary (steps done, seconds per step, last losses)."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    torch.set_num_threads(cfg.threads)
+    ds = Dataset(data, split=cfg.split)
+    mcfg = cfg.model
+    sampler = ClipSampler(ds, cfg.clip_len, cfg.intervals, mcfg.forecast, mcfg.forecast_tau_s)
+    last = out / LAST
+    start = 0
+    if resume:
+        if not last.is_file():
+            raise TrainConfigError(f"{last}: no checkpoint to resume from")
+        model, extra = load_checkpoint(last)
+        if model.cfg.to_dict() != mcfg.to_dict():
+            raise TrainConfigError(f"{last}: its model config differs from the training config")
+        start = int(extra["step"])
+    else:
+        torch.manual_seed(cfg.seed)
+        points = compute_intention_points(ds, mcfg.num_modes, mcfg.traj_horizon_s,
+                                          seed=cfg.seed, frame_stride=cfg.intention_stride)
+        model = LASPDetector(mcfg, intention_points=points)
+    model.train()
+    opt = make_optimizer(model, cfg)
+    sched = torch.optim.lr_scheduler.LambdaLR(
+        opt, lambda s: lr_factor(s, cfg.warmup_steps, cfg.steps, cfg.min_lr_ratio)
+    )
+    elapsed = 0.0
+    if resume:
+        opt.load_state_dict(extra["optimizer"])
+        sched.load_state_dict(extra["scheduler"])
+        torch.set_rng_state(extra["torch_rng"])
+        elapsed = float(extra.get("elapsed_s", 0.0))
+        _truncate_log(out / LOG, start)
+    else:
+        (out / LOG).write_text("")
+    cfg.save(out / "train_config.json")
+
+    def extra_state(step: int, full: bool) -> dict:
+        base = {"step": step, "command": command, "data": str(data), "elapsed_s": elapsed,
+                "train_config": cfg.to_json()}
+        if full:
+            base |= {"optimizer": opt.state_dict(), "scheduler": sched.state_dict(),
+                     "torch_rng": torch.get_rng_state()}
+        return base
+
+    from tqdm import tqdm
+
+    bar = tqdm(total=cfg.steps, initial=start, disable=not progress, unit="step",
+               dynamic_ncols=True)
+    record: dict = {}
+    skipped = 0
+    timed: list[float] = []
+    with (out / LOG).open("a") as log:
+        for step in range(start, cfg.steps):
+            t0 = time.perf_counter()
+            clips = sampler.batch(step_rng(cfg.seed, step), cfg.batch_size)
+            frames, targets = clip_tensors(ds, clips, mcfg)
+            outputs, _ = model.forward_clip(frames, targets)
+            losses = model.loss(outputs, targets)
+            opt.zero_grad(set_to_none=True)
+            finite = bool(torch.isfinite(losses["loss"]))
+            grad_norm = float("nan")
+            if finite:
+                losses["loss"].backward()
+                grad_norm = float(torch.nn.utils.clip_grad_norm_(model.parameters(),
+                                                                 cfg.grad_clip))
+                opt.step()
+            else:  # a non-finite loss would poison AdamW's moments: skip the update
+                skipped += 1
+            lr = opt.param_groups[0]["lr"]
+            sched.step()
+            dt = time.perf_counter() - t0
+            elapsed += dt
+            timed.append(dt)
+            record = {"step": step + 1, "lr": lr, "grad_norm": grad_norm, "seconds": dt,
+                      "skipped": not finite,
+                      "gaps": [c.gaps.tolist() for c in clips]}
+            record |= {k: float(v.detach()) for k, v in losses.items()}
+            log.write(json.dumps(record) + "\n")
+            log.flush()
+            bar.set_postfix({k: f"{record[k]:.3f}" for k in losses if k in record}, refresh=False)
+            bar.update(1)
+            if on_step is not None:
+                on_step(record)
+            if (step + 1) % cfg.checkpoint_every == 0 or step + 1 == cfg.steps:
+                save_checkpoint(last, model, extra_state(step + 1, full=True))
+    bar.close()
+    save_checkpoint(out / MODEL, model, extra_state(cfg.steps, full=False))
+    return {
+        "steps": cfg.steps,
+        "started_at": start,
+        "skipped": skipped,
+        "seconds_per_step": float(np.median(timed)) if timed else None,
+        "elapsed_s": elapsed,
+        "last": record,
+        "checkpoint": str(last),
+        "model": str(out / MODEL),
+    }
