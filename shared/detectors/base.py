@@ -65,7 +65,7 @@ def register_detector(name: str) -> Callable[[Callable[..., Detector]], Callable
 
 def make_detector(name: str, **options: object) -> Detector:
     """A detector plugin by name (`replay`, `lasp` once the model lands)."""
-    from . import replay  # noqa: F401  (registers itself)
+    from . import lasp, replay  # noqa: F401  (register themselves; lasp imports torch lazily)
 
     if name not in _REGISTRY:
         raise ValueError(f"unknown detector {name!r}; known: {', '.join(sorted(_REGISTRY))}")
@@ -73,6 +73,6 @@ def make_detector(name: str, **options: object) -> Detector:
 
 
 def available_detectors() -> list[str]:
-    from . import replay  # noqa: F401
+    from . import lasp, replay  # noqa: F401
 
     return sorted(_REGISTRY)

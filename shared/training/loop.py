@@ -2,7 +2,8 @@
 periodic resumable checkpoints and a per-step JSONL log.
 
 Everything a resumed run needs is in `checkpoint_last.pt` (weights, intention
-points, optimiser, scheduler, torch RNG, step, the TrainConfig); the clips of a
+points, optimiser, torch RNG, step, the TrainConfig; the lr schedule is a pure
+function of the step and the config); the clips of a
 step are a function of (seed, step), so stopping and resuming draws the same data
 an uninterrupted run would. `model.pt` is the same network without the training
 state: the small file to ship and to give the `lasp` plugin.
@@ -111,13 +112,9 @@ def train(
         model = LASPDetector(mcfg, intention_points=points)
     model.train()
     opt = make_optimizer(model, cfg)
-    sched = torch.optim.lr_scheduler.LambdaLR(
-        opt, lambda s: lr_factor(s, cfg.warmup_steps, cfg.steps, cfg.min_lr_ratio)
-    )
     elapsed = 0.0
     if resume:
         opt.load_state_dict(extra["optimizer"])
-        sched.load_state_dict(extra["scheduler"])
         torch.set_rng_state(extra["torch_rng"])
         elapsed = float(extra.get("elapsed_s", 0.0))
         _truncate_log(out / LOG, start)
@@ -129,8 +126,7 @@ def train(
         base = {"step": step, "command": command, "data": str(data), "elapsed_s": elapsed,
                 "train_config": cfg.to_json()}
         if full:
-            base |= {"optimizer": opt.state_dict(), "scheduler": sched.state_dict(),
-                     "torch_rng": torch.get_rng_state()}
+            base |= {"optimizer": opt.state_dict(), "torch_rng": torch.get_rng_state()}
         return base
 
     from tqdm import tqdm
@@ -143,6 +139,11 @@ def train(
     with (out / LOG).open("a") as log:
         for step in range(start, cfg.steps):
             t0 = time.perf_counter()
+            # the schedule is a function of the step, so a resumed run (even one given more
+            # steps, i.e. a longer cosine) continues on the schedule of its own config
+            lr = cfg.lr * lr_factor(step, cfg.warmup_steps, cfg.steps, cfg.min_lr_ratio)
+            for group in opt.param_groups:
+                group["lr"] = lr
             clips = sampler.batch(step_rng(cfg.seed, step), cfg.batch_size)
             frames, targets = clip_tensors(ds, clips, mcfg)
             outputs, _ = model.forward_clip(frames, targets)
@@ -157,8 +158,6 @@ def train(
                 opt.step()
             else:  # a non-finite loss would poison AdamW's moments: skip the update
                 skipped += 1
-            lr = opt.param_groups[0]["lr"]
-            sched.step()
             dt = time.perf_counter() - t0
             elapsed += dt
             timed.append(dt)

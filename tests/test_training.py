@@ -1,0 +1,315 @@
+"""Training and evaluation pipeline and the `lasp` detector plugin, on a small generated world:
+clip sampling, TrainConfig, the `lasp train` / `lasp eval` commands (subprocesses), resume,
+and the plugin's memory across frames and scenes."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+from synth_world import make_world
+
+from lasp.shared.data.reader import Dataset
+from lasp.shared.geometry import invert_pose
+from lasp.shared.model import tiny_config
+from lasp.shared.training import ClipSampler, IntervalConfig, TrainConfig, TrainConfigError
+from lasp.shared.training.loop import lr_factor
+from lasp.shared.training.sampling import step_rng
+
+FRAME_MS = 1000.0 / 12
+
+
+@pytest.fixture(scope="module")
+def root(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return make_world(tmp_path_factory.mktemp("train_world"), scenes=2, duration=2.0,
+                      width=160, height=90, split_val=0.5)
+
+
+@pytest.fixture(scope="module")
+def config_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    cfg = TrainConfig(model=tiny_config(), clip_len=2, steps=2, checkpoint_every=1,
+                      warmup_steps=1, seed=5, threads=2)
+    path = tmp_path_factory.mktemp("cfg") / "tiny.json"
+    cfg.save(path)
+    return path
+
+
+def lasp_cli(*args: str, timeout: float = 240) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "lasp.cli", *args], capture_output=True,
+                          text=True, timeout=timeout)
+
+
+def log_lines(out: Path) -> list[dict]:
+    return [json.loads(ln) for ln in (out / "train_log.jsonl").read_text().splitlines()]
+
+
+# -- clip sampling
+
+
+def _rounded_lognormal_pmf(median_ms: float, sigma: float, ks: np.ndarray) -> np.ndarray:
+    """P(round(L / frame) = k) for L lognormal(median, sigma)."""
+    def cdf(x: float) -> float:
+        return 0.5 * (1 + math.erf(math.log(x / median_ms) / (sigma * math.sqrt(2))))
+
+    return np.array([cdf((k + 0.5) * FRAME_MS) - cdf(max(k - 0.5, 1e-9) * FRAME_MS)
+                     for k in ks])
+
+
+def test_gaps_follow_the_configured_latency_distribution() -> None:
+    iv = IntervalConfig(latency_ms=250.0, sigma=0.25, max_gap=20)
+    gaps = iv.draw_gaps(np.random.default_rng(0), 40_000, FRAME_MS)
+    ks = np.arange(1, 8)
+    freq = np.array([(gaps == k).mean() for k in ks])
+    assert np.allclose(freq, _rounded_lognormal_pmf(250.0, 0.25, ks), atol=0.01)
+    fixed = IntervalConfig(latency_ms=250.0, sigma=0.0).draw_gaps(np.random.default_rng(1), 50,
+                                                                  FRAME_MS)
+    assert set(fixed.tolist()) == {3}
+    clipped = IntervalConfig(latency_ms=2000.0, sigma=0.5, max_gap=4).draw_gaps(
+        np.random.default_rng(2), 1000, FRAME_MS)
+    assert clipped.min() >= 1 and clipped.max() == 4
+
+
+def test_profile_intervals_are_drawn_from_the_profile() -> None:
+    from lasp.shared.profiles import load_profile
+
+    prof = load_profile("orin")
+    gaps = IntervalConfig(profile="orin", max_gap=10).draw_gaps(np.random.default_rng(0), 5000,
+                                                                FRAME_MS)
+    lat = prof.sample_ms(np.random.default_rng(0), 5000)
+    assert np.array_equal(gaps, np.clip(np.rint(lat / FRAME_MS), 1, 10).astype(int))
+
+
+def test_clips_stay_in_one_scene_follow_the_gaps_and_are_deterministic(root: Path) -> None:
+    ds = Dataset(root)  # both scenes
+    assert len(ds.scenes) == 2
+    sampler = ClipSampler(ds, 3, IntervalConfig(latency_ms=180.0, sigma=0.3))
+    assert sampler.frame_ms == pytest.approx(FRAME_MS, rel=1e-3)
+    clips = [sampler.sample(step_rng(7, s)) for s in range(300)]
+    for c in clips:
+        assert len({f.scene_token for f in c.frames}) == 1
+        assert np.all(c.gaps >= 1)
+        assert c.labels == c.frames
+    assert {c.frames[0].scene_token for c in clips} == {s.token for s in ds.scenes}
+    gaps = np.concatenate([c.gaps for c in clips])
+    ks = np.arange(1, 5)
+    expected = _rounded_lognormal_pmf(180.0, 0.3, ks)
+    expected[0] += _rounded_lognormal_pmf(180.0, 0.3, np.array([0]))[0]  # min_gap 1
+    assert np.allclose([(gaps == k).mean() for k in ks], expected, atol=0.05)
+    again = [sampler.sample(step_rng(7, s)) for s in range(300)]
+    assert [[f.timestamp for f in c.frames] for c in again] == \
+        [[f.timestamp for f in c.frames] for c in clips]
+    other = [sampler.sample(step_rng(8, s)) for s in range(300)]
+    assert [[f.timestamp for f in c.frames] for c in other] != \
+        [[f.timestamp for f in c.frames] for c in clips]
+
+
+def test_gaps_too_long_for_a_scene_are_shortened_not_spilled(root: Path) -> None:
+    ds = Dataset(root)
+    n = max(len(s.frames) for s in ds.scenes)
+    sampler = ClipSampler(ds, 4, IntervalConfig(latency_ms=3000.0, sigma=0.0, max_gap=40))
+    for s in range(50):
+        c = sampler.sample(step_rng(0, s))
+        assert len({f.scene_token for f in c.frames}) == 1
+        assert c.frames[-1].index < n and np.all(c.gaps >= 1)
+    with pytest.raises(ValueError, match="a clip needs"):
+        ClipSampler(ds, n + 1, IntervalConfig())
+
+
+def test_forecast_clips_supervise_with_later_frames(root: Path) -> None:
+    ds = Dataset(root, split="train")
+    own = ClipSampler(ds, 3, IntervalConfig(), forecast=True)
+    c = own.sample(step_rng(0, 0))
+    assert len(c.frames) == len(c.labels) == 3
+    assert [f.index for f in c.labels[:-1]] == [f.index for f in c.frames[1:]]
+    assert c.labels[-1].index > c.frames[-1].index
+    tau = ClipSampler(ds, 2, IntervalConfig(), forecast=True, forecast_tau_s=0.25)
+    for s in range(20):
+        c = tau.sample(step_rng(1, s))
+        last = ds.scenes[0].frames[-1].index
+        for f, lab in zip(c.frames, c.labels, strict=True):
+            assert lab.index == min(f.index + 3, last)
+
+
+# -- config
+
+
+def test_train_config_json_yaml_round_trip_and_errors(tmp_path: Path) -> None:
+    cfg = TrainConfig(model=tiny_config(temporal="mln"), clip_len=4, steps=7,
+                      intervals=IntervalConfig(profile="orin"), lr=1e-3)
+    assert TrainConfig.from_json(cfg.to_json()).to_dict() == cfg.to_dict()
+    tiny_config(temporal="mln").save(tmp_path / "model.json")
+    (tmp_path / "run.yaml").write_text(
+        "model: model.json\nclip_len: 4\nsteps: 7\nlr: 0.001\nintervals: {profile: orin}\n"
+    )
+    assert TrainConfig.load(tmp_path / "run.yaml").to_dict() == cfg.to_dict()
+    (tmp_path / "bad.json").write_text(json.dumps({"stepz": 3}))
+    with pytest.raises(TrainConfigError, match="stepz"):
+        TrainConfig.load(tmp_path / "bad.json")
+    (tmp_path / "bad2.json").write_text(json.dumps({"model": {"embed_dimz": 3}}))
+    with pytest.raises(TrainConfigError, match="embed_dimz"):
+        TrainConfig.load(tmp_path / "bad2.json")
+    with pytest.raises(TrainConfigError, match="steps"):
+        TrainConfig(steps=0)
+
+
+def test_lr_warms_up_then_decays_by_cosine() -> None:
+    f = [lr_factor(s, 10, 110, 0.01) for s in range(110)]
+    assert f[0] == pytest.approx(0.1) and f[9] == pytest.approx(1.0)
+    assert f[10] == pytest.approx(1.0)
+    assert f[60] == pytest.approx(0.01 + 0.99 * 0.5)
+    assert np.all(np.diff(f[10:]) <= 0)
+    assert lr_factor(110, 10, 110, 0.01) == pytest.approx(0.01)
+
+
+# -- commands
+
+
+def test_cli_errors_are_one_line_with_exit_2(root: Path, tmp_path: Path) -> None:
+    (tmp_path / "bad.json").write_text(json.dumps({"lr": 1e-3, "bogus": 1}))
+    r = lasp_cli("train", "--data", str(root), "--config", str(tmp_path / "bad.json"),
+                 "--out", str(tmp_path / "o"))
+    assert r.returncode == 2 and "bogus" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    r = lasp_cli("train", "--data", str(tmp_path / "nowhere"), "--out", str(tmp_path / "o"))
+    assert r.returncode == 2 and "nowhere" in r.stderr
+    r = lasp_cli("train", "--data", str(root), "--out", str(tmp_path / "o2"), "--resume")
+    assert r.returncode == 2 and "checkpoint" in r.stderr
+    r = lasp_cli("eval", "--data", str(root), "--checkpoint", str(tmp_path / "none.pt"))
+    assert r.returncode == 2 and "none.pt" in r.stderr
+
+
+@pytest.fixture(scope="module")
+def trained(root: Path, config_file: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("run")
+    r = lasp_cli("train", "--data", str(root), "--config", str(config_file), "--out", str(out),
+                 "--no-progress")
+    assert r.returncode == 0, r.stderr
+    return out
+
+
+@pytest.mark.slow
+def test_two_step_training_writes_checkpoint_and_log(trained: Path) -> None:
+    import torch
+
+    from lasp.shared.model import load_checkpoint
+
+    lines = log_lines(trained)
+    assert [ln["step"] for ln in lines] == [1, 2]
+    for ln in lines:
+        for k in ("loss", "cls", "box", "dn_box", "traj", "mode", "dense"):
+            assert math.isfinite(ln[k]), k
+        assert not ln["skipped"] and math.isfinite(ln["grad_norm"])
+    assert lines[0]["lr"] == pytest.approx(4e-4)
+    model, extra = load_checkpoint(trained / "checkpoint_last.pt")
+    assert extra["step"] == 2 and "optimizer" in extra and "torch_rng" in extra
+    assert TrainConfig.from_json(extra["train_config"]).steps == 2
+    assert model.intention_points.shape == (model.cfg.num_classes, model.cfg.num_modes, 2)
+    default = torch.tensor(0.0)
+    assert not np.allclose(model.intention_points, default)  # k-means, not zeros
+    _, slim = load_checkpoint(trained / "model.pt")
+    assert slim["step"] == 2 and "optimizer" not in slim
+
+
+@pytest.mark.slow
+def test_resume_continues_from_the_saved_step_like_an_uninterrupted_run(
+    root: Path, config_file: Path, trained: Path, tmp_path: Path
+) -> None:
+    import shutil
+
+    from lasp.shared.training.loop import train
+
+    resumed = tmp_path / "resumed"
+    shutil.copytree(trained, resumed)
+    r = lasp_cli("train", "--data", str(root), "--out", str(resumed), "--resume", "--steps", "3",
+                 "--no-progress")
+    assert r.returncode == 0, r.stderr
+    summary = json.loads(r.stdout)
+    assert summary["started_at"] == 2 and summary["steps"] == 3
+    lines = log_lines(resumed)
+    assert [ln["step"] for ln in lines] == [1, 2, 3]
+    straight = replace(TrainConfig.load(config_file), steps=3)
+    train(straight, root, tmp_path / "straight", progress=False)
+    ref = log_lines(tmp_path / "straight")
+    assert ref[1]["loss"] == pytest.approx(lines[1]["loss"], rel=1e-5)
+    assert ref[2]["gaps"] == lines[2]["gaps"]
+    assert ref[2]["loss"] == pytest.approx(lines[2]["loss"], rel=1e-4)
+    assert ref[2]["lr"] == pytest.approx(lines[2]["lr"])
+
+
+@pytest.mark.slow
+def test_eval_reports_detection_and_trajectory_metrics(root: Path, trained: Path,
+                                                       tmp_path: Path) -> None:
+    r = lasp_cli("eval", "--data", str(root), "--checkpoint", str(trained / "model.pt"),
+                 "--split", "val", "--interval-ms", "83", "orin", "--json",
+                 str(tmp_path / "m.json"))
+    assert r.returncode == 0, r.stderr
+    report = json.loads(r.stdout)
+    assert report == json.loads((tmp_path / "m.json").read_text())
+    assert report["step"] == 2 and len(report["scenes"]) == 1
+    regular, irregular = report["intervals"]["fixed:83ms"], report["intervals"]["profile:orin"]
+    n = len(Dataset(root, split="val").frames)
+    assert regular["frames"] == n and 0 < irregular["frames"] < n
+    assert irregular["interval_ms"]["mean"] > 1.5 * regular["interval_ms"]["mean"]
+    for e in (regular, irregular):
+        for k in ("mAP", "NDS", "mATE", "minADE", "minFDE"):
+            assert k in e
+        assert 0.0 <= e["mAP"] <= 1.0 and e["samples"] == e["frames"]
+
+
+# -- plugin
+
+
+def _frame_input(frame):
+    from lasp.shared.detectors.base import CameraInput, FrameInput
+
+    cams = tuple(CameraInput(c.channel, c.jpeg_bytes(), c.intrinsic, c.sensor_to_ego,
+                             c.ego_to_global) for c in frame.cameras)
+    return FrameInput(frame.scene_name, frame.index, frame.timestamp, frame.sample_token, cams)
+
+
+@pytest.mark.slow
+def test_lasp_plugin_streams_global_boxes_with_memory_and_resets(root: Path,
+                                                                 trained: Path) -> None:
+    from lasp.shared.detectors.base import make_detector
+    from lasp.shared.model import decode_boxes, load_checkpoint, make_batch
+
+    ckpt = str(trained / "model.pt")
+    det = make_detector("lasp", checkpoint=ckpt, threads=1, score_threshold=0.0)
+    assert det.name == "lasp" and det.threads == 1
+    ds = Dataset(root)
+    a, b = ds.scenes[0].frames, ds.scenes[1].frames
+    seq = [a[0], a[2], a[5]]
+    outs = [det.detect(_frame_input(f)) for f in seq]
+    assert det.memory_size > 0
+    model, _ = load_checkpoint(ckpt)
+    cfg = model.cfg
+
+    def ref(frames):
+        memory, res = None, None
+        for f in frames:
+            res, memory = model.step(make_batch([f], cfg), memory)
+        return decode_boxes(res, cfg.traj_times, score_threshold=0.0)
+
+    with_memory, without = ref(seq), ref(seq[-1:])
+    assert np.allclose(outs[-1].center, with_memory.center, atol=1e-4)
+    assert not np.allclose(outs[-1].center, without.center, atol=1e-4)
+    for boxes, f in zip(outs, seq, strict=True):
+        assert len(boxes) > 0
+        assert boxes.traj.shape == (len(boxes), cfg.num_modes, cfg.traj_steps, 2)
+        assert np.allclose(boxes.traj_times, cfg.traj_times)
+        inv = invert_pose(f.ego_to_global)
+        ego_xyz = boxes.center @ inv[:3, :3].T + inv[:3, 3]  # global -> this frame's ego
+        assert np.all(np.abs(ego_xyz[:, :2]) <= 51.2 + 1e-3)
+    det.reset()
+    assert det.memory_size == 0
+    first_b = det.detect(_frame_input(b[0]))
+    assert np.allclose(first_b.center, ref([b[0]]).center, atol=1e-4)
+    # a frame of another scene without a reset() clears the memory too
+    det.detect(_frame_input(b[3]))
+    again = det.detect(_frame_input(a[0]))
+    assert np.allclose(again.center, outs[0].center, atol=1e-4)
