@@ -33,7 +33,8 @@ def root(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 @pytest.fixture(scope="module")
 def config_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    cfg = TrainConfig(model=tiny_config(), clip_len=2, steps=2, checkpoint_every=1,
+    # a 1 s trajectory horizon: the 2 s scenes then hold GT endpoints for the k-means
+    cfg = TrainConfig(model=tiny_config(traj_step_s=0.25), clip_len=2, steps=2, checkpoint_every=1,
                       warmup_steps=1, seed=5, threads=2)
     path = tmp_path_factory.mktemp("cfg") / "tiny.json"
     cfg.save(path)
@@ -193,10 +194,9 @@ def trained(root: Path, config_file: Path, tmp_path_factory: pytest.TempPathFact
 
 
 @pytest.mark.slow
-def test_two_step_training_writes_checkpoint_and_log(trained: Path) -> None:
-    import torch
-
-    from lasp.shared.model import load_checkpoint
+def test_two_step_training_writes_checkpoint_and_log(root: Path, trained: Path) -> None:
+    from lasp.shared.model import compute_intention_points, load_checkpoint
+    from lasp.shared.model.intention import default_intention_points
 
     lines = log_lines(trained)
     assert [ln["step"] for ln in lines] == [1, 2]
@@ -209,8 +209,12 @@ def test_two_step_training_writes_checkpoint_and_log(trained: Path) -> None:
     assert extra["step"] == 2 and "optimizer" in extra and "torch_rng" in extra
     assert TrainConfig.from_json(extra["train_config"]).steps == 2
     assert model.intention_points.shape == (model.cfg.num_classes, model.cfg.num_modes, 2)
-    default = torch.tensor(0.0)
-    assert not np.allclose(model.intention_points, default)  # k-means, not zeros
+    fallback = default_intention_points(model.cfg.num_classes, model.cfg.num_modes,
+                                        model.cfg.traj_horizon_s)
+    assert not np.allclose(model.intention_points, fallback)  # k-means over the data...
+    points = compute_intention_points(Dataset(root, split="train"), model.cfg.num_modes,
+                                      model.cfg.traj_horizon_s, seed=5)
+    assert np.allclose(model.intention_points, points)  # ...of the training split
     _, slim = load_checkpoint(trained / "model.pt")
     assert slim["step"] == 2 and "optimizer" not in slim
 
