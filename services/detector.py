@@ -54,33 +54,6 @@ def _plugin_options(args: argparse.Namespace) -> dict:
     return {"checkpoint": args.checkpoint} if args.checkpoint else {}
 
 
-class _Frames:
-    """The latest-wins frame inbox, remembering when each frame arrived."""
-
-    def __init__(self, bus) -> None:
-        from lasp.shared.clock import now_us
-        from lasp.shared.messages import Frame
-        from lasp.shared.transport import Inbox
-
-        class Stamped(Inbox):
-            def _on_sample(self, sample) -> None:
-                arrival = now_us()
-                msg = self._decoder(sample)
-                if msg is None:
-                    return
-                with self._cond:
-                    if self._items:
-                        self._items.clear()
-                        self.overwritten += 1
-                    self._items.append((arrival, msg))
-                    self._cond.notify()
-
-        self.inbox = Stamped(bus, bus.topics.frames, Frame, latest=True, capacity=1)
-
-    def take(self, timeout: float):
-        return self.inbox.recv(timeout)
-
-
 def run(args: argparse.Namespace) -> int:
     import numpy as np
 
@@ -114,7 +87,7 @@ def run(args: argparse.Namespace) -> int:
                 "Frames replaced by newer ones before they could be taken",
             )
             share_g = tm.gauge("lasp_detector_cpu_share", "Achieved CPU share while processing")
-            frames = _Frames(bus)
+            frames = bus.subscribe(bus.topics.frames, stamped=True)  # latest wins
             out = bus.publisher(bus.topics.detections(args.name))
             ended = threading.Event()
             offset = {"us": 0}
@@ -141,7 +114,7 @@ def run(args: argparse.Namespace) -> int:
             seq, scene, last_index, dropped = 0, None, -1, 0
             while not rt.stop.is_set():
                 try:
-                    got = frames.take(0.2)
+                    got = frames.recv(0.2)
                 except BusClosed:
                     break
                 if got is None:

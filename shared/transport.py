@@ -334,8 +334,9 @@ class Inbox(Subscription, Generic[M]):
     """
 
     def __init__(self, bus: Bus, key: str, kind: type | tuple[type, ...] | None, *,
-                 latest: bool, capacity: int) -> None:
+                 latest: bool, capacity: int, stamped: bool = False) -> None:
         self.latest = latest
+        self.stamped = stamped  # items are (arrival wall µs, message): when it reached us
         self.overwritten = 0  # messages replaced by a newer one before being taken
         self._items: deque[M] = deque()
         self._cond = threading.Condition()
@@ -348,6 +349,7 @@ class Inbox(Subscription, Generic[M]):
         return self._decoder.malformed
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
+        arrival = time.time_ns() // 1000
         msg = self._decoder(sample)
         if msg is None:
             return
@@ -355,7 +357,7 @@ class Inbox(Subscription, Generic[M]):
             if self.latest and self._items:
                 self._items.clear()
                 self.overwritten += 1
-            self._items.append(msg)
+            self._items.append((arrival, msg) if self.stamped else msg)
             self._cond.notify()
 
     def _on_end(self) -> None:
@@ -579,16 +581,19 @@ class Bus:
 
     # -- receiving
     def subscribe(self, key: str, kind: type[M] | tuple[type, ...] | None = None, *,
-                  latest: bool | None = None, capacity: int = 4096) -> Inbox[M]:
+                  latest: bool | None = None, capacity: int = 4096,
+                  stamped: bool = False) -> Inbox[M]:
         """An :class:`Inbox` of validated messages on ``key`` (wildcards allowed).
 
         ``kind`` defaults to the topic family's message class; ``latest`` to its
         QoS (True for frames). ``capacity`` is the Zenoh FIFO drained by the pump.
+        ``stamped`` yields ``(arrival wall µs, message)`` pairs: when a sample
+        reached this process, not when it was taken (a latest-wins frame may wait).
         """
         fam = _topics.family(key)
         kind = KIND_OF.get(fam) if kind is None else kind
         latest = QOS[fam].latest if latest is None and fam in QOS else bool(latest)
-        return Inbox(self, key, kind, latest=latest, capacity=capacity)
+        return Inbox(self, key, kind, latest=latest, capacity=capacity, stamped=stamped)
 
     def on(self, key: str, fn: Callable[[M], Any], kind: type[M] | tuple[type, ...] | None = None,
            *, latest: bool | None = None, capacity: int = 4096) -> Subscription:

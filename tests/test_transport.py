@@ -184,6 +184,20 @@ def test_frames_are_latest_wins_behind_a_slow_consumer(pair):
     assert latest.overwritten > 0  # older frames were replaced, not queued
 
 
+def test_stamped_inbox_keeps_the_arrival_time_not_the_take_time(pair):
+    a, b, _ = pair
+    frames = b.subscribe(b.topics.frames, stamped=True)
+    pub = a.publisher(a.topics.frames)
+    assert pub.wait_matched(10)
+    before = now_us()
+    pub.put(make_frame(run=RUN, index=7, jpeg_size=500))
+    assert wait_for(lambda: len(frames) == 1, 10)
+    time.sleep(0.2)  # the worker is busy; the frame waits in the inbox
+    arrival, frame = frames.recv(timeout=1)
+    assert frame.index == 7
+    assert before <= arrival <= now_us() - 150_000
+
+
 def test_receive_loop_survives_garbage_and_counts_it(pair):
     a, b, _ = pair
     inbox = b.subscribe(b.topics.ticks)
