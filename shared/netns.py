@@ -45,6 +45,10 @@ def _check(argv: list[str]) -> str:
     return r.stdout
 
 
+_TBF_PROBE = "tc qdisc add dev lpa root tbf rate 8mbit burst 32kbit latency 400ms"
+_NETEM_PROBE = "tc qdisc add dev lo root netem delay 1ms"
+
+
 def netns_unavailable() -> str | None:
     """Why test hosts cannot be built here, or None if they can (probed, not guessed)."""
     if shutil.which("ip") is None or shutil.which("tc") is None:
@@ -59,27 +63,7 @@ def netns_unavailable() -> str | None:
         r = _run(["ip", "-n", probe, "link", "add", "lpa", "type", "veth", "peer", "name", "lpb"])
         if r.returncode != 0:
             return f"no veth pairs here: {r.stderr.strip()}"
-        r = _run(
-            [
-                "ip",
-                "netns",
-                "exec",
-                probe,
-                "tc",
-                "qdisc",
-                "add",
-                "dev",
-                "lpa",
-                "root",
-                "tbf",
-                "rate",
-                "8mbit",
-                "burst",
-                "32kbit",
-                "latency",
-                "400ms",
-            ]
-        )
+        r = _run(["ip", "netns", "exec", probe, *_TBF_PROBE.split()])
         if r.returncode != 0:
             return f"no tbf qdisc here: {r.stderr.strip()}"
     finally:
@@ -95,23 +79,7 @@ def netem_unavailable() -> str | None:
     probe = f"laspnetem{os.getpid()}"
     _check(["ip", "netns", "add", probe])
     try:
-        r = _run(
-            [
-                "ip",
-                "netns",
-                "exec",
-                probe,
-                "tc",
-                "qdisc",
-                "add",
-                "dev",
-                "lo",
-                "root",
-                "netem",
-                "delay",
-                "1ms",
-            ]
-        )
+        r = _run(["ip", "netns", "exec", probe, *_NETEM_PROBE.split()])
         if r.returncode != 0:
             return f"this kernel has no netem qdisc (sch_netem): tc said {r.stderr.strip()!r}"
     finally:
