@@ -55,7 +55,7 @@ services:
   inputs:  # one-shot: the stand-in detector's results (until a trained model is the default)
     <<: *lasp-service
     command: ["lasp", "results", "noisy-gt", "--data", "/data",
-              "--out", "${LASP_RESULTS:-/runs/inputs/noisy_gt.json}", "--seed", "0"]
+              "--out", "/runs/inputs/noisy_gt.json", "--seed", "0"]
 
   scorer:
     <<: *lasp-service

@@ -19,8 +19,13 @@ def test_interpolation_follows_compose_rules() -> None:
 
 
 def test_the_repo_topology_as_local_processes(tmp_path: Path) -> None:
-    env = {"LASP_DATA_HOST": str(tmp_path / "world"), "LASP_RUNS_HOST": str(tmp_path / "runs"),
-           "LASP_ROUTER_PORT": "7999", "LASP_CPUS": "0.5", "LASP_RUN": "r1"}
+    env = {
+        "LASP_DATA_HOST": str(tmp_path / "world"),
+        "LASP_RUNS_HOST": str(tmp_path / "runs"),
+        "LASP_ROUTER_PORT": "7999",
+        "LASP_CPUS": "0.5",
+        "LASP_RUN": "r1",
+    }
     doc = load_compose(REPO / "docker-compose.yml", env)
     plan = {s.name: s for s in local_plan(doc, REPO)}
     order = list(plan)
@@ -51,3 +56,16 @@ def test_broken_compose_files_are_named(tmp_path: Path) -> None:
     bad.write_text("services:\n  a:\n    image: x\n")
     with pytest.raises(ComposeError, match="service a has no command"):
         local_plan(load_compose(bad, {}), tmp_path)
+
+
+def test_a_user_results_file_is_read_never_overwritten(tmp_path: Path) -> None:
+    mine = str(tmp_path / "my_detector_results.json")
+    env = {
+        "LASP_DATA_HOST": str(tmp_path / "w"),
+        "LASP_RUNS_HOST": str(tmp_path / "runs"),
+        "LASP_RESULTS": mine,
+    }
+    plan = {s.name: s for s in local_plan(load_compose(REPO / "docker-compose.yml", env), REPO)}
+    assert mine in plan["detector"].argv
+    assert mine not in plan["inputs"].argv  # the stand-in writes only its own file
+    assert str((tmp_path / "runs").resolve() / "inputs" / "noisy_gt.json") in plan["inputs"].argv
