@@ -1,7 +1,8 @@
-"""Small generated worlds shared by the data tests (generated once per test session)."""
+"""Small generated worlds and fixed latency profiles shared by the tests."""
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 from lasp.shared.synth.generate import SynthConfig, generate
@@ -21,3 +22,13 @@ def make_world(root: Path, **overrides) -> Path:
     cfg.update(overrides)
     generate(SynthConfig(**cfg), progress=False)
     return root
+
+
+def fixed_profile(path: Path, ms: float) -> Path:
+    """A latency profile that always draws `ms` (sigma 0), written to `path`."""
+    path.write_text(
+        json.dumps(
+            {"name": f"fixed{ms:g}", "median_ms": ms, "sigma": 0.0, "min_ms": ms, "max_ms": ms}
+        )
+    )
+    return path

@@ -13,7 +13,7 @@ import time
 from pathlib import Path
 
 import pytest
-from synth_world import make_world
+from synth_world import fixed_profile, make_world
 from zenoh_helpers import free_port, wait_for
 
 from lasp.services.launcher import BenchConfig, BenchResult, run_bench
@@ -32,15 +32,6 @@ def world(tmp_path_factory: pytest.TempPathFactory) -> Path:
         height=90,
         split_val=0.5,
     )
-
-
-def _fixed_profile(path: Path, ms: float) -> Path:
-    path.write_text(
-        json.dumps(
-            {"name": f"fixed{ms:g}", "median_ms": ms, "sigma": 0.0, "min_ms": ms, "max_ms": ms}
-        )
-    )
-    return path
 
 
 def _start(world: Path, tmp: Path, run: str, **env: str) -> tuple[threading.Thread, dict, int]:
@@ -87,7 +78,7 @@ _GARBAGE = textwrap.dedent("""
 
 
 def test_fixed_latency_run_garbage_and_rescore(world: Path, tmp_path: Path) -> None:
-    profile = _fixed_profile(tmp_path / "fixed.json", 250.0)
+    profile = fixed_profile(tmp_path / "fixed.json", 250.0)
     th, box, port = _start(world, tmp_path, "fixed", LASP_PROFILE=str(profile))
     assert wait_for(lambda: "replayer" in _pids(tmp_path, "fixed"), 60)
     time.sleep(1.5)

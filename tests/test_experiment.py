@@ -9,20 +9,11 @@ from pathlib import Path
 
 import pytest
 import yaml
-from synth_world import make_world
+from synth_world import fixed_profile, make_world
 
 from lasp.services.experiment import GridError, derive_compose, load_grid, points
 
 REPO = Path(__file__).resolve().parents[1]
-
-
-def _fixed_profile(path: Path, ms: float) -> Path:
-    path.write_text(
-        json.dumps(
-            {"name": f"fixed{ms:g}", "median_ms": ms, "sigma": 0.0, "min_ms": ms, "max_ms": ms}
-        )
-    )
-    return path
 
 
 def _grid(path: Path, **doc) -> Path:
@@ -31,7 +22,7 @@ def _grid(path: Path, **doc) -> Path:
 
 
 def test_grid_axes_make_every_combination(tmp_path: Path) -> None:
-    _fixed_profile(tmp_path / "f50.json", 50.0)
+    fixed_profile(tmp_path / "f50.json", 50.0)
     g = load_grid(
         _grid(
             tmp_path / "g.yaml",
@@ -109,8 +100,8 @@ def test_latency_sweep_two_points_table_plots_and_a_failed_point(tmp_path: Path)
     world = make_world(
         tmp_path / "world", scenes=2, duration=6.0, width=160, height=90, split_val=0.5
     )
-    _fixed_profile(tmp_path / "fast.json", 100.0)
-    _fixed_profile(tmp_path / "slow.json", 400.0)
+    fixed_profile(tmp_path / "fast.json", 100.0)
+    fixed_profile(tmp_path / "slow.json", 400.0)
     grid = _grid(
         tmp_path / "sweep.yaml",
         name="sweep",
