@@ -52,7 +52,7 @@ services:
     ports:
       - "${LASP_ROUTER_PORT:-7447}:${LASP_ROUTER_PORT:-7447}"
 
-  inputs:  # one-shot: the stand-in detector's results (until a trained model is the default)
+  inputs:  # one-shot: the noisy-GT stand-in's results, for LASP_DETECTOR=replay (seconds)
     <<: *lasp-service
     command: ["lasp", "results", "noisy-gt", "--data", "/data",
               "--out", "/runs/inputs/noisy_gt.json", "--seed", "0"]
@@ -63,7 +63,8 @@ services:
               "--grace-ms", "${LASP_GRACE_MS:-50}", "--metrics-port", "9101"]
     environment:
       <<: *lasp-env
-      LASP_DETECTOR_LABEL: ${LASP_DETECTOR_LABEL:-replay of noisy ground truth (not a detector)}
+      # empty: the report names what the workers said they run (plugin description)
+      LASP_DETECTOR_LABEL: ${LASP_DETECTOR_LABEL:-}
       LASP_LIVE_EVERY: ${LASP_LIVE_EVERY:-5}  # seconds between live mAP/NDS gauges
     healthcheck: &metrics-health
       test: ["CMD", "python", "-c", "import urllib.request as u; u.urlopen('http://127.0.0.1:9101/metrics', timeout=2)"]
@@ -74,10 +75,15 @@ services:
   detector:
     <<: *lasp-service
     command: ["lasp", "serve", "detector", "--name", "detector-0",
-              "--detector", "${LASP_DETECTOR:-replay}",
+              "--detector", "${LASP_DETECTOR:-lasp}",
+              "--checkpoint", "${LASP_CHECKPOINT:-/models/lasp_small.pt}",
               "--results", "${LASP_RESULTS:-/runs/inputs/noisy_gt.json}",
               "--profile", "${LASP_PROFILE:-orin}", "--metrics-port", "9102"]
     cpus: ${LASP_CPUS:-1.0}
+    volumes:  # the data and runs mounts of every service, plus the shipped checkpoints
+      - ${LASP_DATA_HOST:-./data/synth}:/data:ro
+      - ${LASP_RUNS_HOST:-./runs}:/runs
+      - ${LASP_MODELS_HOST:-./deploy/models}:/models:ro
     depends_on:
       router: {condition: service_healthy}
       inputs: {condition: service_completed_successfully}

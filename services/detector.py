@@ -71,6 +71,7 @@ def run(args: argparse.Namespace) -> int:
     except (ValueError, ProfileError, ResultsFormatError, OSError) as exc:
         log.error("%s", exc)
         return 2
+    description = str(getattr(detector, "description", detector.name))
     throttle = limit_cpu(args.cpus or None, args.name)
     rng = np.random.default_rng(args.seed)
     meter = ShareMeter()
@@ -168,6 +169,7 @@ def run(args: argparse.Namespace) -> int:
                             "throttle": throttle.describe(),
                             "clock_offset_us": offset["us"],
                             "profile": profile.name if profile else "",
+                            "description": description,
                         },
                     )
                 )

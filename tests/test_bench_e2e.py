@@ -41,7 +41,7 @@ def _start(world: Path, tmp: Path, run: str, **env: str) -> tuple[threading.Thre
         runs=tmp / "runs",
         run=run,
         timeout_s=180,
-        env={"LASP_ROUTER_PORT": str(port), **env},
+        env={"LASP_ROUTER_PORT": str(port), "LASP_DETECTOR": "replay", **env},
     )
     box: dict = {}
     th = threading.Thread(target=lambda: box.setdefault("result", run_bench(cfg)), daemon=True)
@@ -180,3 +180,26 @@ def test_killing_the_detector_mid_run_still_gives_a_complete_report(
         assert entry["answered"] == report["queries"]
     zh = report["methods"]["zero-hold"]
     assert zh["online"]["mAP"] < zh["offline"]["mAP"]
+
+
+def test_the_default_detector_is_the_shipped_lasp_model_end_to_end(
+    world: Path, tmp_path: Path
+) -> None:
+    """The compose default: the `lasp` plugin on deploy/models/lasp_small.pt, 1 CPU, Orin."""
+    th, box, _ = _start(world, tmp_path, "lasp", LASP_DETECTOR="lasp")
+    th.join(240)
+    result: BenchResult = box["result"]
+    report = result.report
+    assert report is not None, "no report"
+    assert all(code == 0 for code in result.exit_codes.values()), result.exit_codes
+    assert report["detector"].startswith("LASP (ode, ")
+    assert report["detector"].endswith("lasp_small.pt)")
+    w = report["workers"]["detector-0"]
+    assert w["detector"] == "lasp" and w["frames_processed"] > 10
+    assert w["processing_ms"]["p50"] >= 120.0  # the Orin profile's floor, or the model's own time
+    for method in ("zero-hold", "constant-velocity", "kalman", "trajectory"):
+        entry = report["methods"][method]
+        assert entry["answered"] > 0 and 0.0 <= entry["online"]["NDS"] <= 1.0, method
+    # the model's multimodal trajectories reached the scorer and were scored against GT futures
+    assert report["trajectory"] is not None and report["trajectory"]["count"] > 0
+    assert "detector failed" not in (result.run_dir / "logs" / "detector.log").read_text()

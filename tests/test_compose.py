@@ -38,6 +38,10 @@ def test_the_repo_topology_as_local_processes(tmp_path: Path) -> None:
     assert det.env["LASP_DATA"] == str((tmp_path / "world").resolve())
     assert det.argv[:3] == [sys.executable, "-m", "lasp.cli"]
     assert str((tmp_path / "runs").resolve() / "inputs" / "noisy_gt.json") in det.argv
+    # the default detector is the LASP model, its checkpoint the shipped one of the repo
+    assert det.argv[det.argv.index("--detector") + 1] == "lasp"
+    shipped = REPO / "deploy" / "models" / "lasp_small.pt"
+    assert det.argv[det.argv.index("--checkpoint") + 1] == str(shipped.resolve())
     scorer = plan["scorer"]
     assert str((tmp_path / "runs").resolve() / "r1") in scorer.argv
     ports = [s.metrics_port for s in plan.values() if s.metrics_port]

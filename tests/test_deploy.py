@@ -460,7 +460,8 @@ def test_prometheus_scrapes_a_bench_run_and_answers_every_dashboard_query(
         assert wait_for(ready, 60, 0.2), "Prometheus did not become ready within 60 s"
         router_port = free_port()
         bench = BenchConfig(data=world, runs=tmp_path / "runs", run=run, timeout_s=180,
-                            env={"LASP_ROUTER_PORT": str(router_port), "LASP_LIVE_EVERY": "2"})
+                            env={"LASP_ROUTER_PORT": str(router_port), "LASP_LIVE_EVERY": "2",
+                                 "LASP_DETECTOR": "replay"})
         th = threading.Thread(target=lambda: box.setdefault("result", run_bench(bench)),
                               daemon=True)
         th.start()

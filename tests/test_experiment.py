@@ -107,6 +107,7 @@ def test_latency_sweep_two_points_table_plots_and_a_failed_point(tmp_path: Path)
         name="sweep",
         profiles=["fast.json", "slow.json"],
         methods=["zero-hold", "constant-velocity"],
+        env={"LASP_DETECTOR": "replay"},
         timeout_s=150,
     )
     out = tmp_path / "out"
@@ -145,7 +146,7 @@ def test_latency_sweep_two_points_table_plots_and_a_failed_point(tmp_path: Path)
         name="bad",
         profiles=["fast.json"],
         methods=["zero-hold"],
-        env={"LASP_SPLIT": "no-such-split"},
+        env={"LASP_SPLIT": "no-such-split", "LASP_DETECTOR": "replay"},
         timeout_s=150,
     )
     res = subprocess.run(

@@ -41,8 +41,11 @@ def model_for(temporal: str = "ode", **cfg) -> LASPDetector:
     return LASPDetector(tiny_config(temporal=temporal, **cfg))
 
 
-def test_two_training_steps_on_a_clip_give_finite_losses_and_gradients(world: Dataset) -> None:
-    model = model_for().train()
+@pytest.mark.parametrize("proposals", [0, 8])
+def test_two_training_steps_on_a_clip_give_finite_losses_and_gradients(
+    world: Dataset, proposals: int
+) -> None:
+    model = model_for(num_proposals=proposals).train()
     cfg = model.cfg
     frames = world.frames
     clip = [frames[0], frames[3]]  # 250 ms apart
@@ -63,13 +66,15 @@ def test_two_training_steps_on_a_clip_give_finite_losses_and_gradients(world: Da
         losses["loss"].backward()
         grads = {n: p.grad for n, p in model.named_parameters()}
         assert all(g is None or torch.isfinite(g).all() for g in grads.values())
-        for part in ("backbone", "pe", "decoder", "heads", "temporal", "intention", "dense",
-                     "dn_label", "reference_points"):
+        parts = ["backbone", "pe", "decoder", "heads", "temporal", "intention", "dense",
+                 "dn_label", "reference_points"]
+        parts += ["proposals", "dense.offset"] if proposals else []
+        for part in parts:
             assert any(g is not None and g.abs().sum() > 0
                        for n, g in grads.items() if n.startswith(part)), part
         opt.step()
     # the second frame decoded propagated queries from the first
-    assert outputs[1].query_valid[:, cfg.num_queries:].any()
+    assert outputs[1].query_valid[:, cfg.num_current:].any()
     assert memory.valid.sum() > 0
 
 
@@ -100,7 +105,7 @@ def test_streaming_steps_carry_memory_and_reset_on_request(world: Dataset) -> No
     fresh, _ = model.step(make_batch([frames[2]], cfg), None)
     assert (outs[2].logits - fresh.logits).abs().max() > 1e-4  # history made a difference
     valid = fresh.query_valid[0]
-    assert valid.sum() == cfg.num_queries  # no history: only the new queries count
+    assert valid.sum() == cfg.num_current  # no history: only the new queries count
     after_reset, mem2 = model.step(make_batch([frames[2]], cfg), memory.reset())
     assert torch.equal(after_reset.query_valid, fresh.query_valid)
     assert torch.allclose(after_reset.logits[:, 0, valid], fresh.logits[:, 0, valid], atol=1e-5)
@@ -158,6 +163,14 @@ def test_checkpoint_round_trip(world: Dataset, tmp_path: Path) -> None:
     a, _ = model.step(batch)
     b, _ = loaded.step(batch)
     assert torch.equal(a.logits, b.logits) and torch.equal(a.traj, b.traj)
+    # float16 for shipping: half the bytes, float32 again when loaded, same outputs to fp16
+    save_checkpoint(tmp_path / "half.pt", model, half=True)
+    assert (tmp_path / "half.pt").stat().st_size < 0.6 * path.stat().st_size
+    small, _ = load_checkpoint(tmp_path / "half.pt")
+    assert all(p.dtype == torch.float32 for p in small.parameters())
+    assert np.array_equal(small.intention_points, pts)
+    c, _ = small.step(batch)
+    assert 0 < (c.logits - a.logits).abs().max() < 0.05
     raw = torch.load(path, weights_only=True)
     raw["version"] = 99
     torch.save(raw, tmp_path / "old.pt")
@@ -243,9 +256,10 @@ def test_trajectory_loss_is_winner_take_all_on_the_nearest_anchor(world: Dataset
     assert reg > 5.0
 
 
-@pytest.mark.parametrize("temporal", ["none", "mln"])
-def test_every_temporal_mode_trains_and_streams(world: Dataset, temporal: str) -> None:
-    model = model_for(temporal).train()
+@pytest.mark.parametrize(("temporal", "proposals"), [("none", 0), ("mln", 0), ("ode", 8)])
+def test_every_temporal_mode_trains_and_streams(world: Dataset, temporal: str,
+                                                proposals: int) -> None:
+    model = model_for(temporal, num_proposals=proposals).train()
     cfg = model.cfg
     clip = [world.frames[0], world.frames[2]]
     tg = [[frame_targets(world, f, cfg)] for f in clip]
@@ -273,5 +287,5 @@ def test_a_batch_with_an_empty_item_and_per_item_reset(world: Dataset) -> None:
     nothing = model.loss(model.forward_frame(batch, None, [empty, empty])[0], [empty, empty])
     assert nothing["box"] == 0 and nothing["traj"] == 0 and torch.isfinite(nothing["loss"])
     out, _ = model.forward_frame(make_batch([f1, f0], cfg, reset=[False, True]), memory)
-    propagated = out.query_valid[:, cfg.num_queries:]
+    propagated = out.query_valid[:, cfg.num_current:]
     assert propagated[0].any() and not propagated[1].any()

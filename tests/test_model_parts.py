@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import itertools
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -14,7 +15,7 @@ from lasp.shared.model.backbone import Backbone
 from lasp.shared.model.config import ModelConfig, tiny_config
 from lasp.shared.model.decoder import Decoder
 from lasp.shared.model.denoising import attention_allowed, make_denoising
-from lasp.shared.model.heads import DetectionHead, decode_code, encode_boxes
+from lasp.shared.model.heads import DenseOutput, DetectionHead, decode_code, encode_boxes
 from lasp.shared.model.inputs import FrameTargets, scale_intrinsics
 from lasp.shared.model.losses import dense_targets, gaussian_focal_loss, sigmoid_focal_loss
 from lasp.shared.model.matching import hungarian_match
@@ -25,6 +26,7 @@ from lasp.shared.model.position import (
     lid_depths,
     normalize_points,
 )
+from lasp.shared.model.proposals import lift_cells, select_peaks
 
 K = torch.tensor([[100.0, 0.0, 80.0], [0.0, 100.0, 45.0], [0.0, 0.0, 1.0]])
 # camera z forward = ego x, camera x right = ego -y, camera y down = ego -z, 1.5 m up, 1 m ahead
@@ -208,13 +210,16 @@ def test_focal_loss_is_bce_without_focusing_and_down_weights_easy_examples() -> 
 def test_dense_targets_put_the_centre_peak_and_depth_where_the_box_projects() -> None:
     ext = torch.stack([FRONT, yawed(FRONT, math.pi)])[None]  # front and back camera
     t = targets([[21.0, -1.0, 1.0]], [4])
-    heat, depth = dense_targets([t], K.expand(1, 2, 3, 3), ext, (6, 10), 16, 10)
+    heat, depth, offset = dense_targets([t], K.expand(1, 2, 3, 3), ext, (6, 10), 16, 10)
     assert heat.shape == (1, 2, 10, 6, 10) and depth.shape == (1, 2, 6, 10)
+    assert offset.shape == (1, 2, 2, 6, 10)
     # in the camera: (1, 0.5, 20) -> pixel (85, 47.5) -> cell (5, 3)
     assert heat[0, 0, 4, 3, 5] == 1.0 and heat[0, 0, 4].sum() > 1.0  # a Gaussian around it
     assert heat[0, 0, :4].sum() == 0 and heat[0, 1].sum() == 0  # other classes, back camera
     assert math.isclose(float(depth[0, 0, 3, 5]), 20.0, rel_tol=1e-5)
     assert int(torch.isfinite(depth).sum()) == 1
+    assert torch.allclose(offset[0, 0, :, 3, 5], torch.tensor([85 / 16 - 5, 47.5 / 16 - 3]))
+    assert int(torch.isfinite(offset).sum()) == 2
     # the loss rewards the right heatmap
     good = torch.where(heat == 1, 8.0, -8.0)
     assert gaussian_focal_loss(good, heat) < 0.1 < gaussian_focal_loss(torch.zeros_like(heat), heat)
@@ -245,3 +250,33 @@ def test_denoising_noise_bounds_and_attention_rules() -> None:
     rate = float((flipped.labels[0] != torch.tensor([1, 2]).repeat(50)).float().mean())
     assert 0.3 < rate < 0.6
     assert make_denoising([targets([], [])], cfg) is None
+
+
+def test_dense_targets_lifted_back_by_the_proposals_give_the_box_centres() -> None:
+    """Peaks + depth + offset of the targets, lifted to 3D, are the GT centres (round trip)."""
+    ext = torch.stack([FRONT, yawed(FRONT, math.pi)])[None]
+    centres = [[21.0, -1.0, 1.0], [-14.0, 3.0, 0.5], [30.0, 6.0, 0.0]]
+    t = targets(centres, [4, 0, 2])
+    heat, depth, offset = dense_targets([t], K.expand(1, 2, 3, 3), ext, (6, 10), 16, 10)
+    dense = DenseOutput(heat=torch.where(heat == 1, 9.0, -9.0),
+                        depth=torch.nan_to_num(depth, nan=1.0).log(),
+                        offset=torch.nan_to_num(offset))
+    cam, row, col, label, score = select_peaks(dense.heat, 3)
+    assert (score > 0.99).all()
+    lifted = lift_cells(cam, row, col, dense, K.expand(1, 2, 3, 3), ext, 16)[0]
+    order = label[0].argsort()  # classes 0, 2, 4 -> centres 1, 2, 0
+    assert torch.allclose(lifted[order], torch.tensor(centres)[[1, 2, 0]], atol=1e-4)
+    # without the offset the cell centre is off by up to half a cell
+    coarse = lift_cells(cam, row, col, replace(dense, offset=None), K.expand(1, 2, 3, 3), ext, 16)
+    assert (coarse[0][order] - torch.tensor(centres)[[1, 2, 0]]).norm(dim=-1).max() > 0.1
+
+
+def test_select_peaks_keeps_local_maxima_only() -> None:
+    heat = torch.full((1, 2, 3, 6, 8), -9.0)
+    heat[0, 0, 1, 2, 3] = 3.0
+    heat[0, 0, 2, 2, 4] = 2.0  # a neighbour of the first: not a peak
+    heat[0, 1, 0, 5, 7] = 1.0
+    cam, row, col, label, score = select_peaks(heat, 2)
+    assert score[0, 0] > score[0, 1] > 0.5
+    assert cam.tolist() == [[0, 1]] and row.tolist() == [[2, 5]] and col.tolist() == [[3, 7]]
+    assert label.tolist() == [[1, 0]]

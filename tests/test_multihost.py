@@ -85,7 +85,7 @@ def _run(hosts: TwoHosts, world: Path, compose: Path, runs: Path, run: str) -> t
         compose=compose,
         project_dir=REPO,
         timeout_s=150,
-        env={"LASP_PROFILE": "rtx3090", "LASP_SPLIT": "val"},
+        env={"LASP_PROFILE": "rtx3090", "LASP_SPLIT": "val", "LASP_DETECTOR": "replay"},
         placement=Placement(hosts, {"detector": "a"}, default="b"),
     )
     box: dict = {}

@@ -246,6 +246,47 @@ def test_resume_continues_from_the_saved_step_like_an_uninterrupted_run(
 
 
 @pytest.mark.slow
+def test_init_starts_a_new_stage_from_a_run_and_until_stops_on_its_schedule(
+    root: Path, config_file: Path, trained: Path, tmp_path: Path
+) -> None:
+    """Staged training: weights (and intention points) carried over, new modules fresh."""
+    import torch
+
+    from lasp.shared.model import load_checkpoint
+
+    stage = replace(TrainConfig.load(config_file), steps=4,
+                    model=replace(TrainConfig.load(config_file).model, num_proposals=4))
+    stage.save(tmp_path / "stage2.json")
+    out = tmp_path / "stage2"
+    r = lasp_cli("train", "--data", str(root), "--config", str(tmp_path / "stage2.json"),
+                 "--out", str(out), "--init", str(trained / "model.pt"), "--reinit", "temporal",
+                 "--until", "2", "--no-progress")
+    assert r.returncode == 0, r.stderr
+    assert "fresh" in r.stderr and "proposals.content" in r.stderr and "temporal" in r.stderr
+    summary = json.loads(r.stdout)
+    assert summary["steps"] == 2
+    lines = log_lines(out)
+    assert [ln["step"] for ln in lines] == [1, 2]
+    assert lines[1]["lr"] == pytest.approx(4e-4 * lr_factor(1, 1, 4, 0.01))  # 4-step cosine
+    source, _ = load_checkpoint(trained / "model.pt")
+    model, extra = load_checkpoint(out / "checkpoint_last.pt")
+    assert extra["step"] == 2
+    assert np.array_equal(model.intention_points, source.intention_points)
+    # the model.pt of a run is float16 on disk; a weight the stage barely moved stays close
+    raw = torch.load(out / "model.pt", weights_only=True)["state_dict"]
+    assert raw["backbone.neck.weight"].dtype == torch.float16
+    # errors: one line, exit 2
+    r = lasp_cli("train", "--data", str(root), "--config", str(config_file), "--out",
+                 str(tmp_path / "x"), "--init", str(tmp_path / "missing.pt"))
+    assert r.returncode == 2 and "missing.pt" in r.stderr
+    r = lasp_cli("train", "--data", str(root), "--config", str(config_file), "--out",
+                 str(tmp_path / "y"), "--init", str(trained / "model.pt"), "--reinit", "nosuch")
+    assert r.returncode == 2 and "nosuch" in r.stderr
+    r = lasp_cli("train", "--data", str(root), "--out", str(out), "--resume", "--until", "1")
+    assert r.returncode == 2 and "nothing to do" in r.stderr
+
+
+@pytest.mark.slow
 def test_eval_reports_detection_and_trajectory_metrics(root: Path, trained: Path,
                                                        tmp_path: Path) -> None:
     r = lasp_cli("eval", "--data", str(root), "--checkpoint", str(trained / "model.pt"),

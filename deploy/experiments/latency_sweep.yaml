@@ -14,4 +14,5 @@ net: [local]
 methods: [zero-hold, constant-velocity, kalman, trajectory]
 env:
   LASP_SPLIT: val
+  LASP_DETECTOR: replay  # the noisy-GT stand-in: the same detections at every latency
 timeout_s: 300

@@ -16,4 +16,5 @@ methods: [zero-hold, constant-velocity, kalman]
 plot_latency: end_to_end  # the detector latency is the same at every point: the link is what varies
 env:
   LASP_SPLIT: val
+  LASP_DETECTOR: replay  # the noisy-GT stand-in: the link is what varies
 timeout_s: 300

@@ -1,8 +1,9 @@
 """`lasp bench`: the full streaming benchmark, every service its own process, one table.
 
 With no arguments it generates the shipped synthetic world if it is missing and
-runs on its val scenes with the default detector: the `replay` plugin serving
-noisy ground truth under an Orin-like latency profile (labelled as such in the report).
+runs on its val scenes with the default detector: the LASP model of the shipped
+checkpoint (deploy/models/lasp_small.pt) on one CPU under an Orin-like latency
+profile. `--detector replay` serves the noisy-GT stand-in instead.
 """
 
 from __future__ import annotations
@@ -27,6 +28,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--rate", default=None, help="playback rate (LASP_RATE)")
     p.add_argument("--split", default=None, help="scenes to play (LASP_SPLIT, default val)")
     p.add_argument("--grace-ms", default=None, help="scoring grace (LASP_GRACE_MS)")
+    p.add_argument("--detector", default=None,
+                   help="detector plugin (LASP_DETECTOR): lasp (default) or replay")
+    p.add_argument("--checkpoint", default=None,
+                   help="LASP checkpoint (LASP_CHECKPOINT; a host path is fine)")
     p.add_argument(
         "--env", action="append", default=[], metavar="KEY=VALUE", help="any other compose variable"
     )
@@ -59,6 +64,8 @@ def _bench(args: argparse.Namespace) -> int:
         ("LASP_RATE", args.rate),
         ("LASP_SPLIT", args.split),
         ("LASP_GRACE_MS", args.grace_ms),
+        ("LASP_DETECTOR", args.detector),
+        ("LASP_CHECKPOINT", args.checkpoint and str(Path(args.checkpoint).resolve())),
     ):
         if val is not None:
             env[key] = str(val)

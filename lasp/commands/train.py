@@ -17,6 +17,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--resume", action="store_true",
                    help="continue from OUT/checkpoint_last.pt (its config unless --config)")
     p.add_argument("--steps", type=int, default=None, help="override the config's step count")
+    p.add_argument("--until", type=int, default=None, metavar="STEP",
+                   help="stop after this step; the lr schedule stays that of the full run")
+    p.add_argument("--init", default=None, metavar="CHECKPOINT",
+                   help="start from another run's weights (new modules start fresh)")
+    p.add_argument("--reinit", nargs="+", default=(), metavar="MODULE",
+                   help="with --init: modules to start fresh anyway (e.g. temporal)")
     p.add_argument("--threads", type=int, default=None, help="override the config's threads")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_train)
@@ -56,8 +62,15 @@ def _train(args: argparse.Namespace) -> int:
 
     command = "lasp " + " ".join(shlex.quote(a) for a in sys.argv[1:])
     try:
+        if args.init and args.resume:
+            return _error("--init starts a new run; --resume continues one: pick one")
+        if args.reinit and not args.init:
+            return _error("--reinit needs --init")
+        if args.init and not Path(args.init).is_file():
+            return _error(f"{args.init}: no such checkpoint")
         summary = train(cfg, data, out, resume=args.resume, progress=not args.no_progress,
-                        command=command)
+                        command=command, init=args.init, until=args.until,
+                        reinit=tuple(args.reinit))
     except (TrainConfigError, DatasetError) as exc:
         return _error(str(exc))
     except ValueError as exc:  # e.g. scenes too short for the clip length

@@ -45,6 +45,8 @@ class FrameInput:
 
 @runtime_checkable
 class Detector(Protocol):
+    """A plugin of the detector worker; it may also have a `description` (for the report)."""
+
     name: str
 
     def reset(self) -> None: ...
@@ -64,7 +66,7 @@ def register_detector(name: str) -> Callable[[Callable[..., Detector]], Callable
 
 
 def make_detector(name: str, **options: object) -> Detector:
-    """A detector plugin by name (`replay`, `lasp` once the model lands)."""
+    """A detector plugin by name (`lasp`, `replay`)."""
     from . import lasp, replay  # noqa: F401  (register themselves; lasp imports torch lazily)
 
     if name not in _REGISTRY:

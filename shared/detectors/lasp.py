@@ -54,6 +54,11 @@ class LaspDetector:
         self.memory: Any = None
         self._last: tuple[str, int] | None = None  # (scene, timestamp) of the previous frame
 
+    @property
+    def description(self) -> str:
+        """For the report: the model, its temporal alignment and the checkpoint file."""
+        return f"LASP ({self.model.cfg.temporal}, {self.path})"
+
     def reset(self) -> None:
         self.memory = None
         self._last = None

@@ -30,6 +30,12 @@ class ReplayDetector:
         self.runtime_scale = runtime_scale
         self.missing = 0
 
+    @property
+    def description(self) -> str:
+        """For the report: what the replayed file holds (its meta `source`) and where it is."""
+        source = self.meta.get("source")
+        return f"replay of {source}" if source else f"replay of {self.path}"
+
     def reset(self) -> None:
         pass
 

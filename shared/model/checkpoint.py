@@ -18,15 +18,24 @@ from .detector import LASPDetector
 CHECKPOINT_VERSION = 1
 
 
-def save_checkpoint(path: str | Path, model: LASPDetector, extra: dict[str, Any] | None = None
-                    ) -> None:
-    """Write atomically (temp file then rename); `extra` holds e.g. step, optimiser state."""
+def save_checkpoint(path: str | Path, model: LASPDetector, extra: dict[str, Any] | None = None,
+                    half: bool = False) -> None:
+    """Write atomically (temp file then rename); `extra` holds e.g. step, optimiser state.
+
+    `half` stores floating weights as float16 (half the file, for shipping; the
+    loaded model is float32 again, with weights rounded to float16 precision).
+    """
     path = Path(path)
+
+    def stored(v: torch.Tensor) -> torch.Tensor:
+        v = v.detach().cpu()
+        return v.half() if half and v.is_floating_point() else v
+
     payload = {
         "version": CHECKPOINT_VERSION,
         "config": model.cfg.to_json(),
         "intention_points": torch.from_numpy(model.intention_points),
-        "state_dict": {k: v.detach().cpu() for k, v in model.state_dict().items()},
+        "state_dict": {k: stored(v) for k, v in model.state_dict().items()},
         "extra": extra or {},
     }
     tmp = path.with_name(path.name + ".tmp")
@@ -44,7 +53,10 @@ def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu"
     cfg = ModelConfig.from_json(payload["config"])
     points = np.asarray(payload["intention_points"].numpy(), np.float32)
     model = LASPDetector(cfg, intention_points=points)
-    model.load_state_dict(payload["state_dict"])
+    state = {k: v.float() if v.dtype == torch.float16 else v
+             for k, v in payload["state_dict"].items()}
+    model.load_state_dict(state)
+    model.set_intention_points(points)  # exact, whatever precision the weights were kept in
     model.to(map_location)
     model.eval()
     return model, payload["extra"]

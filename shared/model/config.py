@@ -44,6 +44,9 @@ class ModelConfig:
     ffn_dims: int = 256
     num_layers: int = 3
     num_queries: int = 256  # learnable new queries per frame
+    # queries seeded each frame from the dense head's top heatmap peaks lifted to 3D by
+    # its depth and offset (0: none; then the dense head is a training-only auxiliary)
+    num_proposals: int = 0
     dropout: float = 0.0
 
     # -- memory queue and temporal alignment
@@ -98,6 +101,13 @@ class ModelConfig:
             raise ValueError("stage_channels, stage_blocks and stage_strides differ in length")
         if self.num_propagated > self.memory_len:
             raise ValueError("num_propagated cannot exceed memory_len")
+        if self.num_proposals < 0 or (self.num_proposals and not self.aux_dense):
+            raise ValueError("num_proposals must be >= 0 and needs aux_dense (its heatmap)")
+
+    @property
+    def num_current(self) -> int:
+        """Matching queries born this frame: learnable new ones, then dense proposals."""
+        return self.num_queries + self.num_proposals
 
     @property
     def stride(self) -> int:

@@ -19,11 +19,12 @@ from .backbone import Backbone
 from .config import ModelConfig
 from .decoder import Decoder
 from .denoising import DenoisingQueries, attention_allowed, make_denoising
-from .heads import DenseHead, DetectionHead, decode_code
+from .heads import DenseHead, DenseOutput, DetectionHead, decode_code
 from .inputs import FrameBatch, FrameTargets
 from .intention import IntentionHead
 from .memory import MemoryQueue, gather_rows
 from .position import PositionEmbedding3D, QueryPositionEmbedding, normalize_points
+from .proposals import ProposalQueries
 from .temporal import make_temporal, motion_features, propagate_reference
 
 
@@ -31,7 +32,8 @@ from .temporal import make_temporal, motion_features, propagate_reference
 class FrameOutput:
     """Everything one frame produced; L decoder layers, B items, M matching queries.
 
-    Matching queries are [new (num_queries) | propagated (num_propagated)]; box
+    Matching queries are [new (num_queries) | dense proposals (num_proposals) |
+    propagated (num_propagated)]; box
     codes are ego-frame (see heads.encode_boxes); `traj*` cover the queries
     `traj_index` (all of them in training, the top `traj_topk` at inference).
     """
@@ -52,8 +54,7 @@ class FrameOutput:
     dn: DenoisingQueries | None = None
     dn_logits: torch.Tensor | None = None  # (L, B, D, classes)
     dn_code: torch.Tensor | None = None  # (L, B, D, 10)
-    heat: torch.Tensor | None = None  # (B, N, classes, h, w) logits (training only)
-    depth: torch.Tensor | None = None  # (B, N, h, w) log depth (training only)
+    dense: DenseOutput | None = None  # dense head outputs (training, or with proposals)
 
     def scores(self) -> torch.Tensor:
         """(B, M) best class probability of each matching query, -1 where invalid."""
@@ -75,6 +76,7 @@ class LASPDetector(nn.Module):
         self.heads = nn.ModuleList(DetectionHead(cfg) for _ in range(cfg.num_layers))
         self.intention = IntentionHead(cfg, intention_points)
         self.dense = DenseHead(cfg) if cfg.aux_dense else None
+        self.proposals = ProposalQueries(cfg) if cfg.num_proposals > 0 else None
         self.dn_label = nn.Embedding(cfg.num_classes, c)
         self._criterion = None
 
@@ -123,9 +125,16 @@ class LASPDetector(nn.Module):
         p = cfg.num_propagated
 
         ref_new = self.reference_points.weight.clamp(0, 1)[None].expand(b, -1, -1)
-        emb_new, pos_new = self.temporal.current(
-            feats.new_zeros(b, cfg.num_queries, cfg.embed_dims), self.query_pos(ref_new)
-        )
+        emb_new = feats.new_zeros(b, cfg.num_queries, cfg.embed_dims)
+        dense = None
+        if self.dense is not None and (self.training or self.proposals is not None):
+            dense = self.dense(feats)
+        if self.proposals is not None:
+            assert dense is not None
+            emb_prop, ref_prop = self.proposals(feats, dense, batch.intrinsics.float(),
+                                                batch.sensor_to_ego.float())
+            emb_new, ref_new = torch.cat([emb_new, emb_prop], 1), torch.cat([ref_new, ref_prop], 1)
+        emb_new, pos_new = self.temporal.current(emb_new, self.query_pos(ref_new))
         dn = None
         if self.training and targets is not None:
             dn = make_denoising(targets, cfg)
@@ -136,7 +145,7 @@ class LASPDetector(nn.Module):
             embs, poss, refs = [emb_dn, *embs], [pos_dn, *poss], [dn.ref_norm, *refs]
         query, pos, ref = torch.cat(embs, 1), torch.cat(poss, 1), torch.cat(refs, 1)
         matching_valid = torch.cat(
-            [usable.new_ones(b, cfg.num_queries), usable[:, :p]], 1
+            [usable.new_ones(b, cfg.num_current), usable[:, :p]], 1
         )
         allowed = attention_allowed(dn, matching_valid, usable[:, p:])
         hs = self.decoder(query, pos, tokens, feat_pos, emb_m[:, p:], pos_m[:, p:], allowed)
@@ -161,10 +170,6 @@ class LASPDetector(nn.Module):
             final, matching_valid, traj_index, pick(boxes.center), pick(boxes.yaw),
             pick(m_logits[-1].detach().argmax(-1)),
         )
-        heat = depth = None
-        if self.dense is not None and self.training:
-            heat, depth = self.dense(feats)
-
         new_memory = memory.push(
             final.detach() if cfg.detach_memory else final, boxes.center, boxes.velocity,
             score, batch.timestamp, batch.ego_to_global, cfg.memory_topk, matching_valid,
@@ -175,7 +180,7 @@ class LASPDetector(nn.Module):
             traj_index=traj_index, timestamp=batch.timestamp, ego_to_global=batch.ego_to_global,
             intrinsics=batch.intrinsics, sensor_to_ego=batch.sensor_to_ego, dn=dn,
             dn_logits=None if dn is None else logits[:, :, :d],
-            dn_code=None if dn is None else code[:, :, :d], heat=heat, depth=depth,
+            dn_code=None if dn is None else code[:, :, :d], dense=dense,
         )
         return out, new_memory
 

@@ -76,11 +76,22 @@ class DetectionHead(nn.Module):
         return self.cls(x), code, self.attr(x)
 
 
-class DenseHead(nn.Module):
-    """Auxiliary per-pixel outputs: a class heatmap of projected box centres and log depth.
+@dataclass(frozen=True)
+class DenseOutput:
+    """Per-cell outputs of the dense head for B items of N cameras on an h x w feature map."""
 
-    Only used for training: it gives the image encoder a direct, dense signal
-    (where objects are, how far) long before the sparse decoder matches anything.
+    heat: torch.Tensor  # (B, N, classes, h, w) logits of projected box centres
+    depth: torch.Tensor  # (B, N, h, w) log depth (camera z, m) of the centre seen in the cell
+    offset: torch.Tensor | None  # (B, N, 2, h, w) sub-cell (u, v) of that centre, in cells
+
+
+class DenseHead(nn.Module):
+    """Per-pixel outputs: a class heatmap of projected box centres, log depth, sub-cell offset.
+
+    In training it gives the image encoder a direct, dense signal (where objects
+    are, how far) long before the sparse decoder matches anything; with
+    `num_proposals` its peaks, lifted to 3D, also seed queries (see proposals.py),
+    which is why the offset head exists only then (a stride-16 cell is ~1 m wide at 20 m).
     """
 
     def __init__(self, cfg: ModelConfig) -> None:
@@ -89,12 +100,19 @@ class DenseHead(nn.Module):
         self.body = nn.Sequential(nn.Conv2d(c, c, 3, padding=1), nn.ReLU(inplace=True))
         self.heat = nn.Conv2d(c, cfg.num_classes, 1)
         self.depth = nn.Conv2d(c, 1, 1)
+        self.offset = nn.Conv2d(c, 2, 1) if cfg.num_proposals > 0 else None
         nn.init.constant_(self.heat.bias, PRIOR_BIAS)
 
-    def forward(self, feats: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """(B, N, C, H, W) -> heatmap logits (B, N, classes, H, W), log depth (B, N, H, W)."""
+    def forward(self, feats: torch.Tensor) -> DenseOutput:
         b, n = feats.shape[:2]
         h = self.body(feats.flatten(0, 1))
-        heat = self.heat(h)
-        depth = self.depth(h)
-        return heat.view(b, n, *heat.shape[1:]), depth.view(b, n, *depth.shape[2:])
+        heat, depth = self.heat(h), self.depth(h)
+        offset = None if self.offset is None else self.offset(h)
+
+        def per_camera(x: torch.Tensor) -> torch.Tensor:
+            return x.view(b, n, *x.shape[1:])
+
+        return DenseOutput(
+            heat=per_camera(heat), depth=per_camera(depth)[:, :, 0],
+            offset=None if offset is None else per_camera(offset),
+        )

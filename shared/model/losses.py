@@ -7,7 +7,8 @@ auxiliary dense supervision.
 - denoising queries: the same class and box losses against their known GT,
 - trajectories: winner-take-all L1 on the mode whose intention anchor is nearest
   the GT future, plus mode classification towards it, at every trajectory layer,
-- dense: CenterNet Gaussian focal loss on projected centres + L1 on log depth.
+- dense: CenterNet Gaussian focal loss on projected centres + L1 on log depth
+  (+ L1 on the sub-cell offset when the model has the offset head).
 All normalised by the number of GT boxes in the batch (DETR convention).
 """
 
@@ -50,16 +51,18 @@ def gaussian_focal_loss(logits: torch.Tensor, heat: torch.Tensor, alpha: float =
 def dense_targets(
     targets: Sequence[FrameTargets], intrinsics: torch.Tensor, sensor_to_ego: torch.Tensor,
     feat_hw: tuple[int, int], stride: int, num_classes: int,
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """GT centres projected into every camera: heatmaps (B, N, C, h, w), depth (B, N, h, w).
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """GT centres projected into every camera: heatmaps (B, N, C, h, w), depth (B, N, h, w)
+    and sub-cell offsets (B, N, 2, h, w) (projected pixel / stride - cell, in [-0.5, 0.5]).
 
-    Depth is NaN where no centre falls (the nearest box wins a shared cell).
+    Depth and offset are NaN where no centre falls (the nearest box wins a shared cell).
     """
     b, n = intrinsics.shape[:2]
     h, w = feat_hw
     dev = intrinsics.device
     heat = torch.zeros(b, n * num_classes, h * w, device=dev)
     depth = torch.full((b, n * h * w), float("inf"), device=dev)
+    offset = torch.full((b, 2, n * h * w), float("nan"), device=dev)
     ii, jj = torch.meshgrid(torch.arange(h, device=dev), torch.arange(w, device=dev),
                             indexing="ij")
     for i, t in enumerate(targets):
@@ -86,9 +89,14 @@ def dense_targets(
         slot = cam_i * num_classes + t.labels[box_i]
         g = g.flatten(1)
         heat[i].scatter_reduce_(0, slot[:, None].expand_as(g), g, "amax")
-        depth[i].scatter_reduce_(0, cam_i * h * w + cv * w + cu, zz, "amin")
+        flat = cam_i * h * w + cv * w + cu
+        depth[i].scatter_reduce_(0, flat, zz, "amin")
+        nearest = depth[i, flat] == zz  # the box that won its cell
+        sub = uv[cam_i, box_i] / stride - cell[cam_i, box_i]
+        offset[i][:, flat[nearest]] = sub[nearest].T
     depth = torch.where(torch.isinf(depth), torch.nan, depth)
-    return heat.view(b, n, num_classes, h, w), depth.view(b, n, h, w)
+    offset = offset.view(b, 2, n, h, w).transpose(1, 2)
+    return heat.view(b, n, num_classes, h, w), depth.view(b, n, h, w), offset
 
 
 class LASPCriterion:
@@ -173,7 +181,7 @@ class LASPCriterion:
         for k in parts:
             parts[k] = parts[k] / layers
         parts["traj"], parts["mode"] = self._trajectory(out, targets, final_match)
-        parts["dense"] = self._dense(out, targets) if out.heat is not None else zero
+        parts["dense"] = self._dense(out, targets) if out.dense is not None else zero
         parts["loss"] = (
             cfg.loss_cls * (parts["cls"] + parts["dn_cls"])
             + cfg.loss_box * (parts["box"] + parts["dn_box"])
@@ -220,12 +228,18 @@ class LASPCriterion:
         return reg, mode
 
     def _dense(self, out: FrameOutput, targets: Sequence[FrameTargets]) -> torch.Tensor:
-        assert out.heat is not None and out.depth is not None
-        h, w = out.heat.shape[-2:]
-        heat_t, depth_t = dense_targets(targets, out.intrinsics.float(), out.sensor_to_ego.float(),
-                                        (h, w), self.cfg.stride, self.cfg.num_classes)
-        loss = gaussian_focal_loss(out.heat, heat_t)
+        dense = out.dense
+        assert dense is not None
+        h, w = dense.heat.shape[-2:]
+        heat_t, depth_t, offset_t = dense_targets(
+            targets, out.intrinsics.float(), out.sensor_to_ego.float(), (h, w), self.cfg.stride,
+            self.cfg.num_classes,
+        )
+        loss = gaussian_focal_loss(dense.heat, heat_t)
         known = torch.isfinite(depth_t)
         if known.any():
-            loss = loss + (out.depth[known] - depth_t[known].log()).abs().mean()
+            loss = loss + (dense.depth[known] - depth_t[known].log()).abs().mean()
+            if dense.offset is not None:
+                has = known[:, :, None].expand_as(offset_t)
+                loss = loss + (dense.offset[has] - offset_t[has]).abs().mean()
         return loss

@@ -241,6 +241,12 @@ def _stats_ms(x_us: np.ndarray) -> dict:
     }
 
 
+def _described_detectors(run: RunData) -> str | None:
+    """What the workers said they run (Detections.info `description`, else the plugin name)."""
+    seen = sorted({str(d.info.get("description") or d.detector) for _, d in run.detections})
+    return "; ".join(seen) if seen else None
+
+
 def score_run(
     run: RunData, ds: Dataset, grace_ms: float = DEFAULT_GRACE_MS, with_age_bins: bool = True
 ) -> dict:
@@ -254,7 +260,7 @@ def score_run(
         "run": run.meta.get("run"),
         "grace_ms": grace_ms,
         "queries": len(queries),
-        "detector": run.meta.get("detector_label"),
+        "detector": run.meta.get("detector_label") or _described_detectors(run),
         "malformed": dict(run.malformed),
         "duplicates": run.duplicates,
         "methods": {},

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import json
 import math
+import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -80,6 +81,27 @@ def _truncate_log(path: Path, step: int) -> None:
     path.write_text("".join(ln + "\n" for ln in keep))
 
 
+def init_from_checkpoint(model: LASPDetector, path: str | Path, reinit: tuple[str, ...] = ()
+                         ) -> list[str]:
+    """Copy matching weights (intention points included: a buffer) of a checkpoint into `model`.
+
+    Returns the modules left at their fresh initialisation: absent from the
+    checkpoint, of a different shape, or asked for in `reinit`.
+    """
+    source, _ = load_checkpoint(path)
+    theirs = source.state_dict()
+    ours = model.state_dict()
+    modules = dict(model.named_modules())
+    unknown = [r for r in reinit if r not in modules]
+    if unknown:
+        raise TrainConfigError(f"--reinit: the model has no module {unknown}")
+    skip = tuple(r + "." for r in reinit)
+    keep = {k: v for k, v in theirs.items()
+            if k in ours and ours[k].shape == v.shape and not k.startswith(skip)}
+    model.load_state_dict(keep, strict=False)
+    return sorted({k.rsplit(".", 1)[0] for k in ours if k not in keep})
+
+
 def train(
     cfg: TrainConfig,
     data: str | Path,
@@ -88,8 +110,16 @@ def train(
     progress: bool = True,
     command: str = "",
     on_step: Callable[[dict], None] | None = None,
+    init: str | Path | None = None,
+    until: int | None = None,
+    reinit: tuple[str, ...] = (),
 ) -> dict:
-    """Train to `cfg.steps`; returns a summary (steps done, seconds per step, last losses)."""
+    """Train to `cfg.steps` (or stop after step `until` of that schedule); returns a summary.
+
+    `init` starts a new run from another run's weights (staged training): modules
+    the checkpoint lacks or whose shapes differ start fresh and are listed, and the
+    modules named in `reinit` (e.g. "temporal", for an ablation) are re-drawn.
+    """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(cfg.threads)
@@ -107,9 +137,15 @@ def train(
         start = int(extra["step"])
     else:
         torch.manual_seed(cfg.seed)
-        points = compute_intention_points(ds, mcfg.num_modes, mcfg.traj_horizon_s,
-                                          seed=cfg.seed, frame_stride=cfg.intention_stride)
-        model = LASPDetector(mcfg, intention_points=points)
+        if init is not None:  # its intention points come with its weights
+            model = LASPDetector(mcfg)
+            fresh = init_from_checkpoint(model, init, reinit)
+            if fresh:
+                print(f"from {init}: fresh {', '.join(fresh)}", file=sys.stderr)
+        else:
+            points = compute_intention_points(ds, mcfg.num_modes, mcfg.traj_horizon_s,
+                                              seed=cfg.seed, frame_stride=cfg.intention_stride)
+            model = LASPDetector(mcfg, intention_points=points)
     model.train()
     opt = make_optimizer(model, cfg)
     elapsed = 0.0
@@ -131,13 +167,17 @@ def train(
 
     from tqdm import tqdm
 
-    bar = tqdm(total=cfg.steps, initial=start, disable=not progress, unit="step",
+    stop = cfg.steps if until is None else min(cfg.steps, until)
+    if stop <= start:
+        raise TrainConfigError(f"nothing to do: the run is at step {start}, asked to stop at "
+                               f"{stop}")
+    bar = tqdm(total=stop, initial=start, disable=not progress, unit="step",
                dynamic_ncols=True)
     record: dict = {}
     skipped = 0
     timed: list[float] = []
     with (out / LOG).open("a") as log:
-        for step in range(start, cfg.steps):
+        for step in range(start, stop):
             t0 = time.perf_counter()
             # the schedule is a function of the step, so a resumed run (even one given more
             # steps, i.e. a longer cosine) continues on the schedule of its own config
@@ -171,12 +211,12 @@ def train(
             bar.update(1)
             if on_step is not None:
                 on_step(record)
-            if (step + 1) % cfg.checkpoint_every == 0 or step + 1 == cfg.steps:
+            if (step + 1) % cfg.checkpoint_every == 0 or step + 1 == stop:
                 save_checkpoint(last, model, extra_state(step + 1, full=True))
     bar.close()
-    save_checkpoint(out / MODEL, model, extra_state(cfg.steps, full=False))
+    save_checkpoint(out / MODEL, model, extra_state(stop, full=False), half=True)
     return {
-        "steps": cfg.steps,
+        "steps": stop,
         "started_at": start,
         "skipped": skipped,
         "seconds_per_step": float(np.median(timed)) if timed else None,
