@@ -10,6 +10,8 @@ within 10 %).
 
     .venv/bin/python bench/bench_model.py [--frames 60] [--threads 2] [--height 180]
         [--width 320] [--config FILE] [--json]
+    # the shipped model's config (with dense proposals):
+    .venv/bin/python bench/bench_model.py --config deploy/train/lasp_small_stage2.json
 """
 
 from __future__ import annotations
@@ -84,6 +86,13 @@ def run(cfg: ModelConfig, frames: int, warmup: int, seed: int) -> dict:
     return out
 
 
+def load_model_config(path: str) -> ModelConfig:
+    """A ModelConfig JSON, or the `model` of a training config (deploy/train/*.json)."""
+    with open(path) as f:
+        doc = json.load(f)
+    return ModelConfig.from_dict(doc.get("model", doc))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=60)
@@ -91,12 +100,13 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--height", type=int, default=None)
     ap.add_argument("--width", type=int, default=None)
-    ap.add_argument("--config", default=None, help="ModelConfig JSON (default: ModelConfig())")
+    ap.add_argument("--config", default=None,
+                    help="ModelConfig or training config JSON (default: ModelConfig())")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
-    cfg = ModelConfig.load(args.config) if args.config else ModelConfig()
+    cfg = load_model_config(args.config) if args.config else ModelConfig()
     if args.height:
         cfg = replace(cfg, image_height=args.height)
     if args.width:

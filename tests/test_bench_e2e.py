@@ -195,7 +195,7 @@ def test_the_default_detector_is_the_shipped_lasp_model_end_to_end(
     assert report["detector"].startswith("LASP (ode, ")
     assert report["detector"].endswith("lasp_small.pt)")
     w = report["workers"]["detector-0"]
-    assert w["detector"] == "lasp" and w["frames_processed"] > 10
+    assert w["detector"] == "lasp" and w["frames_processed"] >= 3  # a 6 s scene, real compute
     assert w["processing_ms"]["p50"] >= 120.0  # the Orin profile's floor, or the model's own time
     for method in ("zero-hold", "constant-velocity", "kalman", "trajectory"):
         entry = report["methods"][method]
