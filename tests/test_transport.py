@@ -323,8 +323,11 @@ def test_process_with_callback_subscriber_exits_without_close():
 def test_blocked_recv_is_interruptible_by_ctrl_c():
     port = free_port()
     code = """
+    import faulthandler
     with Bus(CFG, run=sys.argv[1]) as bus:
         inbox = bus.subscribe(bus.topics.ticks)
+        # a hang anywhere from here on prints every thread's stack and fails (exit 1)
+        faulthandler.dump_traceback_later(15, exit=True)
         print("ready", flush=True)
         try:
             inbox.recv()
