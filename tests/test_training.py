@@ -254,8 +254,8 @@ def test_init_starts_a_new_stage_from_a_run_and_until_stops_on_its_schedule(
 
     from lasp.shared.model import load_checkpoint
 
-    stage = replace(TrainConfig.load(config_file), steps=4,
-                    model=replace(TrainConfig.load(config_file).model, num_proposals=4))
+    base = TrainConfig.load(config_file)
+    stage = replace(base, steps=4, model=replace(base.model, num_proposals=4))
     stage.save(tmp_path / "stage2.json")
     out = tmp_path / "stage2"
     r = lasp_cli("train", "--data", str(root), "--config", str(tmp_path / "stage2.json"),

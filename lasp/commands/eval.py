@@ -5,8 +5,9 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from pathlib import Path
+
+from . import error
 
 DEFAULT_INTERVALS = ("83", "orin")
 
@@ -29,36 +30,31 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_eval)
 
 
-def _error(msg: str) -> int:
-    print(f"error: {msg}", file=sys.stderr)
-    return 2
-
-
 def _eval(args: argparse.Namespace) -> int:
     from lasp.shared.data.errors import DatasetError
     from lasp.shared.data.reader import Dataset
     from lasp.shared.profiles import ProfileError
 
     if not Path(args.checkpoint).is_file():
-        return _error(f"{args.checkpoint}: no such checkpoint")
+        return error(f"{args.checkpoint}: no such checkpoint")
     if not Path(args.data).is_dir():
-        return _error(f"{args.data}: no such dataroot")
+        return error(f"{args.data}: no such dataroot")
     from lasp.shared.training.evaluate import IntervalSpec, evaluate, format_table, set_threads
 
     try:
         specs = [IntervalSpec.parse(s) for s in args.interval_ms]
         ds = Dataset(args.data, split=None if args.split == "all" else args.split)
     except (ValueError, ProfileError, DatasetError) as exc:
-        return _error(str(exc).splitlines()[0])
+        return error(str(exc).splitlines()[0])
     if not ds.scenes:
-        return _error(f"{args.data}: split {args.split!r} has no scenes")
+        return error(f"{args.data}: split {args.split!r} has no scenes")
     set_threads(args.threads)
     from lasp.shared.model import load_checkpoint
 
     try:
         model, extra = load_checkpoint(args.checkpoint)
     except (ValueError, KeyError, RuntimeError, OSError) as exc:
-        return _error(f"{args.checkpoint}: {str(exc).splitlines()[0]}")
+        return error(f"{args.checkpoint}: {str(exc).splitlines()[0]}")
     report = evaluate(model, ds, specs, seed=args.seed, score_threshold=args.score_threshold)
     report |= {"checkpoint": str(args.checkpoint), "step": extra.get("step"),
                "split": args.split, "temporal": model.cfg.temporal}

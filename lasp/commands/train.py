@@ -8,6 +8,8 @@ import shlex
 import sys
 from pathlib import Path
 
+from . import error
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("train", help="train the LASP detector on a dataroot's train split")
@@ -26,11 +28,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--threads", type=int, default=None, help="override the config's threads")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_train)
-
-
-def _error(msg: str) -> int:
-    print(f"error: {msg}", file=sys.stderr)
-    return 2
 
 
 def _train(args: argparse.Namespace) -> int:
@@ -52,29 +49,29 @@ def _train(args: argparse.Namespace) -> int:
         if args.threads is not None:
             cfg = replace(cfg, threads=args.threads)
     except TrainConfigError as exc:
-        return _error(str(exc))
+        return error(str(exc))
     data = args.data or cfg.data
     if not data:
-        return _error("no dataroot: pass --data DIR (or set `data` in the config)")
+        return error("no dataroot: pass --data DIR (or set `data` in the config)")
     if not Path(data).is_dir():
-        return _error(f"{data}: no such dataroot")
+        return error(f"{data}: no such dataroot")
     from lasp.shared.training.loop import train
 
     command = "lasp " + " ".join(shlex.quote(a) for a in sys.argv[1:])
     try:
         if args.init and args.resume:
-            return _error("--init starts a new run; --resume continues one: pick one")
+            return error("--init starts a new run; --resume continues one: pick one")
         if args.reinit and not args.init:
-            return _error("--reinit needs --init")
+            return error("--reinit needs --init")
         if args.init and not Path(args.init).is_file():
-            return _error(f"{args.init}: no such checkpoint")
+            return error(f"{args.init}: no such checkpoint")
         summary = train(cfg, data, out, resume=args.resume, progress=not args.no_progress,
                         command=command, init=args.init, until=args.until,
                         reinit=tuple(args.reinit))
     except (TrainConfigError, DatasetError) as exc:
-        return _error(str(exc))
+        return error(str(exc))
     except ValueError as exc:  # e.g. scenes too short for the clip length
-        return _error(str(exc).splitlines()[0])
+        return error(str(exc).splitlines()[0])
     summary.pop("last", None)
     print(json.dumps(summary, indent=1))
     return 0

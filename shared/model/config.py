@@ -8,10 +8,11 @@ network a training run produced; training-only fields (loss weights, denoising,
 from __future__ import annotations
 
 import json
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 from ..classes import ATTRIBUTES, DETECTION_CLASSES
+from ..config_fields import unknown_fields
 
 TEMPORAL_MODES = ("none", "mln", "ode")
 
@@ -131,8 +132,7 @@ class ModelConfig:
 
     @classmethod
     def from_dict(cls, data: dict) -> ModelConfig:
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(data) - known)
+        unknown = unknown_fields(cls, data)
         if unknown:
             raise ValueError(f"unknown ModelConfig fields: {unknown}")
         return cls(**data)

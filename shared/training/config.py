@@ -12,6 +12,7 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
+from ..config_fields import unknown_fields
 from ..model.config import ModelConfig
 from .sampling import IntervalConfig
 
@@ -68,8 +69,7 @@ class TrainConfig:
         """From a mapping; a string `model` is a ModelConfig JSON path (relative to `base`)."""
         if not isinstance(data, dict):
             raise TrainConfigError("a training config must be a mapping")
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(data) - known)
+        unknown = unknown_fields(cls, data)
         if unknown:
             raise TrainConfigError(f"unknown training config keys: {unknown}")
         kw = dict(data)

@@ -12,10 +12,11 @@ the seed so a resumed run draws the very clips it would have drawn.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from ..config_fields import unknown_fields
 from ..data.frames import Frame
 from ..data.reader import Dataset
 
@@ -39,8 +40,7 @@ class IntervalConfig:
 
     @classmethod
     def from_dict(cls, data: dict) -> IntervalConfig:
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(data) - known)
+        unknown = unknown_fields(cls, data)
         if unknown:
             raise ValueError(f"unknown intervals fields: {unknown}")
         return cls(**data)
