@@ -25,7 +25,11 @@ def default_threads() -> int:
 
 @register_detector("lasp")
 class LaspDetector:
-    """Global-frame boxes with multimodal trajectories from a LASP checkpoint."""
+    """Global-frame boxes with multimodal trajectories from a LASP checkpoint.
+
+    `precision` "bf16" is the accelerated setting: the same checkpoint under bf16
+    autocast (AMX / AVX-512-bf16 kernels where the CPU has them).
+    """
 
     name = "lasp"
 
@@ -36,11 +40,14 @@ class LaspDetector:
         score_threshold: float | str = 0.05,
         max_boxes: int | str | None = None,
         device: str = "cpu",
+        precision: str = "fp32",
     ) -> None:
         import torch
 
         from ..model import load_checkpoint
+        from ..model.precision import check_precision
 
+        self.precision = check_precision(precision or "fp32")
         self.threads = max(1, int(threads)) if threads else default_threads()
         torch.set_num_threads(self.threads)
         try:
@@ -57,7 +64,7 @@ class LaspDetector:
     @property
     def description(self) -> str:
         """For the report: the model, its temporal alignment and the checkpoint file."""
-        return f"LASP ({self.model.cfg.temporal}, {self.path})"
+        return f"LASP ({self.model.cfg.temporal}, {self.precision}, {self.path})"
 
     def reset(self) -> None:
         self.memory = None
@@ -71,7 +78,7 @@ class LaspDetector:
         ):
             self.reset()
         batch = make_batch([frame], self.model.cfg).to(self.device)
-        out, self.memory = self.model.step(batch, self.memory)
+        out, self.memory = self.model.step(batch, self.memory, self.precision)
         self._last = (frame.scene, frame.timestamp)
         return decode_boxes(out, self.model.cfg.traj_times, score_threshold=self.score_threshold,
                             max_boxes=self.max_boxes)

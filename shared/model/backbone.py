@@ -64,10 +64,14 @@ class Backbone(nn.Module):
         self.register_buffer("mean", torch.tensor(PIXEL_MEAN).view(1, 3, 1, 1), persistent=False)
         self.register_buffer("std", torch.tensor(PIXEL_STD).view(1, 3, 1, 1), persistent=False)
         self.stride = cfg.stride
+        self.channels_last = True  # False only to measure against the plain layout
 
     def forward(self, images: torch.Tensor) -> torch.Tensor:
         b, n = images.shape[:2]
         x = images.flatten(0, 1).float()
+        # channels-last: the layout oneDNN's fast (AMX / AVX-512) convolution kernels use
         x = (x - self.mean) / self.std
+        if self.channels_last:
+            x = x.contiguous(memory_format=torch.channels_last)
         x = self.neck(self.stages(self.stem(x)))
         return x.view(b, n, *x.shape[1:])

@@ -59,6 +59,9 @@ class ModelConfig:
     ode_state_dims: int = 64  # size of the hidden state z
     ode_bases: int = 4  # K basis matrices sharing one orthogonal eigenbasis
     detach_memory: bool = True  # memory embeddings carry no gradient into older frames
+    # velocity of propagated queries from their observed displacement against their memory
+    # entry (heads.VelocityFromMotion); off in checkpoints trained before it existed
+    velocity_cue: bool = False
 
     # -- intention-guided predictive head
     num_modes: int = 6  # K intention points per class

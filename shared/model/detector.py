@@ -19,11 +19,12 @@ from .backbone import Backbone
 from .config import ModelConfig
 from .decoder import Decoder
 from .denoising import DenoisingQueries, attention_allowed, make_denoising
-from .heads import DenseHead, DenseOutput, DetectionHead, decode_code
+from .heads import DenseHead, DenseOutput, DetectionHead, MotionCue, decode_code
 from .inputs import FrameBatch, FrameTargets
 from .intention import IntentionHead
 from .memory import MemoryQueue, gather_rows
 from .position import PositionEmbedding3D, QueryPositionEmbedding, normalize_points
+from .precision import compute_precision, outputs_to_float
 from .proposals import ProposalQueries
 from .temporal import make_temporal, motion_features, propagate_reference
 
@@ -123,6 +124,10 @@ class LASPDetector(nn.Module):
             memory.embed, self.query_pos(ref_m), motion_features(rel, memory.velocity, dt), dt
         )
         p = cfg.num_propagated
+        cue = None
+        if cfg.velocity_cue:  # where each propagated query's object was, by ego motion only
+            prev_c, prev_v = propagate_reference(memory.ref, memory.velocity, dt, rel, False)
+            cue = MotionCue(prev_c[:, :p], prev_v[:, :p], dt[:, :p], usable[:, :p])
 
         ref_new = self.reference_points.weight.clamp(0, 1)[None].expand(b, -1, -1)
         emb_new = feats.new_zeros(b, cfg.num_queries, cfg.embed_dims)
@@ -150,9 +155,11 @@ class LASPDetector(nn.Module):
         allowed = attention_allowed(dn, matching_valid, usable[:, p:])
         hs = self.decoder(query, pos, tokens, feat_pos, emb_m[:, p:], pos_m[:, p:], allowed)
 
-        outs = [head(hs[i], ref) for i, head in enumerate(self.heads)]
-        logits, code, attr = (torch.stack([o[j] for o in outs]) for j in range(3))
         d = 0 if dn is None else dn.size
+        if cue is not None:
+            cue = MotionCue.cat([MotionCue.none(ref, d + cfg.num_current), cue])
+        outs = [head(hs[i], ref, cue) for i, head in enumerate(self.heads)]
+        logits, code, attr = (torch.stack([o[j] for o in outs]) for j in range(3))
         final = hs[-1][:, d:]
         m_logits, m_code = logits[:, :, d:], code[:, :, d:]
         score = m_logits[-1].detach().sigmoid().amax(-1).masked_fill(~matching_valid, -1.0)
@@ -168,7 +175,7 @@ class LASPDetector(nn.Module):
 
         traj, traj_logits, anchor = self.intention(
             final, matching_valid, traj_index, pick(boxes.center), pick(boxes.yaw),
-            pick(m_logits[-1].detach().argmax(-1)),
+            pick(m_logits[-1].detach().argmax(-1)), pick(boxes.velocity),
         )
         new_memory = memory.push(
             final.detach() if cfg.detach_memory else final, boxes.center, boxes.velocity,
@@ -219,8 +226,12 @@ class LASPDetector(nn.Module):
         return {k: torch.stack([p[k] for p in parts]).mean() for k in parts[0]}
 
     # -- streaming
-    def step(self, batch: FrameBatch, memory: MemoryQueue | None = None
-             ) -> tuple[FrameOutput, MemoryQueue]:
-        """One streaming frame without autograd; call `eval()` once beforehand."""
-        with torch.inference_mode():
-            return self.forward_frame(batch, memory)
+    def step(self, batch: FrameBatch, memory: MemoryQueue | None = None,
+             precision: str = "fp32") -> tuple[FrameOutput, MemoryQueue]:
+        """One streaming frame without autograd; call `eval()` once beforehand.
+
+        `precision` "bf16" computes under bf16 autocast; output and memory come back fp32.
+        """
+        with torch.inference_mode(), compute_precision(precision, batch.images.device):
+            out, memory = self.forward_frame(batch, memory)
+        return outputs_to_float(out), outputs_to_float(memory)

@@ -53,6 +53,69 @@ def decode_code(code: torch.Tensor) -> DecodedBoxes:
     )
 
 
+@dataclass(frozen=True)
+class MotionCue:
+    """Where each query's object was before: the observed-motion input of the velocity head.
+
+    prev_center (B, Q, 3) is the centre its memory entry had, moved into the current
+    ego frame by the ego motion only (not by its velocity); prev_velocity (B, Q, 2)
+    is the velocity the entry had (current ego axes); dt (B, Q) s since then;
+    has_prev (B, Q) False for queries born this frame (no observation yet).
+    """
+
+    prev_center: torch.Tensor
+    prev_velocity: torch.Tensor
+    dt: torch.Tensor
+    has_prev: torch.Tensor
+
+    @classmethod
+    def none(cls, like: torch.Tensor, queries: int) -> MotionCue:
+        b = like.shape[0]
+        z = like.new_zeros(b, queries)
+        return cls(like.new_zeros(b, queries, 3), like.new_zeros(b, queries, 2), z,
+                   torch.zeros(b, queries, dtype=torch.bool, device=like.device))
+
+    @staticmethod
+    def cat(cues: list[MotionCue]) -> MotionCue:
+        return MotionCue(*(torch.cat([getattr(c, f) for c in cues], 1)
+                           for f in ("prev_center", "prev_velocity", "dt", "has_prev")))
+
+
+MOTION_CUE_MIN_DT_S = 0.04  # below half a 12 Hz sweep a displacement says nothing about speed
+MOTION_CUE_DIMS = 7  # observed v (2), previous v (2), |difference| (1), dt (1), has_prev (1)
+
+
+class VelocityFromMotion(nn.Module):
+    """Velocity = gated blend of the observed displacement rate and the entry's own velocity,
+    plus a residual from the query content.
+
+    A query propagated from memory is the same object a frame later: its refined
+    centre minus where it was, over Δt, *measures* the velocity. Regressing velocity
+    from one frame's appearance alone collapses to the median (0 m/s in a mostly
+    static world); the blend is an alpha filter whose gain the network learns from
+    the content and the cue (e.g. a long Δt or a large disagreement). Queries born
+    this frame get only the residual.
+    """
+
+    def __init__(self, dims: int) -> None:
+        super().__init__()
+        self.gate = mlp(dims + MOTION_CUE_DIMS, dims // 2, 1)
+        nn.init.zeros_(self.gate[-1].weight)
+        nn.init.zeros_(self.gate[-1].bias)  # start at an even blend
+
+    def forward(self, x: torch.Tensor, centre: torch.Tensor, residual: torch.Tensor,
+                cue: MotionCue) -> torch.Tensor:
+        dt = cue.dt.clamp(min=MOTION_CUE_MIN_DT_S)[..., None]
+        observed = (centre.detach()[..., :2] - cue.prev_center[..., :2]) / dt
+        has = cue.has_prev[..., None].to(x.dtype)
+        observed, prev = observed * has, cue.prev_velocity * has
+        feats = torch.cat([observed / 10.0, prev / 10.0,
+                           (observed - prev).norm(dim=-1, keepdim=True) / 10.0,
+                           cue.dt[..., None], has], -1)
+        gain = torch.sigmoid(self.gate(torch.cat([x, feats.to(x.dtype)], -1)))
+        return has * (gain * observed + (1 - gain) * prev) + residual
+
+
 class DetectionHead(nn.Module):
     """One decoder layer's heads: logits (…, classes), box code (…, 10), attribute logits."""
 
@@ -63,16 +126,20 @@ class DetectionHead(nn.Module):
         self.cls = mlp(c, c, cfg.num_classes)
         self.reg = mlp(c, c, 10, layers=3)
         self.attr = mlp(c, c, cfg.num_attributes)
+        self.motion = VelocityFromMotion(c) if cfg.velocity_cue else None
         nn.init.constant_(self.cls[-1].bias, PRIOR_BIAS)
 
     def forward(
-        self, x: torch.Tensor, ref_norm: torch.Tensor
+        self, x: torch.Tensor, ref_norm: torch.Tensor, cue: MotionCue | None = None
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         raw = self.reg(x)
         centre = denormalize_points(
             (inverse_sigmoid(ref_norm) + raw[..., :3]).sigmoid(), self.pc_range
         )
-        code = torch.cat([centre, raw[..., 3:]], dim=-1)
+        velocity = raw[..., 8:10]
+        if self.motion is not None and cue is not None:
+            velocity = self.motion(x, centre, velocity, cue)
+        code = torch.cat([centre, raw[..., 3:8], velocity], dim=-1)
         return self.cls(x), code, self.attr(x)
 
 

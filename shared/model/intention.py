@@ -26,6 +26,7 @@ if TYPE_CHECKING:
     from ..data.reader import Dataset
 
 AGENT_EXTENT_M = 60.0  # agent-frame coordinates are coded over ±this
+SPEED_SCALE_MPS = 10.0  # agent-frame velocities enter the head in these units
 
 
 def kmeans(points: np.ndarray, k: int, seed: int, iters: int = 100) -> np.ndarray:
@@ -153,6 +154,12 @@ class IntentionHead(nn.Module):
         self.intent_mlp = mlp(2 * self.feats, c, c)  # intention point, agent frame
         self.pos_mlp = mlp(3 * self.feats, c, c)  # endpoint, ego frame
         self.det_proj = nn.Linear(c, c)
+        # the box's velocity in its own frame: how far along each intention it already goes
+        # (zero-initialised, so a checkpoint trained without it starts where it was)
+        self.vel_proj = mlp(2, c, c) if cfg.velocity_cue else None
+        if self.vel_proj is not None:
+            nn.init.zeros_(self.vel_proj[-1].weight)
+            nn.init.zeros_(self.vel_proj[-1].bias)
         self.layers = nn.ModuleList(
             TrajectoryLayer(c, cfg.num_heads, cfg.ffn_dims, cfg.traj_steps)
             for _ in range(cfg.traj_layers)
@@ -168,11 +175,13 @@ class IntentionHead(nn.Module):
     def forward(
         self, det: torch.Tensor, det_valid: torch.Tensor, index: torch.Tensor,
         centre: torch.Tensor, yaw: torch.Tensor, label: torch.Tensor,
+        velocity: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Trajectories for the queries det[b, index[b]].
 
         det (B, Q, C) decoder output, det_valid (B, Q), index (B, P); centre (B, P, 3),
-        yaw (B, P) and label (B, P) of those queries' boxes (ego frame, no gradient).
+        yaw (B, P), label (B, P) and velocity (B, P, 2) of those queries' boxes (ego
+        frame, no gradient; velocity is used only by models with `velocity_cue`).
         Returns ego-frame xy (L, B, P, K, S, 2), mode logits (L, B, P, K) and the
         anchors (B, P, K, S, 2): straight lines to each intention point, ego frame,
         which decide the winning mode in the loss (MTR-style, stable from step one).
@@ -182,6 +191,12 @@ class IntentionHead(nn.Module):
         pts = self.intention_points[label]  # (B, P, K, 2) agent frame
         q = self.intent_mlp(sine_embed((pts / (2 * AGENT_EXTENT_M) + 0.5).clamp(0, 1), self.feats))
         q = q + self.det_proj(sel)[:, :, None]
+        if self.vel_proj is not None and velocity is not None:
+            c, s = yaw.cos(), yaw.sin()  # ego axes -> agent frame (x forward)
+            v = velocity.detach()
+            v_local = torch.stack([c * v[..., 0] + s * v[..., 1], -s * v[..., 0] + c * v[..., 1]],
+                                  -1)
+            q = q + self.vel_proj(v_local / SPEED_SCALE_MPS)[:, :, None]
         local = pts[..., None, :] * self.time_frac[:, None]  # straight to the point: (B,P,K,S,2)
         anchor = to_ego(local, centre[..., :2], yaw)
         trajs, logits = [], []

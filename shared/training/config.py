@@ -14,6 +14,7 @@ from typing import Any
 
 from ..config_fields import unknown_fields
 from ..model.config import ModelConfig
+from ..model.precision import PRECISIONS
 from .sampling import IntervalConfig
 
 
@@ -39,6 +40,8 @@ class TrainConfig:
     seed: int = 0
     threads: int = 2  # torch.set_num_threads
     intention_stride: int = 1  # frame stride of the k-means over the training split
+    # forward-pass precision: "fp32", or "bf16" autocast (weights, optimiser, loss stay fp32)
+    precision: str = "fp32"
 
     def __post_init__(self) -> None:
         problems = []
@@ -52,6 +55,8 @@ class TrainConfig:
             problems.append("warmup_steps must be >= 0 and min_lr_ratio in [0, 1]")
         if self.checkpoint_every < 1 or self.threads < 1 or self.intention_stride < 1:
             problems.append("checkpoint_every, threads and intention_stride must be >= 1")
+        if self.precision not in PRECISIONS:
+            problems.append(f"precision must be one of {PRECISIONS}")
         if problems:
             raise TrainConfigError("; ".join(problems))
 

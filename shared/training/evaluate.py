@@ -66,14 +66,14 @@ class IntervalSpec:
         return [frames[i] for i in idx[idx < len(frames)]]
 
 
-def predict_scene(model: LASPDetector, frames: list[Frame], score_threshold: float
-                  ) -> list[Boxes]:
+def predict_scene(model: LASPDetector, frames: list[Frame], score_threshold: float,
+                  precision: str = "fp32") -> list[Boxes]:
     """Stream the model over frames (memory carried from the first), global boxes each."""
     memory = None
     out: list[Boxes] = []
     for frame in frames:
         batch = make_batch([frame], model.cfg)
-        res, memory = model.step(batch, memory)
+        res, memory = model.step(batch, memory, precision)
         out.append(decode_boxes(res, model.cfg.traj_times, score_threshold=score_threshold))
     return out
 
@@ -84,12 +84,14 @@ def evaluate(
     specs: list[IntervalSpec],
     seed: int = 0,
     score_threshold: float = 0.0,
+    precision: str = "fp32",
 ) -> dict:
     """Metrics per interval spec: nuScenes detection metrics + minADE/minFDE + timing."""
     model.eval()
     frame_ms = frame_period_ms(ds)
     gt_cache = GroundTruthCache(ds)
-    report: dict = {"frame_ms": frame_ms, "scenes": [s.name for s in ds.scenes], "intervals": {}}
+    report: dict = {"frame_ms": frame_ms, "scenes": [s.name for s in ds.scenes],
+                    "precision": precision, "intervals": {}}
     for n, spec in enumerate(specs):
         rng = np.random.default_rng([seed, n])
         keys: list[tuple[str, int]] = []
@@ -98,7 +100,7 @@ def evaluate(
         t0 = time.perf_counter()
         for scene in ds.scenes:
             taken = spec.schedule(scene.frames, frame_ms, rng)
-            preds += predict_scene(model, taken, score_threshold)
+            preds += predict_scene(model, taken, score_threshold, precision)
             keys += [(f.scene_token, f.timestamp) for f in taken]
             gaps.append(np.diff([f.timestamp for f in taken]) / 1e3)
         seconds = time.perf_counter() - t0

@@ -31,6 +31,7 @@ from ..model import (
     make_batch,
     save_checkpoint,
 )
+from ..model.precision import compute_precision, outputs_to_float
 from .config import TrainConfig, TrainConfigError
 from .sampling import Clip, ClipSampler, clip_frames, step_rng
 
@@ -186,8 +187,9 @@ def train(
                 group["lr"] = lr
             clips = sampler.batch(step_rng(cfg.seed, step), cfg.batch_size)
             frames, targets = clip_tensors(ds, clips, mcfg)
-            outputs, _ = model.forward_clip(frames, targets)
-            losses = model.loss(outputs, targets)
+            with compute_precision(cfg.precision):
+                outputs, _ = model.forward_clip(frames, targets)
+            losses = model.loss([outputs_to_float(o) for o in outputs], targets)
             opt.zero_grad(set_to_none=True)
             finite = bool(torch.isfinite(losses["loss"]))
             grad_norm = float("nan")

@@ -1,0 +1,164 @@
+"""Training throughput of the LASP model: fp32 against bf16 autocast, and loss agreement.
+
+Part 1 (speed): the same clips, steps interleaved round-robin over the settings
+(so load from other processes hits all alike), each setting with its own copy of
+one initial model and its own AdamW. Reported per setting: median / p90 seconds
+per step, frames/s, and the ratio to plain fp32 (the layout the model had before
+channels-last, "fp32-plain"), all from one run.
+
+Part 2 (`--loss-steps N`): N steps of real training per setting from the same
+initial weights on the same clips; prints the loss of each setting averaged over
+windows of 50 steps and their relative difference, and plots the curves.
+
+    .venv/bin/python bench/bench_train.py --data data/train_s11 \
+        --config deploy/train/lasp_small_stage4.json [--init deploy/models/lasp_small.pt] \
+        [--steps 12] [--threads 2] [--settings fp32-plain fp32 bf16] [--loss-steps 300] \
+        [--plot docs/bench_train_loss.png] [--json FILE]
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import json
+import time
+
+import numpy as np
+import torch
+
+from lasp.shared.data.reader import Dataset
+from lasp.shared.model import LASPDetector
+from lasp.shared.model.precision import compute_precision, outputs_to_float
+from lasp.shared.training.config import TrainConfig
+from lasp.shared.training.loop import clip_tensors, init_from_checkpoint, make_optimizer
+from lasp.shared.training.sampling import ClipSampler, step_rng
+
+SETTINGS = {  # name -> (precision, channels-last images)
+    "fp32-plain": ("fp32", False),
+    "fp32": ("fp32", True),
+    "bf16": ("bf16", True),
+}
+
+
+def build(cfg: TrainConfig, init: str | None, names: list[str]) -> dict[str, tuple]:
+    torch.manual_seed(cfg.seed)
+    base = LASPDetector(cfg.model)
+    if init:
+        init_from_checkpoint(base, init)
+    runs = {}
+    for name in names:
+        model = copy.deepcopy(base).train()
+        model.backbone.channels_last = SETTINGS[name][1]
+        runs[name] = (model, make_optimizer(model, cfg), SETTINGS[name][0])
+    return runs
+
+
+def train_step(model: LASPDetector, opt: torch.optim.Optimizer, precision: str,
+               frames: list, targets: list, grad_clip: float) -> float:
+    with compute_precision(precision):
+        outputs, _ = model.forward_clip(frames, targets)
+    losses = model.loss([outputs_to_float(o) for o in outputs], targets)
+    opt.zero_grad(set_to_none=True)
+    losses["loss"].backward()
+    torch.nn.utils.clip_grad_norm_(model.parameters(), grad_clip)
+    opt.step()
+    return float(losses["loss"].detach())
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data", required=True)
+    ap.add_argument("--config", required=True, help="a training config (TrainConfig JSON/YAML)")
+    ap.add_argument("--init", default=None, help="start from this checkpoint's weights")
+    ap.add_argument("--steps", type=int, default=12, help="timed steps per setting")
+    ap.add_argument("--warmup", type=int, default=2)
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--settings", nargs="+", default=list(SETTINGS), choices=list(SETTINGS))
+    ap.add_argument("--loss-steps", type=int, default=0)
+    ap.add_argument("--plot", default=None)
+    ap.add_argument("--json", default=None)
+    args = ap.parse_args()
+    torch.set_num_threads(args.threads)
+    cfg = TrainConfig.load(args.config)
+    ds = Dataset(args.data, split=cfg.split)
+    sampler = ClipSampler(ds, cfg.clip_len, cfg.intervals)
+    runs = build(cfg, args.init, args.settings)
+    frames_per_step = cfg.clip_len * cfg.batch_size
+    times: dict[str, list[float]] = {n: [] for n in runs}
+    order = list(runs)
+    for step in range(args.warmup + args.steps):
+        frames, targets = clip_tensors(ds, sampler.batch(step_rng(cfg.seed, step),
+                                                         cfg.batch_size), cfg.model)
+        for name in order:
+            model, opt, precision = runs[name]
+            t0 = time.perf_counter()
+            train_step(model, opt, precision, frames, targets, cfg.grad_clip)
+            if step >= args.warmup:
+                times[name].append(time.perf_counter() - t0)
+        order = order[1:] + order[:1]
+    base = "fp32-plain" if "fp32-plain" in times else args.settings[0]
+    ref = float(np.median(times[base]))
+    result: dict = {"threads": args.threads, "clip_len": cfg.clip_len, "speed": {}}
+    print(f"{args.steps} interleaved steps per setting, clip of {cfg.clip_len}, "
+          f"{args.threads} threads")
+    print(f"{'setting':<11} {'s/step p50':>10} {'p90':>7} {'frames/s':>9} {'vs ' + base:>14}")
+    for name, ts in times.items():
+        med, p90 = float(np.median(ts)), float(np.percentile(ts, 90))
+        result["speed"][name] = {"s_per_step_p50": med, "s_per_step_p90": p90,
+                                 "frames_per_s": frames_per_step / med, "speedup": ref / med}
+        print(f"{name:<11} {med:>10.3f} {p90:>7.3f} {frames_per_step / med:>9.2f} "
+              f"{ref / med:>13.2f}x")
+    if args.loss_steps:
+        result["loss"] = loss_agreement(cfg, args, ds, sampler)
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(result, f, indent=1)
+
+
+def loss_agreement(cfg: TrainConfig, args: argparse.Namespace, ds: Dataset,
+                   sampler: ClipSampler) -> dict:
+    names = [n for n in ("fp32", "bf16") if n in args.settings]
+    runs = build(cfg, args.init, names)
+    curves: dict[str, list[float]] = {n: [] for n in runs}
+    from tqdm import tqdm
+
+    for step in tqdm(range(args.loss_steps), unit="step"):
+        frames, targets = clip_tensors(ds, sampler.batch(step_rng(cfg.seed, 10_000 + step),
+                                                         cfg.batch_size), cfg.model)
+        for name, (model, opt, precision) in runs.items():
+            torch.manual_seed(step)  # the same denoising noise for both
+            curves[name].append(train_step(model, opt, precision, frames, targets,
+                                           cfg.grad_clip))
+    window = 50
+    out: dict = {"window": window, "curves": curves, "windows": []}
+    print(f"\nloss, mean over windows of {window} steps (same clips, same initial weights)")
+    print(f"{'steps':<10} " + " ".join(f"{n:>8}" for n in curves) + "   rel. diff")
+    for start in range(0, args.loss_steps - window + 1, window):
+        means = {n: float(np.mean(c[start:start + window])) for n, c in curves.items()}
+        vals = list(means.values())
+        rel = (vals[-1] - vals[0]) / vals[0] if len(vals) > 1 else 0.0
+        # step-to-step noise of one setting: the std of its window, as a scale for the diff
+        noise = float(np.std(curves[names[0]][start:start + window]) / np.sqrt(window))
+        out["windows"].append({"start": start, **means, "rel_diff": rel, "sem": noise})
+        print(f"{start:>4}-{start + window:<5} " + " ".join(f"{v:>8.3f}" for v in vals)
+              + f"   {rel:+.3f} (sem {noise:.3f})")
+    if args.plot:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        fig, ax = plt.subplots(figsize=(7, 3.5))
+        for name, c in curves.items():
+            k = np.ones(window) / window
+            ax.plot(np.arange(window - 1, len(c)), np.convolve(c, k, "valid"), label=name)
+        ax.set_xlabel("step")
+        ax.set_ylabel(f"training loss (mean of {window})")
+        ax.legend()
+        fig.tight_layout()
+        fig.savefig(args.plot, dpi=110)
+    return out
+
+
+if __name__ == "__main__":
+    main()

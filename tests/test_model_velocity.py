@@ -1,0 +1,129 @@
+"""The motion cue of the velocity head: a propagated query's displacement measures velocity."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+from synth_world import make_world
+
+from lasp.shared.data.reader import Dataset
+from lasp.shared.model import LASPDetector, frame_targets, make_batch, tiny_config
+from lasp.shared.model.heads import DetectionHead, MotionCue, VelocityFromMotion
+from lasp.shared.model.memory import MemoryQueue
+from lasp.shared.model.temporal import propagate_reference
+
+
+def ego_pose(x: float, yaw: float = 0.0) -> torch.Tensor:
+    pose = torch.eye(4, dtype=torch.float64)
+    pose[0, 0], pose[0, 1], pose[1, 0], pose[1, 1] = (math.cos(yaw), -math.sin(yaw),
+                                                      math.sin(yaw), math.cos(yaw))
+    pose[0, 3] = x
+    return pose
+
+
+def two_frame_cue(yaw: float = 0.0) -> tuple[MotionCue, torch.Tensor]:
+    """An object 10 m ahead moving +5 m/s (global x) while the ego drives 2 m in 0.25 s.
+
+    Returns the cue of its memory entry at the second frame and the object's true
+    centre in the second frame's ego frame.
+    """
+    mem = MemoryQueue.empty(1, 2, 8)
+    first, second = ego_pose(0.0, yaw), ego_pose(2.0, yaw)
+    # entry: centre 10 m ahead of the first ego pose (its own frame), stored velocity 0
+    ahead = torch.tensor([10.0 * math.cos(yaw), 10.0 * math.sin(yaw)])
+    mem = mem.push(torch.zeros(1, 1, 8), torch.tensor([[[10.0, 0.0, 0.8]]]),
+                   torch.zeros(1, 1, 2), torch.ones(1, 1), torch.tensor([0]), first[None], 1)
+    dt, rel, usable = mem.motion(torch.tensor([250_000]), second[None], 2.0)
+    prev_c, prev_v = propagate_reference(mem.ref, mem.velocity, dt, rel, False)
+    cue = MotionCue(prev_c, prev_v, dt, usable)
+    # truth: the object moved 1.25 m along global x; express it in the second ego frame
+    g = torch.tensor([ahead[0] + 1.25, ahead[1], 0.8], dtype=torch.float64)
+    inv = torch.linalg.inv(second)
+    now = (inv[:3, :3] @ g + inv[:3, 3]).float()
+    return cue, now
+
+
+@pytest.mark.parametrize("yaw", [0.0, 0.7])
+def test_displacement_over_dt_measures_the_ground_velocity(yaw: float) -> None:
+    cue, now = two_frame_cue(yaw)
+    head = VelocityFromMotion(16)
+    torch.nn.init.constant_(head.gate[-1].bias, 30.0)  # all gain on the observation
+    v = head(torch.zeros(1, 2, 16), now.expand(1, 2, 3), torch.zeros(1, 2, 2), cue)
+    # 5 m/s along global x, seen in the (rotated) second ego frame's axes
+    expected = torch.tensor([5 * math.cos(yaw), -5 * math.sin(yaw)])
+    assert torch.allclose(v[0, 0], expected, atol=1e-4)
+    assert torch.equal(v[0, 1], torch.zeros(2))  # the empty slot has no observation
+
+
+def test_queries_born_this_frame_get_only_the_residual() -> None:
+    cue, now = two_frame_cue()
+    none = MotionCue.none(now.expand(1, 2, 3), 2)
+    head = VelocityFromMotion(16)
+    residual = torch.tensor([[[0.3, -0.2], [1.0, 2.0]]])
+    v = head(torch.zeros(1, 2, 16), now.expand(1, 2, 3), residual, none)
+    assert torch.equal(v, residual)
+    # with an observation the gain blends it with the entry's previous velocity (0 here)
+    v = head(torch.zeros(1, 2, 16), now.expand(1, 2, 3), torch.zeros(1, 2, 2), cue)
+    assert torch.allclose(v[0, 0], torch.tensor([2.5, 0.0]), atol=1e-4)  # gate starts at 0.5
+
+
+def test_the_velocity_loss_does_not_move_the_centre() -> None:
+    cfg = tiny_config(velocity_cue=True)
+    head = DetectionHead(cfg)
+    cue, _ = two_frame_cue()
+    x = torch.randn(1, 2, cfg.embed_dims, requires_grad=True)
+    ref = torch.full((1, 2, 3), 0.5)
+    _, code, _ = head(x, ref, cue)
+    code[..., 8:].sum().backward()
+    assert head.motion is not None
+    assert head.motion.gate[-1].weight.grad is not None
+    # the centre's own weights get no gradient from the velocity
+    w = head.reg[-1].weight.grad
+    assert w is not None and torch.all(w[:3] == 0) and torch.any(w[8:] != 0)
+
+
+def test_without_the_cue_checkpoints_keep_their_shapes() -> None:
+    old = LASPDetector(tiny_config())
+    new = LASPDetector(tiny_config(velocity_cue=True))
+    old_keys = set(old.state_dict())
+    extra = set(new.state_dict()) - old_keys
+    assert old_keys <= set(new.state_dict())
+    assert extra and all(".motion." in k or k.startswith("intention.vel_proj") for k in extra)
+
+
+@pytest.fixture(scope="module")
+def world(tmp_path_factory: pytest.TempPathFactory) -> Dataset:
+    root = make_world(tmp_path_factory.mktemp("velocity_world"), scenes=1, duration=1.0,
+                      width=160, height=90)
+    return Dataset(root)
+
+
+def test_the_model_feeds_propagated_queries_their_memory_centres(world: Dataset) -> None:
+    torch.manual_seed(0)
+    model = LASPDetector(tiny_config(velocity_cue=True, num_proposals=4)).train()
+    cfg = model.cfg
+    clip = [world.frames[0], world.frames[3]]
+    tg = [[frame_targets(world, f, cfg)] for f in clip]
+    seen: list[MotionCue] = []
+    hook = model.heads[0].register_forward_hook(lambda m, args, out: seen.append(args[2]))
+    outs, _ = model.forward_clip([make_batch([f], cfg) for f in clip], tg)
+    hook.remove()
+    losses = model.loss(outs, tg)
+    losses["loss"].backward()
+    assert torch.isfinite(losses["loss"])
+    first, second = seen
+    assert not first.has_prev.any()  # empty memory on the first frame
+    d = outs[1].dn.size if outs[1].dn is not None else 0
+    prop = slice(d + cfg.num_current, None)
+    assert second.has_prev[:, prop].any() and not second.has_prev[:, :d + cfg.num_current].any()
+    assert torch.allclose(second.dt[second.has_prev], torch.tensor(0.25), atol=1e-3)
+    grads = {n: p.grad for n, p in model.named_parameters()}
+    for part in ("heads.0.motion", "intention.vel_proj"):
+        assert any(g is not None and g.abs().sum() > 0
+                   for n, g in grads.items() if n.startswith(part)), part
+    model.eval()
+    out, mem = model.step(make_batch([clip[0]], cfg))
+    out, _ = model.step(make_batch([clip[1]], cfg), mem)
+    assert torch.isfinite(out.code).all()
