@@ -6,6 +6,12 @@ dropped and counted). The worker may be limited to a CPU share (`--cpus`, the
 kernel's CFS quota where possible) and/or padded to a latency drawn from a
 platform profile (`--profile orin`). Achieved latencies are measured and sent
 with every result.
+
+Under a share s the plugin runs ceil(s) compute threads unless `--threads` says
+otherwise (passed to plugins that take a `threads` option; torch's intra-op
+threads are capped too), and the CFS period is `--cfs-period-us` (default
+10 ms), so a spent quota freezes the receiving thread only briefly. The thread
+count and the period are reported with every result.
 """
 
 from __future__ import annotations
@@ -13,8 +19,11 @@ from __future__ import annotations
 import argparse
 import logging
 import os
+import sys
 import threading
 import time
+
+from lasp.shared.throttle import DEFAULT_PERIOD_US, check_period, default_threads
 
 from .common import add_common_arguments, service
 
@@ -43,22 +52,82 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default=env("LASP_PROFILE") or None,
         help="latency profile name or file, e.g. orin (env LASP_PROFILE)",
     )
+    p.add_argument(
+        "--threads",
+        type=_positive_int,
+        default=env("LASP_THREADS") or None,
+        help="compute threads of the plugin; default ceil(--cpus) under a share, "
+        "else the plugin's own (env LASP_THREADS)",
+    )
+    p.add_argument(
+        "--cfs-period-us",
+        type=_period,
+        default=env("LASP_CFS_PERIOD_US") or DEFAULT_PERIOD_US,
+        help=f"CFS period of the CPU quota, 1000..1000000 us (default {DEFAULT_PERIOD_US}; "
+        "env LASP_CFS_PERIOD_US)",
+    )
     p.add_argument("--seed", type=int, default=0, help="seed of the latency profile draws")
 
 
+def _period(v: str | int) -> int:
+    try:
+        return check_period(v)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def _positive_int(v: str | int) -> int:
+    try:
+        n = int(v)
+    except ValueError:
+        n = 0
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"threads must be a whole number >= 1, got {v!r}")
+    return n
+
+
 def _plugin_options(args: argparse.Namespace) -> dict:
+    """The plugin's keyword options; `threads` = --threads or ceil(--cpus) if it takes one."""
+    from lasp.shared.detectors.base import detector_accepts
+
     if args.detector == "replay":
         if not args.results:
             raise ValueError("the replay detector needs --results FILE (or LASP_RESULTS)")
-        return {"results": args.results}
-    return {"checkpoint": args.checkpoint} if args.checkpoint else {}
+        opts: dict = {"results": args.results}
+    else:
+        opts = {"checkpoint": args.checkpoint} if args.checkpoint else {}
+    if detector_accepts(args.detector, "threads"):
+        threads = args.threads or default_threads(args.cpus or None)
+        if threads:
+            opts["threads"] = threads
+    elif args.threads:
+        raise ValueError(f"the {args.detector} detector takes no threads option (--threads)")
+    return opts
+
+
+def build_detector(args: argparse.Namespace):
+    """The plugin (given its threads, see `_plugin_options`) and its compute thread count."""
+    from lasp.shared.detectors.base import make_detector
+
+    detector = make_detector(args.detector, **_plugin_options(args))
+    return detector, _compute_threads(detector, args.threads or default_threads(args.cpus or None))
+
+
+def _compute_threads(detector: object, wanted: int | None) -> int:
+    """Cap torch's intra-op threads (if torch is loaded) and say how many compute threads run."""
+    torch = sys.modules.get("torch")
+    if torch is not None:
+        if wanted:
+            torch.set_num_threads(wanted)
+        return int(torch.get_num_threads())
+    return int(getattr(detector, "threads", None) or 1)
 
 
 def run(args: argparse.Namespace) -> int:
     import numpy as np
 
     from lasp.shared.clock import ClockError, measure_offset, now_us
-    from lasp.shared.detectors.base import CameraInput, FrameInput, make_detector
+    from lasp.shared.detectors.base import CameraInput, FrameInput
     from lasp.shared.messages import Control, Detections
     from lasp.shared.metrics.results_io import ResultsFormatError
     from lasp.shared.profiles import ProfileError, load_profile
@@ -67,12 +136,12 @@ def run(args: argparse.Namespace) -> int:
 
     try:
         profile = load_profile(args.profile) if args.profile else None
-        detector = make_detector(args.detector, **_plugin_options(args))
+        detector, threads = build_detector(args)
     except (ValueError, ProfileError, ResultsFormatError, OSError) as exc:
         log.error("%s", exc)
         return 2
     description = str(getattr(detector, "description", detector.name))
-    throttle = limit_cpu(args.cpus or None, args.name)
+    throttle = limit_cpu(args.cpus or None, args.name, args.cfs_period_us)
     rng = np.random.default_rng(args.seed)
     meter = ShareMeter()
     try:
@@ -106,9 +175,10 @@ def run(args: argparse.Namespace) -> int:
 
             bus.on(bus.topics.control, on_control)
             log.info(
-                "%s ready: plugin %s, throttle %s, profile %s",
+                "%s ready: plugin %s, %d compute threads, throttle %s, profile %s",
                 args.name,
                 detector.name,
+                threads,
                 throttle.describe(),
                 profile.name if profile else "none",
             )
@@ -166,6 +236,7 @@ def run(args: argparse.Namespace) -> int:
                             "dropped": dropped,
                             "compute_ms": round(compute_s * 1e3, 3),
                             "cpu_share": round(share, 4) if share else 0.0,
+                            "threads": threads,
                             "throttle": throttle.describe(),
                             "clock_offset_us": offset["us"],
                             "profile": profile.name if profile else "",

@@ -349,6 +349,7 @@ def summarise(report: dict, methods: list[str]) -> dict:
         "played_s": report.get("played_s"),
         "drop_rate": w.get("drop_rate"),
         "cpu_share": w.get("cpu_share"),
+        "threads": w.get("threads"),
         "throttle": w.get("throttle"),
         "clock_offset_us": w.get("clock_offset_us"),
         "offline_mAP": offline.get("mAP"),

@@ -7,6 +7,7 @@ return multimodal trajectories with its boxes.
 
 from __future__ import annotations
 
+import inspect
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Protocol, runtime_checkable
@@ -72,6 +73,24 @@ def make_detector(name: str, **options: object) -> Detector:
     if name not in _REGISTRY:
         raise ValueError(f"unknown detector {name!r}; known: {', '.join(sorted(_REGISTRY))}")
     return _REGISTRY[name](**options)
+
+
+def detector_accepts(name: str, option: str) -> bool:
+    """Whether plugin `name` takes keyword option `option` (or any keyword)."""
+    from . import lasp, replay  # noqa: F401
+
+    factory = _REGISTRY.get(name)
+    if factory is None:
+        return False
+    try:
+        params = inspect.signature(factory).parameters.values()
+    except (TypeError, ValueError):
+        return False
+    named = (inspect.Parameter.POSITIONAL_OR_KEYWORD, inspect.Parameter.KEYWORD_ONLY)
+    return any(
+        (p.name == option and p.kind in named) or p.kind is inspect.Parameter.VAR_KEYWORD
+        for p in params
+    )
 
 
 def available_detectors() -> list[str]:

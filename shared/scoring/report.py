@@ -80,7 +80,7 @@ def markdown(report: dict) -> str:
             "",
             f"- frames processed {w['frames_processed']} of {w['frames_published']} "
             f"(drop rate {_f(w['drop_rate'])}); CPU share {w.get('cpu_share')}, "
-            f"throttle {w.get('throttle')}",
+            f"{w.get('threads')} compute threads, throttle {w.get('throttle')}",
         ]
         for key in (
             "processing_ms",

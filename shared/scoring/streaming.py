@@ -408,6 +408,7 @@ def _worker_stats(run: RunData, clock: Clock, n_queries: int, played_s: float = 
                 recv + clock.offset_us - np.array([clock.wall_of(x.scene, x.t0) for x in d])
             ),
             "cpu_share": _last_info(d, "cpu_share"),
+            "threads": _last_info(d, "threads"),  # the worker's compute threads
             "throttle": _last_info(d, "throttle"),
             "clock_offset_us": _last_info(d, "clock_offset_us"),  # the worker's, to the replayer
         }
