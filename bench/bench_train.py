@@ -22,6 +22,7 @@ import argparse
 import copy
 import json
 import time
+from dataclasses import replace
 
 import numpy as np
 import torch
@@ -33,10 +34,14 @@ from lasp.shared.training.config import TrainConfig
 from lasp.shared.training.loop import clip_tensors, init_from_checkpoint, make_optimizer
 from lasp.shared.training.sampling import ClipSampler, step_rng
 
-SETTINGS = {  # name -> (precision, channels-last images)
-    "fp32-plain": ("fp32", False),
-    "fp32": ("fp32", True),
-    "bf16": ("bf16", True),
+SETTINGS: dict[str, tuple[str, bool, dict]] = {  # name -> (precision, channels-last, model)
+    "fp32-plain": ("fp32", False, {}),
+    "fp32": ("fp32", True, {}),
+    "bf16": ("bf16", True, {}),
+    # training-only knobs (the trained network is the same): trajectories for the top
+    # queries only, as at inference, and one denoising group
+    "bf16-traj200": ("bf16", True, {"traj_train_topk": 200}),
+    "bf16-traj200-dn1": ("bf16", True, {"traj_train_topk": 200, "dn_groups": 1}),
 }
 
 
@@ -47,9 +52,11 @@ def build(cfg: TrainConfig, init: str | None, names: list[str]) -> dict[str, tup
         init_from_checkpoint(base, init)
     runs = {}
     for name in names:
+        precision, channels_last, overrides = SETTINGS[name]
         model = copy.deepcopy(base).train()
-        model.backbone.channels_last = SETTINGS[name][1]
-        runs[name] = (model, make_optimizer(model, cfg), SETTINGS[name][0])
+        model.cfg = replace(model.cfg, **overrides)
+        model.backbone.channels_last = channels_last
+        runs[name] = (model, make_optimizer(model, cfg), precision)
     return runs
 
 
@@ -73,7 +80,8 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=12, help="timed steps per setting")
     ap.add_argument("--warmup", type=int, default=2)
     ap.add_argument("--threads", type=int, default=2)
-    ap.add_argument("--settings", nargs="+", default=list(SETTINGS), choices=list(SETTINGS))
+    ap.add_argument("--settings", nargs="+", default=["fp32-plain", "fp32", "bf16"],
+                    choices=list(SETTINGS))
     ap.add_argument("--loss-steps", type=int, default=0)
     ap.add_argument("--plot", default=None)
     ap.add_argument("--json", default=None)

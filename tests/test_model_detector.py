@@ -289,3 +289,18 @@ def test_a_batch_with_an_empty_item_and_per_item_reset(world: Dataset) -> None:
     out, _ = model.forward_frame(make_batch([f1, f0], cfg, reset=[False, True]), memory)
     propagated = out.query_valid[:, cfg.num_current:]
     assert propagated[0].any() and not propagated[1].any()
+
+
+def test_training_trajectories_for_the_top_queries_only(world: Dataset) -> None:
+    model = model_for(traj_train_topk=6).train()
+    cfg = model.cfg
+    f = world.frames[0]
+    t = frame_targets(world, f, cfg)
+    out, _ = model.forward_frame(make_batch([f], cfg), None, [t])
+    assert out.traj_index.shape == (1, 6) and out.traj.shape[2] == 6
+    top = out.scores().topk(6, dim=1).indices
+    assert set(out.traj_index[0].tolist()) == set(top[0].tolist())
+    losses = model.loss(out, [t])  # only matched queries among the six get a trajectory loss
+    assert torch.isfinite(losses["traj"]) and torch.isfinite(losses["loss"])
+    everyone = model_for().train().forward_frame(make_batch([f], cfg), None, [t])[0]
+    assert everyone.traj_index.shape[1] == cfg.num_current  # 0: every matching query

@@ -41,7 +41,13 @@ def _eval(args: argparse.Namespace) -> int:
         return error(f"{args.checkpoint}: no such checkpoint")
     if not Path(args.data).is_dir():
         return error(f"{args.data}: no such dataroot")
-    from lasp.shared.training.evaluate import IntervalSpec, evaluate, format_table, set_threads
+    from lasp.shared.training.evaluate import (
+        IntervalSpec,
+        evaluate,
+        format_breakdown,
+        format_table,
+        set_threads,
+    )
 
     try:
         specs = [IntervalSpec.parse(s) for s in args.interval_ms]
@@ -64,5 +70,5 @@ def _eval(args: argparse.Namespace) -> int:
     text = json.dumps(report, indent=1, default=float)
     if args.json:
         Path(args.json).write_text(text + "\n")
-    print(format_table(report) if args.table else text)
+    print(f"{format_table(report)}\n\n{format_breakdown(report)}" if args.table else text)
     return 0

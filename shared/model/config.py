@@ -69,6 +69,10 @@ class ModelConfig:
     traj_step_s: float = 0.5  # steps at 0.5, 1.0, 1.5, 2.0 s
     traj_layers: int = 2
     traj_topk: int = 100  # queries given trajectories at inference (by score)
+    # queries given trajectories in training (by score; 0: every matching query). The
+    # trajectory loss only reaches matched queries, and the head's cost grows with
+    # queries x modes, so a top-k like inference's saves most of it.
+    traj_train_topk: int = 0
 
     # -- training-only switches (read by the training loop and the loss)
     forecast: bool = False  # supervise frame t with the labels at t + forecast_tau_s

@@ -164,10 +164,11 @@ class LASPDetector(nn.Module):
         m_logits, m_code = logits[:, :, d:], code[:, :, d:]
         score = m_logits[-1].detach().sigmoid().amax(-1).masked_fill(~matching_valid, -1.0)
         if traj_index is None:
-            if self.training:
+            k = cfg.traj_train_topk if self.training else cfg.traj_topk
+            if k <= 0 or k >= final.shape[1]:
                 traj_index = torch.arange(final.shape[1], device=feats.device).expand(b, -1)
             else:
-                traj_index = score.topk(min(cfg.traj_topk, final.shape[1]), dim=1).indices
+                traj_index = score.topk(k, dim=1).indices
         boxes = decode_code(m_code[-1].detach())
 
         def pick(x: torch.Tensor) -> torch.Tensor:

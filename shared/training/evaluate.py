@@ -21,6 +21,7 @@ from ..boxes import Boxes
 from ..data.frames import Frame
 from ..data.reader import Dataset
 from ..metrics import DetectionConfig
+from ..metrics.breakdown import error_breakdown
 from ..metrics.trajectory import evaluate_trajectories
 from ..model import LASPDetector, decode_boxes, make_batch
 from ..scoring.streaming import GroundTruthCache, _metrics, scored_classes
@@ -121,8 +122,44 @@ def evaluate(
         entry["minADE"] = traj["minADE"]
         entry["minFDE"] = traj["minFDE"]
         entry["trajectory"] = traj
+        entry["breakdown"] = _breakdown(gt_cache, keys, preds)
         report["intervals"][spec.label] = entry
     return report
+
+
+def _breakdown(gt_cache: GroundTruthCache, keys: list[tuple[str, int]], preds: list[Boxes],
+               radius_m: float = 50.0) -> dict:
+    """Matched-pair errors by GT speed, distance and class (GT within radius_m of the ego)."""
+    gts, egos, kept = [], [], []
+    for (scene, t), pred in zip(keys, preds, strict=True):
+        got = gt_cache.get(scene, t)
+        if got is None:
+            continue
+        boxes, _, ego = got
+        near = np.hypot(*(boxes.center[:, :2] - ego).T) <= radius_m
+        gts.append(boxes.select(near))
+        egos.append(ego)
+        kept.append(pred)
+    return error_breakdown(gts, kept, egos)
+
+
+def format_breakdown(report: dict) -> str:
+    """Median errors of matched pairs by GT speed and by distance, per interval spec."""
+    lines = []
+    for label, e in report["intervals"].items():
+        b = e.get("breakdown") or {}
+        speeds = b.get("predicted_speed") or {}
+        lines.append(f"{label}: {b.get('gt_pairs', 0)} matched pairs (<= {b.get('match_m')} m, "
+                     f"score >= {b.get('score_floor')}); predicted speed p50/p90/p99 "
+                     + "/".join(f"{speeds[k]:.2f}" for k in ("p50", "p90", "p99") if k in speeds)
+                     + " m/s")
+        for group, cols in (("by_speed", ("vel_err_mps", "speed_err_mps", "pred_speed_mps")),
+                            ("by_distance", ("trans_err_m", "vel_err_mps"))):
+            for row, vals in (b.get(group) or {}).items():
+                cells = " ".join(f"{c}={vals[c]:.2f}" if vals[c] is not None else f"{c}=-"
+                                 for c in cols)
+                lines.append(f"  {group[3:]:<9}{row:<16}{vals['pairs']:>7} pairs  {cells}")
+    return "\n".join(lines)
 
 
 def format_table(report: dict) -> str:
