@@ -303,4 +303,4 @@ def test_training_trajectories_for_the_top_queries_only(world: Dataset) -> None:
     losses = model.loss(out, [t])  # only matched queries among the six get a trajectory loss
     assert torch.isfinite(losses["traj"]) and torch.isfinite(losses["loss"])
     everyone = model_for().train().forward_frame(make_batch([f], cfg), None, [t])[0]
-    assert everyone.traj_index.shape[1] == cfg.num_current  # 0: every matching query
+    assert everyone.traj_index.shape[1] == everyone.query_valid.shape[1]  # 0: every query
