@@ -10,7 +10,7 @@ from synth_world import make_world
 
 from lasp.shared.data.reader import Dataset
 from lasp.shared.model import LASPDetector, frame_targets, make_batch, tiny_config
-from lasp.shared.model.heads import DetectionHead, MotionCue, VelocityFromMotion
+from lasp.shared.model.heads import DetectionHead, MotionCue, VelocityFromMotion, associate
 from lasp.shared.model.memory import MemoryQueue
 from lasp.shared.model.temporal import propagate_reference
 
@@ -50,16 +50,33 @@ def test_displacement_over_dt_measures_the_ground_velocity(yaw: float) -> None:
     cue, now = two_frame_cue(yaw)
     head = VelocityFromMotion(16)
     torch.nn.init.constant_(head.gate[-1].bias, 30.0)  # all gain on the observation
-    v = head(torch.zeros(1, 2, 16), now.expand(1, 2, 3), torch.zeros(1, 2, 2), cue)
+    far = now + torch.tensor([20.0, 0.0, 0.0])  # a query with no entry in reach
+    centres = torch.stack([now, far])[None]
+    v = head(torch.zeros(1, 2, 16), centres, torch.zeros(1, 2, 2), cue)
     # 5 m/s along global x, seen in the (rotated) second ego frame's axes
     expected = torch.tensor([5 * math.cos(yaw), -5 * math.sin(yaw)])
     assert torch.allclose(v[0, 0], expected, atol=1e-4)
-    assert torch.equal(v[0, 1], torch.zeros(2))  # the empty slot has no observation
+    assert torch.equal(v[0, 1], torch.zeros(2))  # nothing to associate with
 
 
-def test_queries_born_this_frame_get_only_the_residual() -> None:
+def test_each_query_takes_its_nearest_entry_within_reach() -> None:
+    # two entries 6 m apart, both 0.25 s old, the ego standing still
+    prev = torch.tensor([[[10.0, 0.0, 0.8], [10.0, 6.0, 0.8], [0.0, 0.0, 0.0]]])
+    cue = MotionCue(prev, torch.tensor([[[1.0, 0.0], [0.0, 2.0], [0.0, 0.0]]]),
+                    torch.tensor([[0.25, 0.25, 0.25]]), torch.tensor([[True, True, False]]))
+    centres = torch.tensor([[[10.5, 0.0], [10.0, 6.5], [0.2, 0.0], [13.5, 3.0]]])
+    prev_c, prev_v, _, found = associate(centres, cue)
+    assert found.tolist() == [[True, True, False, False]]  # invalid; 4.6 m > 12 m/s x 0.25 s
+    assert torch.equal(prev_c[0, :2], prev[0, :2, :2])
+    assert torch.equal(prev_v[0, :2], cue.prev_velocity[0, :2])
+    # an entry too old (or too recent) to give a speed is not used either
+    stale = MotionCue(prev, cue.prev_velocity, torch.tensor([[0.9, 0.01, 0.25]]), cue.valid)
+    assert not associate(centres, stale)[3].any()
+
+
+def test_queries_with_no_entry_get_only_the_residual() -> None:
     cue, now = two_frame_cue()
-    none = MotionCue.none(now.expand(1, 2, 3), 2)
+    none = MotionCue(cue.prev_center, cue.prev_velocity, cue.dt, torch.zeros_like(cue.valid))
     head = VelocityFromMotion(16)
     residual = torch.tensor([[[0.3, -0.2], [1.0, 2.0]]])
     v = head(torch.zeros(1, 2, 16), now.expand(1, 2, 3), residual, none)
@@ -100,7 +117,7 @@ def world(tmp_path_factory: pytest.TempPathFactory) -> Dataset:
     return Dataset(root)
 
 
-def test_the_model_feeds_propagated_queries_their_memory_centres(world: Dataset) -> None:
+def test_the_model_gives_every_query_the_memory_of_the_last_frames(world: Dataset) -> None:
     torch.manual_seed(0)
     model = LASPDetector(tiny_config(velocity_cue=True, num_proposals=4)).train()
     cfg = model.cfg
@@ -114,11 +131,9 @@ def test_the_model_feeds_propagated_queries_their_memory_centres(world: Dataset)
     losses["loss"].backward()
     assert torch.isfinite(losses["loss"])
     first, second = seen
-    assert not first.has_prev.any()  # empty memory on the first frame
-    d = outs[1].dn.size if outs[1].dn is not None else 0
-    prop = slice(d + cfg.num_current, None)
-    assert second.has_prev[:, prop].any() and not second.has_prev[:, :d + cfg.num_current].any()
-    assert torch.allclose(second.dt[second.has_prev], torch.tensor(0.25), atol=1e-3)
+    assert not first.valid.any()  # empty memory on the first frame
+    assert second.valid.sum() == cfg.memory_topk  # the first frame's pushed entries
+    assert torch.allclose(second.dt[second.valid], torch.tensor(0.25), atol=1e-3)
     grads = {n: p.grad for n, p in model.named_parameters()}
     for part in ("heads.0.motion", "intention.vel_proj"):
         assert any(g is not None and g.abs().sum() > 0

@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Temporal-alignment ablation of the stage-4 recipe: none / mln / ode x seeds 0 1 2, each from
-# the stage-3 checkpoint with its temporal module (and the fresh velocity-cue parts) drawn
-# anew, 200 steps, then `lasp eval` at Orin-like intervals (bf16 inference, the same for all).
+# the stage-4a checkpoint (stage 4 stopped at step 900) with its temporal module drawn
+# anew, 150 steps, then `lasp eval` at Orin-like intervals (bf16 inference, the same for all).
 #   bash deploy/train/ablation4.sh [SEEDS...]      (default: 0 1 2; 1 thread each)
 set -euo pipefail
 cd "$(dirname "$0")/../.."
@@ -18,7 +18,7 @@ c["seed"] = seed
 json.dump(c, open(f"/tmp/ablation4_{t}_s{seed}.json", "w"))
 PY
       lasp train --data data/train_s11 --config /tmp/ablation4_${t}_s${seed}.json --out "$out" \
-          --init deploy/models/lasp_small.pt --reinit temporal --no-progress
+          --init runs/lasp_stage4a/checkpoint_last.pt --reinit temporal --no-progress
     fi
     [ -f "$out/eval_s101.json" ] || lasp eval --data data/eval_s101 --split all \
         --checkpoint "$out/model.pt" --interval-ms orin --precision bf16 --threads 1 \

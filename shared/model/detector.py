@@ -125,9 +125,9 @@ class LASPDetector(nn.Module):
         )
         p = cfg.num_propagated
         cue = None
-        if cfg.velocity_cue:  # where each propagated query's object was, by ego motion only
+        if cfg.velocity_cue:  # where the memory's objects were, moved by ego motion only
             prev_c, prev_v = propagate_reference(memory.ref, memory.velocity, dt, rel, False)
-            cue = MotionCue(prev_c[:, :p], prev_v[:, :p], dt[:, :p], usable[:, :p])
+            cue = MotionCue(prev_c, prev_v, dt, usable)
 
         ref_new = self.reference_points.weight.clamp(0, 1)[None].expand(b, -1, -1)
         emb_new = feats.new_zeros(b, cfg.num_queries, cfg.embed_dims)
@@ -156,8 +156,6 @@ class LASPDetector(nn.Module):
         hs = self.decoder(query, pos, tokens, feat_pos, emb_m[:, p:], pos_m[:, p:], allowed)
 
         d = 0 if dn is None else dn.size
-        if cue is not None:
-            cue = MotionCue.cat([MotionCue.none(ref, d + cfg.num_current), cue])
         outs = [head(hs[i], ref, cue) for i, head in enumerate(self.heads)]
         logits, code, attr = (torch.stack([o[j] for o in outs]) for j in range(3))
         final = hs[-1][:, d:]

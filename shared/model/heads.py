@@ -55,46 +55,60 @@ def decode_code(code: torch.Tensor) -> DecodedBoxes:
 
 @dataclass(frozen=True)
 class MotionCue:
-    """Where each query's object was before: the observed-motion input of the velocity head.
+    """Where objects were: the memory entries a query may be the same object as.
 
-    prev_center (B, Q, 3) is the centre its memory entry had, moved into the current
-    ego frame by the ego motion only (not by its velocity); prev_velocity (B, Q, 2)
-    is the velocity the entry had (current ego axes); dt (B, Q) s since then;
-    has_prev (B, Q) False for queries born this frame (no observation yet).
+    prev_center (B, M, 3): each entry's box centre moved into the current ego frame by
+    the ego motion only (not by its velocity); prev_velocity (B, M, 2) the entry's
+    velocity (current ego axes); dt (B, M) s since its frame; valid (B, M) usable entries.
     """
 
     prev_center: torch.Tensor
     prev_velocity: torch.Tensor
     dt: torch.Tensor
-    has_prev: torch.Tensor
-
-    @classmethod
-    def none(cls, like: torch.Tensor, queries: int) -> MotionCue:
-        b = like.shape[0]
-        z = like.new_zeros(b, queries)
-        return cls(like.new_zeros(b, queries, 3), like.new_zeros(b, queries, 2), z,
-                   torch.zeros(b, queries, dtype=torch.bool, device=like.device))
-
-    @staticmethod
-    def cat(cues: list[MotionCue]) -> MotionCue:
-        return MotionCue(*(torch.cat([getattr(c, f) for c in cues], 1)
-                           for f in ("prev_center", "prev_velocity", "dt", "has_prev")))
+    valid: torch.Tensor
 
 
 MOTION_CUE_MIN_DT_S = 0.04  # below half a 12 Hz sweep a displacement says nothing about speed
-MOTION_CUE_DIMS = 7  # observed v (2), previous v (2), |difference| (1), dt (1), has_prev (1)
+MOTION_CUE_MAX_DT_S = 0.7  # older entries: the object may have turned, stopped or left
+ASSOCIATION_SPEED_MPS = 12.0  # an entry farther than this x its Δt is another object ...
+ASSOCIATION_RADIUS_M = (1.0, 4.0)  # ... within these bounds (m)
+MOTION_CUE_DIMS = 7  # observed v (2), previous v (2), |difference| (1), dt (1), associated (1)
+
+
+def associate(centre_xy: torch.Tensor, cue: MotionCue
+              ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Nearest usable memory entry (BEV) of each query centre (B, Q, 2) within its radius.
+
+    Returns the entry's centre (B, Q, 2), velocity (B, Q, 2), Δt (B, Q) and whether one
+    was found (B, Q).
+    """
+    dist = torch.cdist(centre_xy.float(), cue.prev_center[..., :2].float())  # (B, Q, M)
+    dt = cue.dt.float()
+    radius = (ASSOCIATION_SPEED_MPS * dt).clamp(*ASSOCIATION_RADIUS_M)
+    ok = (cue.valid & (dt >= MOTION_CUE_MIN_DT_S) & (dt <= MOTION_CUE_MAX_DT_S))[:, None, :]
+    ok = ok & (dist <= radius[:, None, :])
+    best = dist.masked_fill(~ok, float("inf")).argmin(-1)  # (B, Q)
+    found = ok.any(-1)
+
+    def take(x: torch.Tensor) -> torch.Tensor:
+        idx = best.view(*best.shape, *[1] * (x.dim() - 2))
+        return x.float().gather(1, idx.expand(-1, -1, *x.shape[2:]))
+
+    return take(cue.prev_center[..., :2]), take(cue.prev_velocity), take(dt), found
 
 
 class VelocityFromMotion(nn.Module):
-    """Velocity = gated blend of the observed displacement rate and the entry's own velocity,
-    plus a residual from the query content.
+    """Velocity = gated blend of the observed displacement rate and the matched entry's own
+    velocity, plus a residual from the query content.
 
-    A query propagated from memory is the same object a frame later: its refined
-    centre minus where it was, over Δt, *measures* the velocity. Regressing velocity
-    from one frame's appearance alone collapses to the median (0 m/s in a mostly
-    static world); the blend is an alpha filter whose gain the network learns from
-    the content and the cue (e.g. a long Δt or a large disagreement). Queries born
-    this frame get only the residual.
+    Each query's box is associated with the nearest memory entry of the last frames
+    (ego-motion compensated): if it is the same object, the centre now minus the
+    centre then, over Δt, *measures* the velocity, whether the query was propagated
+    or proposed afresh this frame. Regressing velocity from one frame's appearance
+    alone collapses to the median (0 m/s in a mostly static world). The blend is an
+    alpha filter whose gain the network learns from the content and the cue (a long
+    Δt, a large disagreement with the entry's velocity); queries with no entry in
+    reach get only the residual.
     """
 
     def __init__(self, dims: int) -> None:
@@ -105,15 +119,16 @@ class VelocityFromMotion(nn.Module):
 
     def forward(self, x: torch.Tensor, centre: torch.Tensor, residual: torch.Tensor,
                 cue: MotionCue) -> torch.Tensor:
-        dt = cue.dt.clamp(min=MOTION_CUE_MIN_DT_S)[..., None]
-        observed = (centre.detach()[..., :2] - cue.prev_center[..., :2]) / dt
-        has = cue.has_prev[..., None].to(x.dtype)
-        observed, prev = observed * has, cue.prev_velocity * has
+        c = centre.detach()[..., :2].float()
+        prev_c, prev_v, dt, found = associate(c, cue)
+        has = found[..., None].float()
+        observed = (c - prev_c) / dt.clamp(min=MOTION_CUE_MIN_DT_S)[..., None] * has
+        prev = prev_v * has
         feats = torch.cat([observed / 10.0, prev / 10.0,
                            (observed - prev).norm(dim=-1, keepdim=True) / 10.0,
-                           cue.dt[..., None], has], -1)
-        gain = torch.sigmoid(self.gate(torch.cat([x, feats.to(x.dtype)], -1)))
-        return has * (gain * observed + (1 - gain) * prev) + residual
+                           dt[..., None] * has, has], -1)
+        gain = torch.sigmoid(self.gate(torch.cat([x, feats.to(x.dtype)], -1))).float()
+        return (has * (gain * observed + (1 - gain) * prev)).to(residual.dtype) + residual
 
 
 class DetectionHead(nn.Module):
