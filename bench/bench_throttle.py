@@ -1,33 +1,56 @@
 """Throttle fidelity: does a CPU share behave like slower hardware, or like hardware that freezes?
 
     .venv/bin/python bench/bench_throttle.py                          # ~1 minute
+    .venv/bin/python bench/bench_throttle.py --compare-process        # whole-process quota too
     .venv/bin/python bench/bench_throttle.py --compare-period 100000  # the old 100 ms beside
+    .venv/bin/python bench/bench_throttle.py --workload model         # the shipped LASP model
     .venv/bin/python bench/bench_throttle.py --json out.json
 
 For each CPU share s in --shares (default 0.25 0.5 1 2), and unthrottled, a child
 process puts itself under the real throttle (``lasp.shared.throttle.limit_cpu``,
-the detector worker's, with period --period-us) and runs a fixed workload —
-``--items`` items of ``reps`` float32 matmuls on ⌈s⌉ torch threads, ``reps``
-calibrated once so an item takes about --work-ms unthrottled on one thread —
-while, in the same process, a Zenoh subscriber (the project's ``Bus``, its pump
-thread decoding and validating) receives the ticks the parent publishes every
---tick-ms on loopback, each stamped with its send wall time. Reported per row:
+with period --period-us) and runs a fixed workload on a
+``lasp.shared.throttle.ComputeThread`` with ⌈s⌉ torch threads — as the detector
+worker runs its plugin — while, in the same process, a Zenoh subscriber (the
+project's ``Bus``, its pump thread decoding and validating) receives the ticks the
+parent publishes every --tick-ms on loopback, each stamped with its send wall
+time. Modes (column "mode"):
+
+* ``thread`` (the default, the detector worker's): per-thread placement — only
+  the compute thread and the threads it creates (torch's pool) are under the
+  quota; the receiving threads are not (``cfs-v1-thread`` / ``cfs-v2-thread``);
+* ``proc`` (with --compare-process): the whole process under the quota, the
+  receiver included (``cfs-v1`` / ``cfs-v2``), the fallback where per-thread
+  placement is refused.
+
+Workloads (--workload): ``mm`` (default) — --items items of ``reps`` float32
+384x384 matmuls, ``reps`` calibrated once so an item takes about --work-ms
+unthrottled on one thread: time spent in native kernels, the GIL released;
+``pyops`` — items of many tiny torch ops (48x48), so the compute thread holds
+CPython's GIL for much of its time; ``model`` — one streaming step of the
+shipped LASP model (deploy/models/lasp_small.pt) per item, on synthetic frames.
+
+Reported per row:
 
 * processing p50/p99 of an item (ms), and p50 over the unthrottled one-thread
-  p50 (a share of s CPUs should take about 1/s as long: "x 1CPU");
+  p50 (a share of s CPUs should take about 1/s as long: "x 1CPU" against "1/s");
 * p99/p50 of the item times, and that over the unthrottled run with the same
   thread count ("rel"): the jitter the throttle adds;
 * receive delay p50/p99 (ms): tick arrival in the child minus its send time,
   over the ticks that arrived while the workload ran;
-* the CPU share the child got (CPU time / wall time while working).
+* the CPU share the quota's threads got (CPU time / wall time while working; the
+  whole process for ``proc``), and the whole process's ("proc cpu": plus the
+  receiver's).
 
-Targets (issue 10): receive delay p99 <= 2 ms at every s, and p99/p50 within
-1.2x of the unthrottled ratio. Arithmetic to read the receive delay by: at
-share s on n busy threads the quota is spent after s/n of each period and the
+Targets (issue 10): receive delay p99 <= 2 ms at every s; p99/p50 within 1.2x of
+the unthrottled ratio; p50 within 20 % of 1/s x the unthrottled one-thread p50.
+Arithmetic to read the receive delay by: with the whole process under the quota,
+at share s on n busy threads the quota is spent after s/n of each period and the
 whole process (receiver included) is frozen for the rest, period x (1 - s/n):
-7.5 ms at s = 0.25 with a 10 ms period, 75 ms with 100 ms. The kernel's quota
-is at least 1 ms, so at s = 0.25 the period is at least 4 ms and the freeze at
-least 3 ms: no process-wide CFS quota meets 2 ms at s < 1 with a busy thread.
+7.5 ms at s = 0.25 with a 10 ms period, 75 ms with 100 ms; the kernel's quota is
+at least 1 ms, so no process-wide quota meets 2 ms at s < 1 with a busy thread.
+Per thread the receiver is not frozen — except through the GIL: a compute thread
+throttled while it holds the GIL holds every Python thread up to the same
+period x (1 - s/n), which is what ``pyops`` and ``model`` show.
 
 All rows are measured in one run on this host; a background job on the CPU
 (e.g. a training run) shifts every row — the load average is printed with the
@@ -45,18 +68,27 @@ import subprocess
 import sys
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 
 from lasp.shared.clock import now_us
 from lasp.shared.messages import Tick
-from lasp.shared.throttle import DEFAULT_PERIOD_US, ShareMeter, check_period, limit_cpu
+from lasp.shared.throttle import (
+    DEFAULT_PERIOD_US,
+    ComputeThread,
+    ShareMeter,
+    check_period,
+    limit_cpu,
+)
 from lasp.shared.transport import Bus, BusConfig
 
 RUN = "bench-throttle"
 SIZE = 384  # matmul side: ~0.1 GFLOP per op
 TARGET_RECV_P99_MS = 2.0
 TARGET_JITTER_REL = 1.2
+TARGET_SPEED_TOL = 0.2  # p50 within 20 % of 1/s x the unthrottled one-thread p50
+CHECKPOINT = Path(__file__).resolve().parents[1] / "deploy" / "models" / "lasp_small.pt"
 
 
 def free_port() -> int:
@@ -75,10 +107,22 @@ def _config(port: int, listen: bool) -> BusConfig:
 # ------------------------------------------------------------------------------------ child
 
 
-def _ops(reps: int):
+def _ops(reps: int, workload: str = "mm"):
+    """One item of the workload (a callable), built on the calling thread."""
     import torch
 
     g = torch.Generator().manual_seed(0)
+    if workload == "model":
+        return _model_step()
+    if workload == "pyops":
+        a = torch.randn(48, 48, generator=g) * 0.1
+
+        def small() -> None:  # tiny ops: the thread holds the GIL for much of its time
+            x = a
+            for _ in range(reps):
+                x = torch.tanh(x @ a + a)
+
+        return small
     a = torch.randn(SIZE, SIZE, generator=g)
     b = torch.randn(SIZE, SIZE, generator=g)
 
@@ -91,29 +135,81 @@ def _ops(reps: int):
     return item
 
 
-def calibrate(work_ms: float) -> int:
-    """Matmuls per item for ~work_ms on one unthrottled thread (run in a child)."""
+def _model_step():
+    """One streaming step of the shipped model per call, on synthetic frames."""
+    from bench_model import synthetic_batch  # bench/ is on sys.path: this file runs as a script
+
+    from lasp.shared.model import load_checkpoint
+
+    model, _ = load_checkpoint(CHECKPOINT)
+    model.eval()
+    rng = np.random.default_rng(0)
+    state = {"memory": None, "t_us": 1_700_000_000_000_000, "x": 0.0}
+
+    def step() -> None:
+        state["t_us"] += 100_000
+        state["x"] += 0.8
+        batch = synthetic_batch(model.cfg, state["t_us"], state["x"], rng)
+        _, state["memory"] = model.step(batch, state["memory"])
+
+    return step
+
+
+def calibrate(work_ms: float, workload: str = "mm") -> int:
+    """Ops per item for ~work_ms on one unthrottled thread (run in a child)."""
     import torch
 
     torch.set_num_threads(1)
-    one = _ops(1)
+    if workload == "model":
+        return 1
+    one = _ops(1 if workload == "mm" else 100, workload)
     for _ in range(20):
         one()
     t0 = time.perf_counter()
     for _ in range(50):
         one()
-    per_op_ms = (time.perf_counter() - t0) * 1e3 / 50
-    return max(1, round(work_ms / per_op_ms))
+    per_call_ms = (time.perf_counter() - t0) * 1e3 / 50
+    if workload == "mm":
+        return max(1, round(work_ms / per_call_ms))
+    return max(1, round(100 * work_ms / per_call_ms))
+
+
+def _work(spec: dict, th) -> dict:
+    """On the compute thread: the workload's item times and the share it got."""
+    import torch
+
+    torch.set_num_threads(spec["threads"])
+    with th.lifted():  # building it (loading the checkpoint) is not measured
+        item = _ops(spec["reps"], spec.get("workload", "mm"))
+    for _ in range(spec["warmup"]):
+        item()
+    meter = ShareMeter(th.cpu_time)
+    times = []
+    w0 = now_us()
+    for _ in range(spec["items"]):
+        t0 = time.perf_counter()
+        with meter.measure():
+            item()
+            th.after_compute(time.perf_counter() - t0)  # the duty-cycle fallback
+        times.append((time.perf_counter() - t0) * 1e3)
+    w1 = now_us()
+    return {
+        "times": times,
+        "w0": w0,
+        "w1": w1,
+        "threads": torch.get_num_threads(),
+        "share": meter.share,
+        "process_share": meter.process_share,
+    }
 
 
 def child(spec: dict) -> dict:
-    """One row: the throttle, the workload, and the receive delays seen meanwhile."""
-    import torch
-
-    th = limit_cpu(spec["share"], "bench", spec["period_us"])
+    """One row: the throttle, the workload on the compute thread, the receive delays meanwhile."""
+    th = limit_cpu(
+        spec["share"], "bench", spec["period_us"], per_thread=spec.get("scope") == "thread"
+    )
+    worker = ComputeThread(th)
     try:
-        torch.set_num_threads(spec["threads"])
-        item = _ops(spec["reps"])
         arrivals: list[tuple[int, int]] = []
         with Bus(_config(spec["port"], listen=False), RUN) as bus:
 
@@ -127,29 +223,22 @@ def child(spec: dict) -> dict:
                 time.sleep(0.01)
             if not arrivals:
                 raise RuntimeError("no tick from the parent within 10 s")
-            for _ in range(spec["warmup"]):
-                item()
-            meter = ShareMeter()
-            times = []
-            w0 = now_us()
-            for _ in range(spec["items"]):
-                t0 = time.perf_counter()
-                with meter.measure():
-                    item()
-                    th.after_compute(time.perf_counter() - t0)  # the duty-cycle fallback
-                times.append((time.perf_counter() - t0) * 1e3)
-            w1 = now_us()
-        recv = [d / 1e3 for a, d in list(arrivals) if w0 <= a <= w1]
+            work = worker.call(_work, spec, th)
+            placed = th.placement()
+        recv = [d / 1e3 for a, d in list(arrivals) if work["w0"] <= a <= work["w1"]]
         return {
             "mechanism": th.mechanism,
             "throttle": th.describe(),
             "period_us": th.period_us,
-            "threads": torch.get_num_threads(),
-            "times_ms": times,
+            "threads": work["threads"],
+            "in_quota": sum(placed.values()),
+            "times_ms": work["times"],
             "recv_ms": recv,
-            "got_share": meter.share,
+            "got_share": work["share"],
+            "process_share": work["process_share"],
         }
     finally:
+        worker.close()
         th.release()
 
 
@@ -180,7 +269,9 @@ def _row(label: dict, out: dict) -> dict:
         "throttle": out["throttle"],
         "period_us": out["period_us"],
         "threads": out["threads"],
+        "in_quota": out["in_quota"],
         "got_share": out["got_share"],
+        "process_share": out["process_share"],
         "proc_p50_ms": _pct(t, 50),
         "proc_p99_ms": _pct(t, 99),
         "jitter": _pct(t, 99) / _pct(t, 50),
@@ -203,6 +294,7 @@ def _ticker(bus: Bus, every_s: float, stop: threading.Event) -> None:
 
 def measure(args: argparse.Namespace) -> dict:
     periods = [args.period_us, *args.compare_period]
+    scopes = ["thread", *(["process"] if args.compare_process else [])]
     port = free_port()
     load0 = os.getloadavg()
     stop = threading.Event()
@@ -211,25 +303,33 @@ def measure(args: argparse.Namespace) -> dict:
         ticker.start()
         reps = int(
             subprocess.run(
-                [sys.executable, __file__, "--calibrate", str(args.work_ms)],
+                [sys.executable, __file__, "--calibrate", str(args.work_ms),
+                 "--workload", args.workload],
                 capture_output=True,
                 text=True,
                 check=True,
             ).stdout.split()[-1]
         )
-        base = {"reps": reps, "items": args.items, "warmup": args.warmup, "port": port}
+        base = {
+            "reps": reps,
+            "items": args.items,
+            "warmup": args.warmup,
+            "port": port,
+            "workload": args.workload,
+        }
         rows = []
         threads_needed = sorted({max(1, math.ceil(s)) for s in args.shares} | {1})
         for n in threads_needed:
             spec = {**base, "share": None, "threads": n, "period_us": DEFAULT_PERIOD_US}
-            rows.append(_row({"share": None}, _run_child(spec)))
+            rows.append(_row({"share": None, "scope": "-"}, _run_child(spec)))
             print(f"  unthrottled, {n} thread(s): done", file=sys.stderr)
         for period in periods:
-            for s in args.shares:
-                n = max(1, math.ceil(s))
-                spec = {**base, "share": s, "threads": n, "period_us": period}
-                rows.append(_row({"share": s}, _run_child(spec)))
-                print(f"  share {s:g}, period {period} us: done", file=sys.stderr)
+            for scope in scopes:
+                for s in args.shares:
+                    n = max(1, math.ceil(s))
+                    spec = {**base, "share": s, "threads": n, "period_us": period, "scope": scope}
+                    rows.append(_row({"share": s, "scope": scope}, _run_child(spec)))
+                    print(f"  share {s:g}, {scope}, period {period} us: done", file=sys.stderr)
         stop.set()
         ticker.join(2)
     ref = {r["threads"]: r for r in rows if r["share"] is None}
@@ -239,46 +339,75 @@ def measure(args: argparse.Namespace) -> dict:
         r["jitter_rel"] = r["jitter"] / ref[r["threads"]]["jitter"]
         if r["share"] is None:
             r["verdict"] = "ref"
-        else:
-            ok = r["recv_p99_ms"] <= TARGET_RECV_P99_MS and r["jitter_rel"] <= TARGET_JITTER_REL
-            r["verdict"] = "PASS" if ok else "FAIL"
+            continue
+        failed = [
+            name
+            for name, ok in (
+                ("recv", r["recv_p99_ms"] <= TARGET_RECV_P99_MS),
+                ("rel", r["jitter_rel"] <= TARGET_JITTER_REL),
+                ("1/s", abs(r["ratio_1cpu"] * r["share"] - 1) <= TARGET_SPEED_TOL),
+            )
+            if not ok
+        ]
+        r["failed"] = failed
+        r["verdict"] = f"FAIL({','.join(failed)})" if failed else "PASS"
     return {
         "command": " ".join(sys.argv),
         "cpus": os.cpu_count(),
         "affinity": len(os.sched_getaffinity(0)),
         "loadavg_before": load0,
         "loadavg_after": os.getloadavg(),
-        "work": {"matmul": SIZE, "reps": reps, "items": args.items, "tick_ms": args.tick_ms},
-        "targets": {"recv_p99_ms": TARGET_RECV_P99_MS, "jitter_rel": TARGET_JITTER_REL},
+        "work": {
+            "workload": args.workload,
+            "matmul": SIZE,
+            "reps": reps,
+            "items": args.items,
+            "tick_ms": args.tick_ms,
+        },
+        "targets": {
+            "recv_p99_ms": TARGET_RECV_P99_MS,
+            "jitter_rel": TARGET_JITTER_REL,
+            "speed_tol": TARGET_SPEED_TOL,
+        },
         "rows": rows,
     }
 
 
 def table(res: dict) -> str:
     head = (
-        f"{'share':>5} {'thr':>3} {'period':>7} {'got':>5} {'p50 ms':>8} {'p99 ms':>8} "
-        f"{'x 1CPU':>6} {'1/s':>5} {'p99/p50':>7} {'rel':>5} "
+        f"{'share':>5} {'mode':>6} {'thr':>3} {'inq':>3} {'period':>7} {'got':>5} {'proc':>5} "
+        f"{'p50 ms':>8} {'p99 ms':>8} {'x 1CPU':>6} {'1/s':>5} {'p99/p50':>7} {'rel':>5} "
         f"{'recv p50':>8} {'recv p99':>8} {'recv max':>8}  verdict"
     )
     lines = [head, "-" * len(head)]
     for r in res["rows"]:
         s = r["share"]
         period = "-" if r["period_us"] is None else f"{r['period_us'] / 1000:g} ms"
+        mode = {"thread": "thread", "process": "proc"}.get(r.get("scope", "-"), "-")
         lines.append(
-            f"{'none' if s is None else f'{s:g}':>5} {r['threads']:>3} {period:>7} "
-            f"{r['got_share'] or 0:>5.2f} {r['proc_p50_ms']:>8.1f} {r['proc_p99_ms']:>8.1f} "
+            f"{'none' if s is None else f'{s:g}':>5} {mode:>6} {r['threads']:>3} "
+            f"{r['in_quota']:>3} {period:>7} {r['got_share'] or 0:>5.2f} "
+            f"{r['process_share'] or 0:>5.2f} {r['proc_p50_ms']:>8.1f} {r['proc_p99_ms']:>8.1f} "
             f"{r['ratio_1cpu']:>6.2f} {'-' if s is None else f'{1 / s:.2f}':>5} "
             f"{r['jitter']:>7.2f} {r['jitter_rel']:>5.2f} "
             f"{r['recv_p50_ms']:>8.2f} {r['recv_p99_ms']:>8.2f} {r['recv_max_ms']:>8.1f}  "
             f"{r['verdict']}"
         )
     w = res["work"]
+    mechanisms = sorted({r["mechanism"] for r in res["rows"] if r["share"] is not None})
+    item = (
+        f"{w['reps']} matmuls {w['matmul']}x{w['matmul']}" if w["workload"] == "mm"
+        else "one LASP model step" if w["workload"] == "model"
+        else f"{w['reps']} tiny-op rounds"
+    )
     lines.append(
-        f"(mechanism {res['rows'][-1]['mechanism']}; {res['cpus']} CPUs; item = {w['reps']} "
-        f"matmuls {w['matmul']}x{w['matmul']}, {w['items']} items; ticks every {w['tick_ms']:g} "
-        f"ms; load avg {res['loadavg_before'][0]:.2f} before, {res['loadavg_after'][0]:.2f} "
-        f"after; targets: recv p99 <= {res['targets']['recv_p99_ms']:g} ms, "
-        f"rel <= {res['targets']['jitter_rel']:g})"
+        f"(workload {w['workload']}: item = {item}, {w['items']} items; mechanisms "
+        f"{', '.join(mechanisms)}; {res['cpus']} CPUs; ticks every {w['tick_ms']:g} ms; "
+        f"load avg {res['loadavg_before'][0]:.2f} before, {res['loadavg_after'][0]:.2f} after; "
+        f"thr = torch threads, inq = threads in the quota cgroup, got = CPU share of the "
+        f"quota's threads, proc = of the whole process; targets: recv p99 <= "
+        f"{res['targets']['recv_p99_ms']:g} ms, rel <= {res['targets']['jitter_rel']:g}, "
+        f"x 1CPU within {res['targets']['speed_tol']:.0%} of 1/s)"
     )
     return "\n".join(lines)
 
@@ -302,6 +431,12 @@ def main() -> None:
         metavar="US",
         help="more periods to run the shares at (e.g. 100000, the old default)",
     )
+    p.add_argument(
+        "--compare-process",
+        action="store_true",
+        help="also run every share with the whole process under the quota (the fallback)",
+    )
+    p.add_argument("--workload", choices=("mm", "pyops", "model"), default="mm")
     p.add_argument("--items", type=int, default=40)
     p.add_argument("--warmup", type=int, default=3)
     p.add_argument("--work-ms", type=float, default=40.0, help="unthrottled item time, 1 thread")
@@ -314,7 +449,7 @@ def main() -> None:
         print(json.dumps(child(json.loads(args.child))))
         return
     if args.calibrate:
-        print(calibrate(args.calibrate))
+        print(calibrate(args.calibrate, args.workload))
         return
     if any(s <= 0 for s in args.shares):
         p.error("shares must be > 0")

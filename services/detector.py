@@ -10,8 +10,13 @@ with every result.
 Under a share s the plugin runs ceil(s) compute threads unless `--threads` says
 otherwise (passed to plugins that take a `threads` option; torch's intra-op
 threads are capped too), and the CFS period is `--cfs-period-us` (default
-10 ms), so a spent quota freezes the receiving thread only briefly. The thread
-count and the period are reported with every result.
+10 ms). The quota is per thread where the kernel allows it: the plugin is built
+and run on one compute thread that enters the quota cgroup first (so torch's
+pool, which that thread creates, is inside too), while receiving (Zenoh, the
+inbox pump), the main loop and publishing stay outside — a spent quota slows the
+detector, not the receiver. Where per-thread placement is refused, the whole
+process is under the quota (the short period keeps its freezes short), else a
+duty cycle. The mechanism, thread count and period are reported with every result.
 """
 
 from __future__ import annotations
@@ -123,6 +128,29 @@ def _compute_threads(detector: object, wanted: int | None) -> int:
     return int(getattr(detector, "threads", None) or 1)
 
 
+def start_plugin(args: argparse.Namespace):
+    """(throttle, compute thread, plugin, its compute threads): the plugin built on the thread.
+
+    The CPU quota (`limit_cpu(..., per_thread=True)`) comes first, then the
+    :class:`ComputeThread` that enters it builds the plugin — torch imported and
+    its pool created there, inside the quota — with the quota lifted meanwhile
+    (start-up is not what is measured). Run the plugin's `detect` and `reset`
+    through the thread's `call`. On an error everything is released and raised.
+    """
+    from lasp.shared.throttle import ComputeThread, limit_cpu
+
+    throttle = limit_cpu(args.cpus or None, args.name, args.cfs_period_us, per_thread=True)
+    worker = ComputeThread(throttle)
+    try:
+        with throttle.lifted():
+            detector, threads = worker.call(build_detector, args)
+    except BaseException:
+        worker.close()
+        throttle.release()
+        raise
+    return throttle, worker, detector, threads
+
+
 def run(args: argparse.Namespace) -> int:
     import numpy as np
 
@@ -131,19 +159,18 @@ def run(args: argparse.Namespace) -> int:
     from lasp.shared.messages import Control, Detections
     from lasp.shared.metrics.results_io import ResultsFormatError
     from lasp.shared.profiles import ProfileError, load_profile
-    from lasp.shared.throttle import ShareMeter, limit_cpu
+    from lasp.shared.throttle import ShareMeter
     from lasp.shared.transport import BusClosed
 
     try:
         profile = load_profile(args.profile) if args.profile else None
-        detector, threads = build_detector(args)
+        throttle, worker, detector, threads = start_plugin(args)
     except (ValueError, ProfileError, ResultsFormatError, OSError) as exc:
         log.error("%s", exc)
         return 2
     description = str(getattr(detector, "description", detector.name))
-    throttle = limit_cpu(args.cpus or None, args.name, args.cfs_period_us)
     rng = np.random.default_rng(args.seed)
-    meter = ShareMeter()
+    meter = ShareMeter(throttle.cpu_time)  # the quota's threads (the whole process beside)
     try:
         with service(args, args.name) as rt:
             bus, tm = rt.bus, rt.telemetry
@@ -196,7 +223,7 @@ def run(args: argparse.Namespace) -> int:
                 if seq == 0:
                     threading.Thread(target=measure, daemon=True).start()
                 if frame.scene != scene:
-                    detector.reset()
+                    worker.call(detector.reset)
                     scene, last_index = frame.scene, -1
                 skipped = max(0, frame.index - last_index - 1) if last_index >= 0 else frame.index
                 dropped += skipped
@@ -205,20 +232,21 @@ def run(args: argparse.Namespace) -> int:
                 w_start = now_us()
                 with meter.measure():
                     try:
-                        boxes = detector.detect(_frame_input(frame, CameraInput, FrameInput))
+                        boxes, compute_s = worker.call(
+                            _detect, detector, _frame_input(frame, CameraInput, FrameInput)
+                        )
                     except Exception:
                         log.exception(
                             "detector failed on %s/%d; frame skipped", frame.scene, frame.index
                         )
                         continue
-                    compute_s = (now_us() - w_start) / 1e6
                     throttle.after_compute(compute_s)  # the duty-cycle fallback idles here
                 if profile is not None:
                     target = w_start + int(profile.sample_ms(rng) * 1e3)
                     while now_us() < target:
                         time.sleep(max(0.0, (target - now_us()) / 1e6))
                 w_end = now_us()
-                share = meter.share
+                share, process_share = meter.share, meter.process_share
                 out.put(
                     Detections(
                         worker=args.name,
@@ -236,6 +264,8 @@ def run(args: argparse.Namespace) -> int:
                             "dropped": dropped,
                             "compute_ms": round(compute_s * 1e3, 3),
                             "cpu_share": round(share, 4) if share else 0.0,
+                            # the quota's threads plus the harness's (receiving, encoding)
+                            "process_cpu_share": round(process_share or 0.0, 4),
                             "threads": threads,
                             "throttle": throttle.describe(),
                             "clock_offset_us": offset["us"],
@@ -268,8 +298,16 @@ def run(args: argparse.Namespace) -> int:
             )
             time.sleep(0.2)
     finally:
+        worker.close()
         throttle.release()
     return 0
+
+
+def _detect(detector, frame) -> tuple[object, float]:
+    """On the compute thread: the plugin's boxes and its time in seconds."""
+    t0 = time.perf_counter()
+    boxes = detector.detect(frame)
+    return boxes, time.perf_counter() - t0
 
 
 def _frame_input(frame, CameraInput, FrameInput):

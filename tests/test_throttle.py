@@ -201,3 +201,273 @@ def test_worker_builds_the_lasp_plugin_on_ceil_share_threads() -> None:
         assert res.returncode == 0, res.stderr
         out = json.loads(res.stdout.strip().splitlines()[-1])
         assert out == {"plugin": want, "reported": want, "torch": want}, (cpus, out)
+
+
+# -- per-thread placement: only the compute thread (and what it creates) under the quota -----
+
+_PLACEMENT_CHILD = textwrap.dedent("""
+    import json, os, socket, threading
+    import torch
+    from lasp.shared.throttle import ComputeThread, limit_cpu
+    from lasp.shared.transport import Bus, BusConfig
+
+    def tids():
+        return {int(t) for t in os.listdir("/proc/self/task")}
+
+    def parallel_work():
+        torch.set_num_threads(2)
+        a = torch.randn(512, 512)
+        for _ in range(5):
+            a @ a  # MKL on the OpenMP pool
+            torch.randn(2_000_000).exp_().sum()  # ATen's parallel_for on the OpenMP pool
+        return torch.get_num_threads()
+
+    # the main thread makes its own torch pool first (as a model loaded there would):
+    # libgomp keeps one pool per thread, so the compute thread's pool is another one
+    main_before = tids()
+    parallel_work()
+    main_pool = tids() - main_before
+    th = limit_cpu(1.5, "test-placement", per_thread=True)
+    if not th.per_thread:
+        th.release()
+        print(json.dumps({"mechanism": th.mechanism}))
+        raise SystemExit(0)
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    before_bus = tids()
+    bus = Bus(BusConfig(listen=(f"tcp/127.0.0.1:{port}",), multicast_scouting=False), "t")
+    bus.on(bus.topics.ticks, lambda t: None)  # a subscription: its pump thread
+    receivers = tids() - before_bus
+    pumps = [t.native_id for t in threading.enumerate() if t.name.startswith("lasp-sub")]
+    worker = ComputeThread(th)
+    before = tids()
+    with th.lifted():
+        threads = worker.call(parallel_work)
+    made = tids() - before  # the compute thread and the pool it created
+    placed = th.placement()
+    members = th.members()
+    comm = {t: open(f"/proc/self/task/{t}/comm").read().strip() for t in placed}
+    worker.close()
+    bus.close()
+    path = str(th.path)
+    th.release()
+    print(json.dumps({
+        "mechanism": th.mechanism, "describe": th.describe(), "threads": threads,
+        "compute": worker.tid, "main": threading.get_native_id(), "main_pool": sorted(main_pool),
+        "receivers": sorted(receivers), "pumps": pumps, "made": sorted(made),
+        "placed": {str(k): v for k, v in placed.items()}, "members": sorted(members),
+        "comm": {str(k): v for k, v in comm.items()}, "path": path,
+        "gone": not os.path.exists(path),
+    }))
+""")
+
+
+def test_per_thread_quota_holds_the_compute_thread_and_torchs_pool_not_the_receivers() -> None:
+    res = subprocess.run([sys.executable, "-c", _PLACEMENT_CHILD], capture_output=True, text=True,
+                         timeout=120)
+    assert res.returncode == 0, res.stderr
+    out = json.loads(res.stdout.strip().splitlines()[-1])
+    if out["mechanism"] in ("duty-cycle", "cfs-v1", "cfs-v2"):
+        pytest.skip(f"no per-thread CPU quota here ({out['mechanism']})")
+    assert out["describe"] == f"{out['mechanism']}:1.5 period 10 ms"
+    assert out["mechanism"] in ("cfs-v1-thread", "cfs-v2-thread")
+    placed = {int(k): v for k, v in out["placed"].items()}
+    inside = {t for t, v in placed.items() if v}
+    # the compute thread and every thread created while it ran torch (its OpenMP pool)
+    assert out["threads"] == 2
+    assert out["compute"] in out["made"]
+    assert len(out["made"]) >= 2, out  # the compute thread plus at least one pool thread
+    assert set(out["made"]) <= inside, out
+    assert set(out["members"]) == inside  # the cgroup's own list agrees with /proc
+    assert all(out["comm"][str(t)] == "lasp-compute" for t in out["made"])
+    # ...and nothing else: the main thread, its own torch pool, Zenoh's threads, the pump
+    assert out["receivers"] and out["pumps"] and out["main_pool"], out
+    outside = {out["main"], *out["main_pool"], *out["receivers"], *out["pumps"]}
+    assert not outside & inside, out
+    assert out["gone"]  # released: the cgroup is removed
+
+
+_SHARE_THREAD_CHILD = textwrap.dedent("""
+    import json, time
+    from lasp.shared.throttle import ComputeThread, ShareMeter, limit_cpu
+    th = limit_cpu({share}, "test-thread-share", per_thread=True)
+    worker = ComputeThread(th)
+
+    def spin():
+        meter = ShareMeter(th.cpu_time)
+        for _ in range(6):
+            with meter.measure():
+                c = time.thread_time()
+                while time.thread_time() - c < 0.1:
+                    pass
+                th.after_compute(0.1)
+        return meter.share
+
+    share = worker.call(spin)
+    worker.close()
+    th.release()
+    print(json.dumps({{"mechanism": th.mechanism, "share": share}}))
+""")
+
+
+@pytest.mark.parametrize("share", [0.5, 0.25])
+def test_the_compute_thread_gets_the_quota(share: float) -> None:
+    res = subprocess.run([sys.executable, "-c", _SHARE_THREAD_CHILD.format(share=share)],
+                         capture_output=True, text=True, timeout=60)
+    assert res.returncode == 0, res.stderr
+    out = json.loads(res.stdout.strip().splitlines()[-1])
+    assert out["mechanism"] in ("cfs-v2-thread", "cfs-v1-thread", "cfs-v2", "cfs-v1", "duty-cycle")
+    assert out["share"] == pytest.approx(share, abs=0.12), out
+
+
+_FALLBACK_CHILD = textwrap.dedent("""
+    import json
+    from lasp.shared import throttle as T
+
+    def refuse(self, tid=None):
+        if self.per_thread:
+            raise PermissionError(1, "threads may not move here")
+
+    T.Throttle.enter = refuse
+    th = T.limit_cpu(0.5, "test-fallback", per_thread=True)
+    worker = T.ComputeThread(th)
+    procs = (th.path / "cgroup.procs").read_text().split() if th.path else []
+    import os
+    out = {"mechanism": th.mechanism, "describe": th.describe(),
+           "process_inside": str(os.getpid()) in procs, "ran": worker.call(lambda: 42)}
+    worker.close()
+    th.release()
+    print(json.dumps(out))
+""")
+
+
+def test_refused_per_thread_placement_falls_back_to_the_whole_process() -> None:
+    res = subprocess.run([sys.executable, "-c", _FALLBACK_CHILD], capture_output=True, text=True,
+                         timeout=60)
+    assert res.returncode == 0, res.stderr
+    out = json.loads(res.stdout.strip().splitlines()[-1])
+    if out["mechanism"] == "duty-cycle":
+        pytest.skip("no writable cgroup here")
+    assert out["mechanism"] in ("cfs-v1", "cfs-v2"), out
+    assert out["describe"] == f"{out['mechanism']}:0.5 period 10 ms"
+    assert out["process_inside"] and out["ran"] == 42
+
+
+def test_no_cgroup_means_the_duty_cycle_and_the_compute_thread_still_runs(
+    tmp_path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from lasp.shared import throttle as T
+
+    monkeypatch.setattr(T, "CGROUP_ROOT", tmp_path)  # no cgroup hierarchy at all
+    th = T.limit_cpu(0.5, "x", per_thread=True)
+    assert th.mechanism == "duty-cycle" and th.describe() == "duty-cycle:0.5"
+    with T.ComputeThread(th) as worker, th.lifted():
+        assert worker.call(lambda a, b=0: a + b, 40, b=2) == 42
+        with pytest.raises(ZeroDivisionError):  # the plugin's exception, raised in the caller
+            worker.call(lambda: 1 / 0)
+    assert th.members() == set() and not any(th.placement().values())
+    assert th.cpu_time() == pytest.approx(__import__("time").process_time(), abs=0.5)
+
+
+def test_a_refused_enter_fails_every_call(tmp_path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from lasp.shared import throttle as T
+
+    th = T.Throttle(0.5, "cfs-v1-thread", tmp_path / "gone", 10_000, 5_000)
+    with T.ComputeThread(th) as worker, pytest.raises(OSError, match="cannot enter the CPU quota"):
+        worker.call(lambda: 42)  # never runs outside the quota it was meant for
+
+
+def test_cgroup_v2_threaded_subtree_is_written_in_order(
+    tmp_path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """v2 per-thread placement on a stand-in tree (a real v2 kernel is not needed to read it)."""
+    import os
+
+    from lasp.shared import throttle as T
+
+    (tmp_path / "cgroup.controllers").write_text("cpuset cpu io memory pids\n")
+    monkeypatch.setattr(T, "CGROUP_ROOT", tmp_path)
+    monkeypatch.setattr(T, "_own_cgroup", lambda root, v2: root)
+    th = T.limit_cpu(0.5, "x", 20_000, per_thread=True)
+    outer = tmp_path / f"lasp-x-{os.getpid()}"
+    assert th.mechanism == "cfs-v2-thread" and th.describe() == "cfs-v2-thread:0.5 period 20 ms"
+    assert th.path == outer / "quota" and th.outer == outer
+    assert (outer / "cgroup.subtree_control").read_text() == "+cpu"
+    assert (outer / "quota" / "cgroup.type").read_text() == "threaded"
+    assert (outer / "quota" / "cpu.max").read_text() == "10000 20000"
+    assert (outer / "quota" / "cpu.weight").read_text() == "100"  # ceil(0.5) = 1 task
+    assert (outer / "cgroup.procs").read_text() == str(os.getpid())  # the process: the domain
+    with th.lifted():
+        assert (outer / "quota" / "cpu.max").read_text() == "max 20000"
+    assert (outer / "quota" / "cpu.max").read_text() == "10000 20000"
+    th.enter(12345)
+    assert (outer / "quota" / "cgroup.threads").read_text() == "12345"  # threads: the child
+    th.release()
+    assert (tmp_path / "cgroup.procs").read_text() == str(os.getpid())  # back where it was
+    assert th.path is None
+
+
+def test_the_cgroup_weighs_ceil_share_tasks(tmp_path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from lasp.shared import throttle as T
+
+    mount = tmp_path / "cpu"
+    mount.mkdir()
+    (mount / "cpu.cfs_quota_us").write_text("-1")
+    monkeypatch.setattr(T, "CGROUP_ROOT", tmp_path)
+    monkeypatch.setattr(T, "_own_cgroup", lambda root, v2: root)
+    th = T.limit_cpu(1.5, "w", per_thread=True)
+    assert th.mechanism == "cfs-v1-thread"
+    assert (th.path / "cpu.shares").read_text() == "2048"
+    assert (th.path / "cpu.cfs_quota_us").read_text() == "15000"
+    th.release()
+
+
+_WORKER_CHILD = textwrap.dedent("""
+    import argparse, json, sys
+    import cv2
+    import numpy as np
+    from lasp.services import detector
+    from lasp.shared.detectors.base import CameraInput, FrameInput
+    p = argparse.ArgumentParser()
+    detector.add_arguments(p)
+    args = p.parse_args(sys.argv[1:])
+    assert "torch" not in sys.modules  # torch is first imported on the compute thread
+    throttle, worker, det, threads = detector.start_plugin(args)
+    rng = np.random.default_rng(0)
+    img = rng.integers(0, 255, (90, 160, 3), dtype=np.uint8)
+    jpeg = cv2.imencode(".jpg", img)[1].tobytes()
+    k = np.array([[128.0, 0, 80], [0, 128.0, 45], [0, 0, 1]])
+    cams = tuple(CameraInput(f"CAM_{i}", jpeg, k, np.eye(4), np.eye(4))
+                 for i in range(det.model.cfg.num_cameras))
+    for i in range(2):
+        boxes, compute_s = worker.call(detector._detect, det, FrameInput("s", i, i * 100_000, "",
+                                                                         cams))
+    placed = throttle.placement()
+    out = {"mechanism": throttle.mechanism, "threads": threads, "compute": worker.tid,
+           "inside": sorted(t for t, v in placed.items() if v),
+           "outside": sorted(t for t, v in placed.items() if not v),
+           "compute_s": compute_s, "boxes": len(boxes)}
+    worker.close()
+    throttle.release()
+    print(json.dumps(out))
+""")
+
+
+def test_the_worker_runs_the_lasp_plugin_inside_the_quota() -> None:
+    """`lasp serve detector --cpus 1.5`: the plugin built and run on the compute thread."""
+    from pathlib import Path
+
+    ck = Path(__file__).resolve().parents[1] / "deploy" / "models" / "lasp_small.pt"
+    res = subprocess.run(
+        [sys.executable, "-c", _WORKER_CHILD, "--detector", "lasp", "--checkpoint", str(ck),
+         "--cpus", "1.5"],
+        capture_output=True, text=True, timeout=180,
+    )
+    assert res.returncode == 0, res.stderr
+    out = json.loads(res.stdout.strip().splitlines()[-1])
+    if not out["mechanism"].endswith("-thread"):
+        pytest.skip(f"no per-thread CPU quota here ({out['mechanism']})")
+    assert out["threads"] == 2 and out["compute_s"] > 0
+    assert out["compute"] in out["inside"] and len(out["inside"]) >= 2, out  # + torch's pool
+    assert out["outside"], out  # the main thread at least
