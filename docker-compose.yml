@@ -77,6 +77,7 @@ services:
     command: ["lasp", "serve", "detector", "--name", "detector-0",
               "--detector", "${LASP_DETECTOR:-lasp}",
               "--checkpoint", "${LASP_CHECKPOINT:-/models/lasp_small.pt}",
+              "--precision", "${LASP_PRECISION:-fp32}",
               "--results", "${LASP_RESULTS:-/runs/inputs/noisy_gt.json}",
               "--profile", "${LASP_PROFILE:-orin}", "--metrics-port", "9102"]
     cpus: ${LASP_CPUS:-1.0}

@@ -71,6 +71,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help=f"CFS period of the CPU quota, 1000..1000000 us (default {DEFAULT_PERIOD_US}; "
         "env LASP_CFS_PERIOD_US)",
     )
+    p.add_argument(
+        "--precision",
+        default=env("LASP_PRECISION", "fp32") or "fp32",
+        choices=("fp32", "bf16"),
+        help="inference precision of plugins that take one (lasp); bf16 is the accelerated "
+        "setting (env LASP_PRECISION)",
+    )
     p.add_argument("--seed", type=int, default=0, help="seed of the latency profile draws")
 
 
@@ -107,6 +114,12 @@ def _plugin_options(args: argparse.Namespace) -> dict:
             opts["threads"] = threads
     elif args.threads:
         raise ValueError(f"the {args.detector} detector takes no threads option (--threads)")
+    precision = getattr(args, "precision", "fp32")
+    if detector_accepts(args.detector, "precision"):
+        opts["precision"] = precision
+    elif precision != "fp32":
+        raise ValueError(f"the {args.detector} detector runs in one precision only "
+                         f"(--precision {precision})")
     return opts
 
 

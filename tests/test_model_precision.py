@@ -72,3 +72,30 @@ def test_unknown_precisions_are_refused(tmp_path: Path) -> None:
         make_detector("lasp", checkpoint=str(tmp_path / "m.pt"), precision="half")
     plugin = make_detector("lasp", checkpoint=str(tmp_path / "m.pt"), precision="bf16")
     assert "bf16" in plugin.description  # the report names what ran
+
+
+def test_the_worker_passes_the_precision_to_plugins_that_take_one() -> None:
+    import argparse
+
+    from lasp.services import detector
+    from lasp.services.detector import _plugin_options
+
+    def options(argv: list[str], env: dict[str, str] | None = None) -> dict:
+        p = argparse.ArgumentParser()
+        with pytest.MonkeyPatch.context() as mp:
+            mp.delenv("LASP_PRECISION", raising=False)
+            for k, v in (env or {}).items():
+                mp.setenv(k, v)
+            detector.add_arguments(p)
+            return _plugin_options(p.parse_args(argv))
+
+    ck = ["--detector", "lasp", "--checkpoint", "m.pt"]
+    assert options(ck)["precision"] == "fp32"
+    assert options([*ck, "--precision", "bf16"])["precision"] == "bf16"
+    assert options(ck, {"LASP_PRECISION": "bf16"})["precision"] == "bf16"
+    rp = ["--detector", "replay", "--results", "r.json"]
+    assert "precision" not in options(rp)  # compose passes fp32 to every plugin: fine
+    with pytest.raises(ValueError, match="one precision only"):
+        options([*rp, "--precision", "bf16"])
+    with pytest.raises(SystemExit):
+        options([*ck, "--precision", "fp16"])

@@ -137,7 +137,7 @@ def _worker_args(argv: list[str], env: dict[str, str] | None = None):
 
     p = argparse.ArgumentParser()
     with pytest.MonkeyPatch.context() as mp:
-        for k in ("LASP_CPUS", "LASP_THREADS", "LASP_CFS_PERIOD_US"):
+        for k in ("LASP_CPUS", "LASP_THREADS", "LASP_CFS_PERIOD_US", "LASP_PRECISION"):
             mp.delenv(k, raising=False)
         for k, v in (env or {}).items():
             mp.setenv(k, v)

@@ -32,6 +32,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="detector plugin (LASP_DETECTOR): lasp (default) or replay")
     p.add_argument("--checkpoint", default=None,
                    help="LASP checkpoint (LASP_CHECKPOINT; a host path is fine)")
+    p.add_argument("--precision", default=None, choices=("fp32", "bf16"),
+                   help="LASP inference precision (LASP_PRECISION; bf16: the accelerated setting)")
     p.add_argument(
         "--env", action="append", default=[], metavar="KEY=VALUE", help="any other compose variable"
     )
@@ -66,6 +68,7 @@ def _bench(args: argparse.Namespace) -> int:
         ("LASP_GRACE_MS", args.grace_ms),
         ("LASP_DETECTOR", args.detector),
         ("LASP_CHECKPOINT", args.checkpoint and str(Path(args.checkpoint).resolve())),
+        ("LASP_PRECISION", args.precision),
     ):
         if val is not None:
             env[key] = str(val)
