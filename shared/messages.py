@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import math
 import re
+import sys
 from collections.abc import Mapping, Sequence
 from dataclasses import MISSING, dataclass, field, fields
 from typing import Any, ClassVar, TypeVar, overload
@@ -75,6 +76,8 @@ def _fail(where: str, reason: str) -> MessageError:
 
 
 def _int(where: str, v: Any, lo: int = 0, hi: int = TIME_MAX) -> int:
+    if type(v) is int and lo <= v <= hi:  # the common case first: one type test, no isinstance
+        return v
     if isinstance(v, bool) or not isinstance(v, int | np.integer):
         raise _fail(where, f"expected int, got {type(v).__name__}")
     v = int(v)
@@ -107,6 +110,38 @@ def _name(where: str, v: Any, *, empty: bool = False) -> str:
     return v
 
 
+# Names seen valid before (run, channel tuples repeat on every frame): a set lookup
+# instead of a regex per name on the hot path. Bounded; only valid values get in.
+_KNOWN_CACHE = 1024
+_KNOWN_NAMES: set[str] = set()
+_KNOWN_CHANNELS: set[tuple[str, ...]] = set()
+
+
+def _known_name(v: Any) -> bool:
+    """``v`` is a str matching ``_NAME`` (raises TypeError if unhashable)."""
+    if v in _KNOWN_NAMES:
+        return True
+    if type(v) is not str or _NAME.fullmatch(v) is None:
+        return False
+    if len(_KNOWN_NAMES) >= _KNOWN_CACHE:
+        _KNOWN_NAMES.clear()
+    _KNOWN_NAMES.add(v)
+    return True
+
+
+def _known_channels(v: tuple) -> bool:
+    """``v`` holds 1..MAX_CAMERAS distinct names (raises TypeError if unhashable)."""
+    if v in _KNOWN_CHANNELS:
+        return True
+    if not (1 <= len(v) <= MAX_CAMERAS and len(set(v)) == len(v)
+            and all(type(x) is str and _NAME.fullmatch(x) for x in v)):
+        return False
+    if len(_KNOWN_CHANNELS) >= _KNOWN_CACHE:
+        _KNOWN_CHANNELS.clear()
+    _KNOWN_CHANNELS.add(v)
+    return True
+
+
 def _text(where: str, v: Any, *, max_len: int = 256, empty: bool = True) -> str:
     if not isinstance(v, str):
         raise _fail(where, f"expected str, got {type(v).__name__}")
@@ -115,11 +150,20 @@ def _text(where: str, v: Any, *, max_len: int = 256, empty: bool = True) -> str:
     return v
 
 
-def _array(where: str, v: Any, dtype: type, shape: tuple[int | None, ...]) -> np.ndarray:
+_F8 = np.dtype(np.float64)
+_I8 = np.dtype(np.int64)
+_LITTLE = sys.byteorder == "little"
+# Arrays up to this many elements are reduced by Python's sum/min over a memoryview:
+# right after a sleep (every frame at 12 Hz) a numpy reduction costs ~65-100 µs of
+# cold dispatch on these VMs, sum() over a few hundred doubles ~10 µs.
+_SMALL = 512
+
+
+def _array(where: str, v: Any, dtype: np.dtype, shape: tuple[int | None, ...]) -> np.ndarray:
     """Exact dtype (receivers get views, never silent casts) and shape (None = any)."""
     if not isinstance(v, np.ndarray):
         raise _fail(where, f"expected array, got {type(v).__name__}")
-    if v.dtype != dtype:
+    if v.dtype is not dtype and v.dtype != dtype:  # builtin dtypes are singletons: `is` hits
         raise _fail(where, f"dtype {v.dtype}, expected {np.dtype(dtype)}")
     if v.ndim != len(shape) or any(
         s is not None and s != d for s, d in zip(shape, v.shape, strict=True)
@@ -129,10 +173,31 @@ def _array(where: str, v: Any, dtype: type, shape: tuple[int | None, ...]) -> np
     return v
 
 
+def _fsum(v: np.ndarray) -> float:
+    """The sum of a numeric array as a float (NaN/inf propagate, no FP warnings)."""
+    if v.dtype is _F8 and v.size <= _SMALL and _LITTLE:
+        try:
+            return sum(v.data.cast("B").cast("d"))
+        except TypeError:  # not C-contiguous
+            pass
+    with np.errstate(all="ignore"):  # inf - inf in a sum is the very thing we detect
+        return float(np.add.reduce(v, axis=None))
+
+
+def _imin(v: np.ndarray) -> int:
+    """The minimum of a non-empty integer array."""
+    if v.dtype is _I8 and v.size <= _SMALL and _LITTLE:
+        try:
+            return min(v.data.cast("B").cast("q"))
+        except TypeError:
+            pass
+    return int(np.minimum.reduce(v, axis=None))
+
+
 def _finite(where: str, v: np.ndarray) -> None:
     # One reduction, no temporary: a sum is finite iff every element is (barring
     # overflow near 1e308, which is not a sane coordinate either).
-    if v.size and not math.isfinite(float(v.sum())):
+    if v.size and not math.isfinite(_fsum(v)):
         raise _fail(where, "contains NaN or inf (or absurd magnitudes)")
 
 
@@ -195,12 +260,12 @@ def boxes_from_wire(d: Any, where: str = "boxes", *, check: bool = True) -> Boxe
     for name, shape in _BOX_SHAPES.items():
         if name not in d:
             raise _fail(where, f"missing field {name!r}")
-        dt = np.int64 if name in ("label", "attribute") else np.float64
+        dt = _I8 if name in ("label", "attribute") else _F8
         arrs[name] = _array(f"{where}.{name}", d[name], dt, shape)
     traj_ndim = {"traj": 4, "traj_prob": 2, "traj_times": 1}
     if any(d.get(k) is not None for k in traj_ndim):
         for k, nd in traj_ndim.items():
-            arrs[k] = _array(f"{where}.{k}", d.get(k), np.float64, (None,) * nd)
+            arrs[k] = _array(f"{where}.{k}", d.get(k), _F8, (None,) * nd)
     extra = d.get("extra", {})
     if not isinstance(extra, Mapping) or not all(isinstance(k, str) for k in extra):
         raise _fail(f"{where}.extra", "expected a map with str keys")
@@ -365,7 +430,81 @@ class Frame(_Msg):
         "channels": (list, None), "jpegs": (list, None),  # __post_init__ checks them
     }
 
+    # The hot path spelled out (the generic versions loop over the fields): same map,
+    # same key order, so the same bytes; a test holds them equal to the generic ones.
+    def to_wire(self) -> dict[str, Any]:
+        return {
+            "v": SCHEMA_VERSION, "kind": "frame", "run": self.run, "scene": self.scene,
+            "index": self.index, "t": self.t, "wall": self.wall, "channels": list(self.channels),
+            "jpegs": list(self.jpegs), "cam_t": self.cam_t, "intrinsic": self.intrinsic,
+            "sensor_to_ego": self.sensor_to_ego, "ego_to_global": self.ego_to_global,
+            "last": self.last, "sample_token": self.sample_token,
+        }
+
+    @classmethod
+    def from_wire(cls, d: Mapping[str, Any]) -> Frame:
+        try:
+            return cls(
+                run=d["run"], scene=d["scene"], index=d["index"], t=d["t"], wall=d["wall"],
+                channels=d["channels"], jpegs=d["jpegs"], cam_t=d["cam_t"],
+                intrinsic=d["intrinsic"], sensor_to_ego=d["sensor_to_ego"],
+                ego_to_global=d["ego_to_global"], last=d.get("last", False),
+                sample_token=d.get("sample_token", ""),
+            )
+        except KeyError:
+            return _Msg.from_wire.__func__(cls, d)  # says which field is missing
+
     def __post_init__(self) -> None:
+        # Lists from the wire become tuples whichever path checks them.
+        if type(self.channels) is list:
+            _set(self, "channels", tuple(self.channels))
+        if type(self.jpegs) is list:
+            _set(self, "jpegs", tuple(self.jpegs))
+        if not self._plainly_valid():
+            self._check()
+
+    def _plainly_valid(self) -> bool:
+        """True if the frame passes every rule of :meth:`_check` with plain types.
+
+        The hot path (each frame is checked when built and again when received):
+        the same rules in a few inline tests, no numpy call for the small
+        calibration arrays. It only ever says True for a frame ``_check`` accepts
+        unchanged; anything else (a failure, or values ``_check`` would
+        normalise, e.g. ``np.int64`` fields) goes through ``_check``, which gives
+        the reason.
+        """
+        ch, jp, ct = self.channels, self.jpegs, self.cam_t
+        k, s2e, e2g = self.intrinsic, self.sensor_to_ego, self.ego_to_global
+        index, t, wall, scene, token = self.index, self.t, self.wall, self.scene, self.sample_token
+        if not (
+            type(ch) is tuple and type(jp) is tuple and len(jp) == len(ch)
+            and type(index) is int and type(t) is int and type(wall) is int
+            and 0 <= index <= TIME_MAX and 0 <= t <= TIME_MAX and 1 <= wall <= TIME_MAX
+            and type(self.last) is bool
+            and type(scene) is str and 0 < len(scene) <= 256 and scene.isprintable()
+            and type(token) is str and len(token) <= 256 and token.isprintable()
+            and type(ct) is np.ndarray and ct.dtype is _I8 and ct.shape == (len(ch),)
+            and type(k) is np.ndarray and k.dtype is _F8 and k.shape == (len(ch), 3, 3)
+            and type(s2e) is np.ndarray and s2e.dtype is _F8 and s2e.shape == (len(ch), 4, 4)
+            and type(e2g) is np.ndarray and e2g.dtype is _F8 and e2g.shape == (len(ch), 4, 4)
+            and _LITTLE
+        ):
+            return False
+        for j in jp:
+            if type(j) is not bytes or not j.startswith(b"\xff\xd8"):
+                return False
+        try:
+            if not (_known_name(self.run) and _known_channels(ch)):
+                return False
+            mv = (ct.data.cast("B").cast("q"), k.data.cast("B").cast("d"),
+                  s2e.data.cast("B").cast("d"), e2g.data.cast("B").cast("d"))
+        except TypeError:  # unhashable names, arrays not C-contiguous
+            return False
+        # One sum for the three: finite iff each is (barring overflow, which _check judges).
+        return min(mv[0]) >= 0 and math.isfinite(sum(mv[1]) + sum(mv[2]) + sum(mv[3]))
+
+    def _check(self) -> None:
+        """Every rule, one call per field: raises MessageError naming the first failure."""
         _name("frame.run", self.run)
         _text("frame.scene", self.scene, empty=False)
         _set(self, "index", _int("frame.index", self.index))
@@ -382,16 +521,14 @@ class Frame(_Msg):
             raise _fail("frame.channels", "duplicate camera channel")
         if len(self.jpegs) != c:
             raise _fail("frame.jpegs", f"{len(self.jpegs)} images for {c} cameras")
-        _array("frame.cam_t", self.cam_t, np.int64, (c,))
-        _array("frame.intrinsic", self.intrinsic, np.float64, (c, 3, 3))
-        _array("frame.sensor_to_ego", self.sensor_to_ego, np.float64, (c, 4, 4))
-        _array("frame.ego_to_global", self.ego_to_global, np.float64, (c, 4, 4))
-        # Few numpy calls on purpose: this runs twice per frame on the hot path.
-        if self.cam_t.min() < 0:
+        _array("frame.cam_t", self.cam_t, _I8, (c,))
+        _array("frame.intrinsic", self.intrinsic, _F8, (c, 3, 3))
+        _array("frame.sensor_to_ego", self.sensor_to_ego, _F8, (c, 4, 4))
+        _array("frame.ego_to_global", self.ego_to_global, _F8, (c, 4, 4))
+        if _imin(self.cam_t) < 0:
             raise _fail("frame.cam_t", "negative data time")
-        with np.errstate(all="ignore"):
-            for name in ("intrinsic", "sensor_to_ego", "ego_to_global"):
-                _finite(f"frame.{name}", getattr(self, name))
+        for name in ("intrinsic", "sensor_to_ego", "ego_to_global"):
+            _finite(f"frame.{name}", getattr(self, name))
 
     def camera(self, i: int) -> Camera:
         return Camera(

@@ -19,7 +19,10 @@ Design points (measured on eclipse-zenoh 1.10.2, see the tests and bench/):
   in one line, and dropped) and hands it to a Python mailbox or callback. Why not
   ``handler.recv()`` in the caller: it can neither time out nor be interrupted
   by Ctrl-C. Why not Zenoh's Python callbacks: they run on a non-daemon thread
-  that keeps a process alive if its session is never closed. Reliable
+  that keeps a process alive if its session is never closed; the direct ones
+  (``Callback(indirect=False)``, run on Zenoh's network thread) were measured
+  no faster for a 92 kB frame (the sample reaches Python as late; the consumer
+  still wakes up) and would stall the link on the GIL. Reliable
   mailboxes are unbounded (memory grows behind a stalled consumer rather than
   anything being lost, and Zenoh never back-pressures a publisher for 5 s into
   closing the link).
@@ -254,15 +257,24 @@ def _pump(handler: Any, on_item: Callable[[Any], None], on_end: Callable[[], Non
 
 
 class _Decoder:
-    """Decode + validate + count; one log line per dropped message (then throttled)."""
+    """Decode + validate + count; one log line per dropped message (then throttled).
+
+    ``decode(sample)`` returns the message (or None: dropped) without counting it
+    as received; ``count()`` does that, so an inbox can hand the message over
+    first and count while its consumer wakes up. ``__call__`` does both.
+    """
 
     LOG_FIRST = 20
     LOG_EVERY = 1000
 
-    def __init__(self, bus: Bus, kind: type | tuple[type, ...] | None) -> None:
+    def __init__(self, bus: Bus, kind: type | tuple[type, ...] | None, key: str | None = None
+                 ) -> None:
         self._bus = bus
         self._kind = kind
         self._labels: dict[str, tuple[Any, Any]] = {}
+        # A subscription without wildcards has one key: no per-sample key string needed.
+        self._fixed = None if key is None or "*" in key else self._counters(key)
+        self._last: tuple[Any, Any] = (None, None)
         self.malformed = 0
 
     def _counters(self, key: str) -> tuple[Any, Any]:
@@ -276,20 +288,33 @@ class _Decoder:
             self._labels[key] = c
         return c
 
-    def __call__(self, sample: zenoh.Sample) -> Any:
-        key = str(sample.key_expr)
-        received, malformed = self._counters(key)
-        received.inc()
+    def decode(self, sample: zenoh.Sample) -> Any:
+        counters = self._fixed
+        if counters is None:
+            counters = self._counters(str(sample.key_expr))
+        self._last = counters
         try:
             return decode(sample.payload.to_bytes(), self._kind)
         except MessageError as err:
+            received, malformed = counters
+            received.inc()
             malformed.inc()
             self.malformed += 1
             n = self.malformed
             if n <= self.LOG_FIRST or n % self.LOG_EVERY == 0:
                 more = f" ({n} so far)" if n >= self.LOG_FIRST else ""
-                log.warning("dropped malformed message on %s: %s%s", key, err, more)
+                log.warning("dropped malformed message on %s: %s%s", sample.key_expr, err, more)
             return None
+
+    def count(self) -> None:
+        """Count the sample :meth:`decode` just accepted as received."""
+        self._last[0].inc()
+
+    def __call__(self, sample: zenoh.Sample) -> Any:
+        msg = self.decode(sample)
+        if msg is not None:
+            self.count()
+        return msg
 
 
 class Subscription:
@@ -331,6 +356,12 @@ class Inbox(Subscription, Generic[M]):
     message is kept in order. ``recv`` blocks (interruptibly) up to ``timeout``
     seconds and returns None on timeout; it raises :class:`BusClosed` once the
     subscription is closed and drained. Iterating yields messages until then.
+
+    Hand-off from the pump thread: a deque under a plain lock plus a second
+    lock used as a binary "something may be waiting" signal (released by the
+    pump, acquired by ``recv``). Both are C-level locks, so the wake-up runs no
+    Python code of ``threading.Condition`` — on a loaded 2-vCPU host that code,
+    run with cold caches after every wait, was most of the hand-off's cost.
     """
 
     def __init__(self, bus: Bus, key: str, kind: type | tuple[type, ...] | None, *,
@@ -339,8 +370,10 @@ class Inbox(Subscription, Generic[M]):
         self.stamped = stamped  # items are (arrival wall µs, message): when it reached us
         self.overwritten = 0  # messages replaced by a newer one before being taken
         self._items: deque[M] = deque()
-        self._cond = threading.Condition()
-        self._decoder = _Decoder(bus, kind)
+        self._lock = threading.Lock()  # guards _items (latest-wins replaces under it)
+        self._ready = threading.Lock()  # held = "nothing new"; released by the pump
+        self._ready.acquire()
+        self._decoder = _Decoder(bus, kind, key)
         handler = zenoh.handlers.RingChannel(1) if latest else zenoh.handlers.FifoChannel(capacity)
         super().__init__(bus, key, handler, self._on_sample)
 
@@ -348,42 +381,62 @@ class Inbox(Subscription, Generic[M]):
     def malformed(self) -> int:
         return self._decoder.malformed
 
+    def _signal(self) -> None:
+        try:  # noqa: SIM105 (contextlib.suppress is Python code; this is the hot path)
+            self._ready.release()
+        except RuntimeError:  # already signalled
+            pass
+
     def _on_sample(self, sample: zenoh.Sample) -> None:
         arrival = time.time_ns() // 1000
-        msg = self._decoder(sample)
+        decoder = self._decoder
+        msg = decoder.decode(sample)
         if msg is None:
             return
-        with self._cond:
+        self._deliver((arrival, msg) if self.stamped else msg)
+        decoder.count()  # after the hand-off: the consumer is still waking up
+
+    def _deliver(self, item: Any) -> None:
+        with self._lock:
             if self.latest and self._items:
                 self._items.clear()
                 self.overwritten += 1
-            self._items.append((arrival, msg) if self.stamped else msg)
-            self._cond.notify()
+            self._items.append(item)
+        self._signal()
 
     def _on_end(self) -> None:
         super()._on_end()
-        with self._cond:
-            self._cond.notify_all()
+        self._signal()
 
     def recv(self, timeout: float | None = None) -> M | None:
-        deadline = None if timeout is None else time.monotonic() + timeout
-        with self._cond:
-            while not self._items:
-                if self._ended.is_set():
-                    raise BusClosed(f"subscription {self.key} is closed")
-                remaining = None if deadline is None else deadline - time.monotonic()
-                if remaining is not None and remaining <= 0:
-                    return None
-                self._cond.wait(remaining)
-            return self._items.popleft()
+        deadline = None
+        while True:
+            with self._lock:
+                if self._items:
+                    item = self._items.popleft()
+                    if self._items:
+                        self._signal()  # more left: leave the signal up for the next taker
+                    return item
+            if self._ended.is_set():
+                self._signal()  # wake any other waiter too
+                raise BusClosed(f"subscription {self.key} is closed")
+            if timeout is None:
+                self._ready.acquire()
+                continue
+            if deadline is None:
+                deadline = time.monotonic() + timeout
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                return None
+            self._ready.acquire(timeout=remaining)
 
     def try_recv(self) -> M | None:
-        with self._cond:
+        with self._lock:
             return self._items.popleft() if self._items else None
 
     def peek(self) -> M | None:
         """The next message without taking it (None if there is none)."""
-        with self._cond:
+        with self._lock:
             return self._items[0] if self._items else None
 
     def __len__(self) -> int:
@@ -605,7 +658,7 @@ class Bus:
         fam = _topics.family(key)
         kind = KIND_OF.get(fam) if kind is None else kind
         latest = QOS[fam].latest if latest is None and fam in QOS else bool(latest)
-        decoder = _Decoder(self, kind)
+        decoder = _Decoder(self, kind, key)
         errors = self._cb_errors.labels(topic=_topics.label(key))
 
         def on_sample(sample: zenoh.Sample) -> None:

@@ -5,9 +5,10 @@ Array extension (code ``ARRAY_EXT`` = 1), data layout::
     u8 len(dtype) | dtype str (ASCII, e.g. "<f8") | u8 ndim | ndim x u64le dims
     | zero padding to a multiple of 8 | raw little-endian C-order bytes
 
-On decode an array is ``np.frombuffer`` over a memoryview of the extension's
-payload: no copy by numpy, **read-only** (``.copy()`` before mutating) and
-8-byte aligned (so numpy takes its fast paths). msgpack's C unpacker hands the
+On decode an array is an ``np.ndarray`` over the extension's payload bytes: no
+copy by numpy, **read-only** (``.copy()`` before mutating) and 8-byte aligned
+(so numpy takes its fast paths). A header seen before is looked up, not parsed
+(one Python call per array on the hot path). msgpack's C unpacker hands the
 extension payload over as one ``bytes`` object (one memcpy inside msgpack); a
 pure-Python walker that viewed the Zenoh payload directly was measured at
 150 µs for a 6-camera frame against 8 µs for the C unpacker, so the C unpacker
@@ -36,7 +37,7 @@ _DTYPE_RE = re.compile(rb"[<|][biuf][1-9][0-9]?")
 _U64 = struct.Struct("<Q")
 # Headers repeat (calibration is always 3x3/4x4, boxes vary only in N): parse once.
 _CACHE_SIZE = 4096
-_PACK_CACHE: dict[tuple[str, tuple[int, ...]], bytes] = {}
+_PACK_CACHE: dict[tuple[np.dtype, tuple[int, ...]], bytes] = {}
 _UNPACK_CACHE: dict[bytes, tuple[np.dtype, tuple[int, ...], int]] = {}
 
 __all__ = ["ARRAY_EXT", "WireError", "pack", "unpack"]
@@ -51,9 +52,14 @@ def _header_len(dlen: int, ndim: int) -> int:
     return (raw + 7) // 8 * 8
 
 
+# ExtType.__new__ is Python code re-checking what we just built: make the tuple directly.
+_new_ext = tuple.__new__
+_ExtType = msgpack.ExtType
+
+
 def _array_ext(arr: np.ndarray) -> msgpack.ExtType:
     dt = arr.dtype
-    key = (dt.str, arr.shape)
+    key = (dt, arr.shape)  # dtypes hash and compare by value ("=f8" == "<f8" here)
     head = _PACK_CACHE.get(key)  # a hit also means dtype and ndim were checked before
     if head is None:
         if dt.kind not in _ALLOWED_KINDS:
@@ -62,15 +68,18 @@ def _array_ext(arr: np.ndarray) -> msgpack.ExtType:
             raise TypeError(f"arrays of more than {MAX_NDIM} dimensions cannot travel")
         if dt.str[0] == ">":
             return _array_ext(arr.astype(dt.newbyteorder("<")))
-        head = _make_header(*key)
+        head = _make_header(dt.str, arr.shape)
         if len(_PACK_CACHE) >= _CACHE_SIZE:
             _PACK_CACHE.clear()
         _PACK_CACHE[key] = head
-    if not arr.flags.c_contiguous:
-        arr = np.ascontiguousarray(arr)
+    if not arr.size:
+        return _new_ext(_ExtType, (ARRAY_EXT, head))
+    buf = arr.data
+    if not buf.c_contiguous:
+        buf = np.ascontiguousarray(arr).data
     # One allocation: join copies straight from the array's buffer (head + tobytes()
     # made two large allocations, and the allocator's trim/grow cost 100 µs at 230 kB).
-    return msgpack.ExtType(ARRAY_EXT, b"".join((head, arr.data.cast("B")) if arr.size else (head,)))
+    return _new_ext(_ExtType, (ARRAY_EXT, b"".join((head, buf))))
 
 
 def _make_header(dstr: str, shape: tuple[int, ...]) -> bytes:
@@ -122,6 +131,14 @@ def pack(obj: Any) -> bytes:
 def _ext_hook(code: int, data: bytes) -> np.ndarray:
     if code != ARRAY_EXT:
         raise WireError(f"unknown msgpack extension type {code}")
+    # Fast path, one Python call per array: a header seen before (the cache key is
+    # the header itself, so a hit is a header that parsed) and the right byte count.
+    n = len(data)
+    if n > 1 and n > 1 + data[0]:
+        hlen = (9 + data[0] + 8 * data[1 + data[0]]) // 8 * 8
+        parsed = _UNPACK_CACHE.get(data[:hlen])  # shorter if truncated: never a key
+        if parsed is not None and n - hlen == parsed[2]:
+            return np.ndarray(parsed[1], parsed[0], buffer=data, offset=hlen)
     return _array_from_ext(memoryview(data))
 
 

@@ -361,3 +361,136 @@ def test_boxes_wire_helpers():
     with_extra = dataclasses.replace(b, extra={"track_id": np.arange(4)})
     got = m.boxes_from_wire(wire.unpack(wire.pack(m.boxes_to_wire(with_extra))))
     np.testing.assert_array_equal(got.extra["track_id"], np.arange(4))
+
+
+# -- the frame's hot path (inline checks) against the full checks ---------------------------
+
+
+def _frame_cases() -> tuple[list[dict], list[dict]]:
+    """Wire-map changes to a 2-camera frame: (ones every receiver must drop, ones it keeps)."""
+    f = make_frame(cams=2)
+    w = f.to_wire()
+    j0, j1 = w["jpegs"]
+    bad = [
+        {"run": "a/b"}, {"run": ""}, {"run": "x" * 65}, {"run": 5}, {"run": ["r"]},
+        {"scene": ""}, {"scene": "a\nb"}, {"scene": "s" * 257}, {"scene": 7},
+        {"index": -1}, {"index": True}, {"index": 1.5}, {"index": "3"}, {"index": 2**62 + 1},
+        {"t": -5}, {"t": 2**63 - 1}, {"wall": 0}, {"wall": None},
+        {"last": 1}, {"last": None}, {"sample_token": "t\x00k"}, {"sample_token": 3},
+        {"channels": ["CAM_A", "CAM_A"]}, {"channels": ["CAM A", "CAM_B"]},
+        {"channels": ["CAM_A", 5]}, {"channels": ["CAM_A", ["x"]]}, {"channels": "CAM_A"},
+        {"channels": [], "jpegs": [], "cam_t": np.zeros(0, np.int64),
+         "intrinsic": np.zeros((0, 3, 3)), "sensor_to_ego": np.zeros((0, 4, 4)),
+         "ego_to_global": np.zeros((0, 4, 4))},
+        {"jpegs": [b"PNG..", j1]}, {"jpegs": [j0]}, {"jpegs": [j0, "text"]}, {"jpegs": j0},
+        {"cam_t": np.zeros(2, np.float64)}, {"cam_t": np.array([-1, 5])},
+        {"cam_t": np.zeros(3, np.int64)}, {"cam_t": np.zeros(2, np.int32)},
+        {"intrinsic": np.zeros((2, 4, 4))}, {"intrinsic": np.zeros((2, 3, 3), np.float32)},
+        {"intrinsic": [[0.0] * 3] * 3},
+        {"ego_to_global": np.full((2, 4, 4), np.inf)},
+        {"sensor_to_ego": np.full((2, 4, 4), np.nan)},
+        {"sensor_to_ego": np.where(np.eye(4, dtype=bool), np.inf, 0.0)[None].repeat(2, 0)},
+        {"ego_to_global": np.array([[[1e308] * 4] * 4] * 2)},  # sums to inf: absurd
+    ]
+    good = [
+        {}, {"sample_token": ""}, {"last": True}, {"index": 0, "t": 0, "wall": 1},
+        {"index": 2**62, "t": 2**62, "wall": 2**62},
+        {"ego_to_global": np.full((2, 4, 4), -1e5)},
+        {"extra_field": [1, 2]},
+    ]
+    return bad, good
+
+
+def test_frame_checks_drop_every_insane_value_and_keep_the_sane():
+    w = make_frame(cams=2).to_wire()
+    bad, good = _frame_cases()
+    for change in bad:
+        with pytest.raises(m.MessageError):
+            m.decode(wire.pack({**w, **change}))
+            pytest.fail(str(change))
+        with pytest.raises(m.MessageError):  # the sender finds it too
+            m.Frame(**{k: v for k, v in {**w, **change}.items() if k not in ("v", "kind")})
+            pytest.fail(str(change))
+    for change in good:
+        got = m.decode(wire.pack({**w, **change}), m.Frame)
+        assert got._plainly_valid(), change  # plain values take the hot path
+
+
+def test_frame_hot_path_never_accepts_what_the_full_checks_refuse():
+    """_plainly_valid() True implies _check() passes and changes nothing."""
+    w = make_frame(cams=2).to_wire()
+    bad, good = _frame_cases()
+    for change in bad + good:
+        fields = {k: v for k, v in {**w, **change}.items() if k not in ("v", "kind", "extra_field")}
+        f = object.__new__(m.Frame)
+        for k, v in fields.items():
+            object.__setattr__(f, k, tuple(v) if k in ("channels", "jpegs") and
+                               isinstance(v, list) else v)
+        if f._plainly_valid():
+            before = {k: getattr(f, k) for k in fields}
+            f._check()
+            for k, v in before.items():  # the same objects (tuples rebuilt, equal)
+                got = getattr(f, k)
+                assert got is v or (type(got) is type(v) is tuple and got == v), (change, k)
+            assert change in good, change
+
+
+def test_frame_values_the_full_checks_normalise():
+    f = make_frame(cams=3)
+    kw = {k: getattr(f, k) for k in (x.name for x in dataclasses.fields(m.Frame))}
+    odd = m.Frame(**{**kw, "index": np.int64(4), "last": np.bool_(True),
+                     "jpegs": [bytearray(j) for j in f.jpegs], "channels": list(f.channels),
+                     "intrinsic": np.asfortranarray(f.intrinsic),  # not C-contiguous: full checks
+                     "ego_to_global": np.tile(f.ego_to_global, (1, 1, 2))[:, :, :4]})
+    assert type(odd.index) is int and odd.index == 4 and odd.last is True
+    assert all(type(j) is bytes for j in odd.jpegs) and type(odd.channels) is tuple
+    back = m.decode(m.encode(odd), m.Frame)
+    np.testing.assert_array_equal(back.intrinsic, f.intrinsic)
+    np.testing.assert_array_equal(back.ego_to_global, f.ego_to_global)
+    many = make_frame(cams=m.MAX_CAMERAS)
+    assert m.decode(m.encode(many), m.Frame)._plainly_valid()
+    with pytest.raises(m.MessageError, match="cameras"):
+        make_frame(cams=m.MAX_CAMERAS + 1)
+
+
+def test_frame_wire_conversion_matches_the_generic_one():
+    f = make_frame(cams=4)
+    special, generic = f.to_wire(), m._Msg.to_wire(f)
+    assert list(special) == list(generic)  # same keys in the same order: the same bytes
+    assert all(special[k] is generic[k] or special[k] == generic[k] for k in special)
+    assert m.encode(f) == wire.pack(generic)
+    d = wire.unpack(m.encode(f))
+    assert_same(m.Frame.from_wire(d), m._Msg.from_wire.__func__(m.Frame, d))
+    del d["cam_t"]
+    with pytest.raises(m.MessageError, match="missing field 'cam_t'"):
+        m.Frame.from_wire(d)
+
+
+def test_array_header_cache_still_checks_the_byte_count():
+    good = wire.pack({"a": np.arange(3, dtype=np.float64)})
+    assert wire.unpack(good)["a"].tolist() == [0.0, 1.0, 2.0]  # the header is now cached
+    raw = msgpack.unpackb(good, ext_hook=lambda code, data: data)["a"]
+    for data in (raw[:-8], raw + b"\0" * 8, raw[:20], raw[:2]):
+        with pytest.raises(wire.WireError):
+            wire.unpack(msgpack.packb({"a": msgpack.ExtType(1, data)}))
+
+
+def test_value_checks_read_every_dtype_right():
+    """The small-array sums over raw memory must only ever see float64/int64 data."""
+    b = make_boxes(3)
+    for dt in (np.float32, np.float16, np.int32):
+        center = b.center.astype(dt)
+        make_detections(boxes=dataclasses.replace(b, center=center))  # finite: fine
+        if np.issubdtype(dt, np.floating):
+            center[1, 2] = np.nan
+            with pytest.raises(m.MessageError, match="NaN"):
+                make_detections(boxes=dataclasses.replace(b, center=center))
+    big = make_boxes(400)  # past the small-array size: numpy does the sums
+    make_detections(boxes=big)
+    with pytest.raises(m.MessageError, match="NaN"):
+        make_detections(boxes=dataclasses.replace(
+            big, center=np.where(np.arange(1200).reshape(400, 3) == 777, np.inf, big.center)))
+    strided = np.repeat(b.center, 2, axis=0)[::2]  # not C-contiguous
+    with pytest.raises(m.MessageError, match="NaN"):
+        make_detections(boxes=dataclasses.replace(b, yaw=np.array([0.0, np.nan, 1.0])[::1],
+                                                  center=strided))

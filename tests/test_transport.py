@@ -243,6 +243,52 @@ def test_callback_errors_are_counted_and_delivery_goes_on(pair):
     assert b.telemetry.value("lasp_callback_errors_total", topic="ticks") == 5
 
 
+def test_inbox_hand_off_with_several_consumers(pair):
+    a, b, _ = pair
+    inbox = b.subscribe(b.topics.ticks)
+    pub = a.publisher(a.topics.ticks)
+    assert pub.wait_matched(10)
+    got: list[list[int]] = [[], [], []]
+    closed: list[int] = []
+
+    def consume(k: int) -> None:
+        try:
+            while True:
+                t = inbox.recv(timeout=30)
+                if t is not None:
+                    got[k].append(t.index)
+        except BusClosed:
+            closed.append(k)
+
+    threads = [threading.Thread(target=consume, args=(k,), daemon=True) for k in range(3)]
+    for th in threads:
+        th.start()
+    n = 300
+    for i in range(n):
+        pub.put(tick(i))
+    assert wait_for(lambda: sum(map(len, got)) == n, 30)
+    assert sorted(i for g in got for i in g) == list(range(n))  # each taken exactly once
+    inbox.close()  # every blocked consumer wakes up
+    for th in threads:
+        th.join(10)
+    assert sorted(closed) == [0, 1, 2]
+
+
+def test_recv_waits_out_its_timeout_after_a_stale_signal(pair):
+    a, b, _ = pair
+    inbox = b.subscribe(b.topics.ticks)
+    pub = a.publisher(a.topics.ticks)
+    assert pub.wait_matched(10)
+    pub.put(tick(0))
+    assert wait_for(lambda: len(inbox) == 1, 10)
+    assert inbox.try_recv().index == 0  # taken without recv: the wake-up signal is still up
+    start = time.monotonic()
+    assert inbox.recv(timeout=0.3) is None
+    assert 0.25 <= time.monotonic() - start < 5
+    pub.put(tick(1))
+    assert inbox.recv(timeout=10).index == 1
+
+
 def test_close_wakes_a_blocked_recv():
     port = free_port()
     bus = Bus(listen_config(port), RUN)
