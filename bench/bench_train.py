@@ -105,8 +105,19 @@ def main() -> None:
                 times[name].append(time.perf_counter() - t0)
         order = order[1:] + order[:1]
     base = "fp32-plain" if "fp32-plain" in times else args.settings[0]
-    ref = float(np.median(times[base]))
     result: dict = {"threads": args.threads, "clip_len": cfg.clip_len, "speed": {}}
+    if args.steps > 0:
+        print_speed(times, base, frames_per_step, args, cfg, result)
+    if args.loss_steps:
+        result["loss"] = loss_agreement(cfg, args, ds, sampler)
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(result, f, indent=1)
+
+
+def print_speed(times: dict[str, list[float]], base: str, frames_per_step: int,
+                args: argparse.Namespace, cfg: TrainConfig, result: dict) -> None:
+    ref = float(np.median(times[base]))
     print(f"{args.steps} interleaved steps per setting, clip of {cfg.clip_len}, "
           f"{args.threads} threads")
     print(f"{'setting':<11} {'s/step p50':>10} {'p90':>7} {'frames/s':>9} {'vs ' + base:>14}")
@@ -116,11 +127,6 @@ def main() -> None:
                                  "frames_per_s": frames_per_step / med, "speedup": ref / med}
         print(f"{name:<11} {med:>10.3f} {p90:>7.3f} {frames_per_step / med:>9.2f} "
               f"{ref / med:>13.2f}x")
-    if args.loss_steps:
-        result["loss"] = loss_agreement(cfg, args, ds, sampler)
-    if args.json:
-        with open(args.json, "w") as f:
-            json.dump(result, f, indent=1)
 
 
 def loss_agreement(cfg: TrainConfig, args: argparse.Namespace, ds: Dataset,
