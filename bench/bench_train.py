@@ -35,11 +35,12 @@ from lasp.shared.training.loop import clip_tensors, init_from_checkpoint, make_o
 from lasp.shared.training.sampling import ClipSampler, step_rng
 
 SETTINGS: dict[str, tuple[str, bool, dict]] = {  # name -> (precision, channels-last, model)
-    "fp32-plain": ("fp32", False, {}),
-    "fp32": ("fp32", True, {}),
-    "bf16": ("bf16", True, {}),
+    "fp32-plain": ("fp32", False, {"traj_train_topk": 0}),
+    "fp32": ("fp32", True, {"traj_train_topk": 0}),
+    "bf16": ("bf16", True, {"traj_train_topk": 0}),
     # training-only knobs (the trained network is the same): trajectories for the top
     # queries only, as at inference, and one denoising group
+    "fp32-traj200": ("fp32", True, {"traj_train_topk": 200}),
     "bf16-traj200": ("bf16", True, {"traj_train_topk": 200}),
     "bf16-traj200-dn1": ("bf16", True, {"traj_train_topk": 200, "dn_groups": 1}),
 }
@@ -131,7 +132,7 @@ def print_speed(times: dict[str, list[float]], base: str, frames_per_step: int,
 
 def loss_agreement(cfg: TrainConfig, args: argparse.Namespace, ds: Dataset,
                    sampler: ClipSampler) -> dict:
-    names = [n for n in ("fp32", "bf16") if n in args.settings]
+    names = list(args.settings)  # the first is the reference of the relative difference
     runs = build(cfg, args.init, names)
     curves: dict[str, list[float]] = {n: [] for n in runs}
     from tqdm import tqdm
