@@ -47,6 +47,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--wait-timeout", type=float, default=120.0)
     p.add_argument(
+        "--nice",
+        type=int,
+        default=int(os.environ.get("LASP_REPLAYER_NICE", "-10")),
+        help="scheduling niceness of the replayer (a sensor's driver runs ahead of the "
+        "detector: a negative value needs root or CAP_SYS_NICE; refused values are kept "
+        "as they are and logged; env LASP_REPLAYER_NICE)",
+    )
+    p.add_argument(
         "--lead",
         type=float,
         default=1.0,
@@ -73,6 +81,7 @@ def run(args: argparse.Namespace) -> int:
     if not ds.scenes:
         log.error("no scenes to play in %s", args.data)
         return 2
+    log.info("niceness %d", raise_priority(args.nice))  # before the session: threads inherit
     with service(args, "replayer") as rt:
         bus, tm = rt.bus, rt.telemetry
         jitter = tm.histogram(
@@ -91,11 +100,14 @@ def run(args: argparse.Namespace) -> int:
         if not _wait_for(rt, args.wait_for, args.wait_timeout):
             return 3
         lateness: list[int] = []
+        put_wall: list[int] = []
+        data_t: list[int] = []
+        scene_of: list[int] = []
         published = 0
         w_next = now_us() + int(args.lead * 1e6)
         try:
             for _ in range(max(1, args.loop)):
-                for scene in ds.scenes:
+                for n_scene, scene in enumerate(ds.scenes):
                     frames = _scene_frames(scene, args.start_offset, args.max_frames)
                     if not frames:
                         continue
@@ -121,6 +133,9 @@ def run(args: argparse.Namespace) -> int:
                         frame_pub.put_bytes(payload)
                         tick_pub.put_bytes(tick)
                         lateness.append(late)
+                        put_wall.append(due + late)
+                        data_t.append(frame.timestamp)
+                        scene_of.append(n_scene)
                         jitter.observe(late / 1e6)
                         frames_total.inc()
                         data_time.set(frame.timestamp / 1e6)
@@ -131,15 +146,8 @@ def run(args: argparse.Namespace) -> int:
         except DatasetError as exc:
             log.error("%s", exc)
             return 2
-        lat = np.asarray(lateness or [0])
-        counts = {
-            "frames": published,
-            "ticks": published,
-            "scenes": len(ds.scenes),
-            "jitter_p50_us": int(np.percentile(lat, 50)),
-            "jitter_p99_us": int(np.percentile(lat, 99)),
-            "jitter_max_us": int(lat.max()),
-        }
+        counts = {"frames": published, "ticks": published, "scenes": len(ds.scenes),
+                  **publish_stats(lateness, put_wall, data_t, args.rate, scene_of)}
         control_pub.put(
             Control(op="end_of_stream", sender="replayer", wall=now_us(), counts=counts)
         )
@@ -147,6 +155,45 @@ def run(args: argparse.Namespace) -> int:
         time.sleep(0.2)  # let reliable messages leave before the session closes
         clock.close()
     return 0
+
+
+def raise_priority(nice: int) -> int:
+    """Set this thread's niceness (threads created later inherit it); returns what holds."""
+    try:
+        os.setpriority(os.PRIO_PROCESS, 0, nice)
+    except (PermissionError, OSError) as exc:
+        log.info("niceness %d refused (%s); kept %d", nice, exc.strerror,
+                 os.getpriority(os.PRIO_PROCESS, 0))
+    return os.getpriority(os.PRIO_PROCESS, 0)
+
+
+def publish_stats(lateness_us: list[int], put_wall_us: list[int], data_t_us: list[int],
+                  rate: float, scene: list[int] | None = None) -> dict[str, int]:
+    """Jitter (how late each put was) and the achieved frame period against the asked one.
+
+    Periods are taken between frames of one scene (`scene`: an index per frame), so
+    scene gaps do not count; the period asked for is the data period / rate.
+    """
+    lat = np.asarray(lateness_us or [0], np.int64)
+    out: dict[str, int] = {
+        "jitter_p50_us": int(np.percentile(lat, 50)),
+        "jitter_p99_us": int(np.percentile(lat, 99)),
+        "jitter_max_us": int(lat.max()),
+    }
+    dw = np.diff(np.asarray(put_wall_us, np.int64))
+    dt = np.diff(np.asarray(data_t_us, np.int64))
+    sc = np.diff(np.asarray(scene if scene is not None else [0] * len(data_t_us)))
+    same_scene = (sc == 0) & (dt > 0) & (dw > 0)
+    if same_scene.any():
+        asked = dt[same_scene] / rate
+        got = dw[same_scene]
+        out |= {  # whole non-negative numbers: what a control message's counts carry
+            "period_p50_us": int(np.median(got)),
+            "period_asked_p50_us": int(np.median(asked)),
+            "period_ratio_ppm": round(1e6 * float(np.median(got / asked))),
+            "period_error_p99_us": int(np.percentile(np.abs(got - asked), 99)),
+        }
+    return out
 
 
 def _wait_for(rt, names: str, timeout: float) -> bool:

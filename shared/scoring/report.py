@@ -95,6 +95,17 @@ def markdown(report: dict) -> str:
                 f"p95 {_f(s['p95'], 2)} ms, max {_f(s['max'], 2)} ms"
             )
         lines.append("")
+    rp = report.get("replayer")
+    if rp:
+        lines += ["## Replayer", "",
+                  f"- {rp.get('frames')} frames; put late by p50 {rp.get('jitter_p50_us')} µs, "
+                  f"p99 {rp.get('jitter_p99_us')} µs, max {rp.get('jitter_max_us')} µs"]
+        if "period_p50_us" in rp:
+            lines.append(f"- frame period p50 {rp['period_p50_us'] / 1e3:.3f} ms for "
+                         f"{rp['period_asked_p50_us'] / 1e3:.3f} ms asked (ratio "
+                         f"{rp['period_ratio_ppm'] / 1e6:.4f}, error p99 "
+                         f"{rp['period_error_p99_us']} µs)")
+        lines.append("")
     if report.get("trajectory"):
         t = report["trajectory"]
         lines += [

@@ -280,6 +280,7 @@ def score_run(
     offline = _offline(run, gt_cache, config)
     report["played_s"] = _played_s(queries)
     report["workers"] = _worker_stats(run, clock, len(queries), report["played_s"])
+    report["replayer"] = _replayer_counts(run)
     for method, streams in sorted(run.streams.items()):
         chosen = select_outputs(queries, streams, clock.offset_us, grace_ms * 1e3)
         preds = [s.boxes if s is not None else Boxes.empty() for s, _ in chosen]
@@ -419,6 +420,14 @@ def _last_info(d: list[Detections], key: str):
     for x in reversed(d):
         if key in x.info:
             return x.info[key]
+    return None
+
+
+def _replayer_counts(run: RunData) -> dict | None:
+    """The replayer's own end-of-stream figures (frames, jitter, achieved period)."""
+    for _, c in run.controls:
+        if c.op == "end_of_stream" and c.sender == "replayer":
+            return dict(c.counts)
     return None
 
 
