@@ -9,7 +9,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from synth_world import make_world
 
 from lasp.shared.classes import CLASS_INDEX
 from lasp.shared.data.reader import Dataset
@@ -30,10 +29,8 @@ from lasp.shared.model.losses import LASPCriterion
 
 
 @pytest.fixture(scope="module")
-def world(tmp_path_factory: pytest.TempPathFactory) -> Dataset:
-    root = make_world(tmp_path_factory.mktemp("model_world"), scenes=1, duration=1.0,
-                      width=160, height=90)
-    return Dataset(root)
+def world(model_world: Dataset) -> Dataset:
+    return model_world
 
 
 def model_for(temporal: str = "ode", **cfg) -> LASPDetector:

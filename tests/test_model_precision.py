@@ -6,7 +6,6 @@ from pathlib import Path
 
 import pytest
 import torch
-from synth_world import make_world
 
 from lasp.shared.data.reader import Dataset
 from lasp.shared.detectors.base import make_detector
@@ -16,10 +15,8 @@ from lasp.shared.training.config import TrainConfig, TrainConfigError
 
 
 @pytest.fixture(scope="module")
-def world(tmp_path_factory: pytest.TempPathFactory) -> Dataset:
-    root = make_world(tmp_path_factory.mktemp("precision_world"), scenes=1, duration=1.0,
-                      width=160, height=90)
-    return Dataset(root)
+def world(model_world: Dataset) -> Dataset:
+    return model_world
 
 
 def test_bf16_inference_is_close_to_fp32_and_hands_back_fp32(world: Dataset) -> None:

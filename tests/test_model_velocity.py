@@ -6,7 +6,6 @@ import math
 
 import pytest
 import torch
-from synth_world import make_world
 
 from lasp.shared.data.reader import Dataset
 from lasp.shared.model import LASPDetector, frame_targets, make_batch, tiny_config
@@ -111,10 +110,8 @@ def test_without_the_cue_checkpoints_keep_their_shapes() -> None:
 
 
 @pytest.fixture(scope="module")
-def world(tmp_path_factory: pytest.TempPathFactory) -> Dataset:
-    root = make_world(tmp_path_factory.mktemp("velocity_world"), scenes=1, duration=1.0,
-                      width=160, height=90)
-    return Dataset(root)
+def world(model_world: Dataset) -> Dataset:
+    return model_world
 
 
 def test_the_model_gives_every_query_the_memory_of_the_last_frames(world: Dataset) -> None:
