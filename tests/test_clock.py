@@ -86,6 +86,9 @@ def test_malformed_probe_gets_an_error_reply_and_the_clock_goes_on():
     port = free_port()
     with Bus(listen_config(port), RUN) as rep, Bus(connect_config(port), RUN) as cli:
         ClockServer(rep, Epoch(now_us(), T0))
+        # the queryable is reachable once a valid probe is answered (declarations take a
+        # moment to reach the other session; a get sent before then has no one to reply)
+        assert fetch_epoch(cli, RUN, timeout=5).t0 == T0
         replies = list(cli.session.get(rep.topics.clock, payload=b"\x93garbage", timeout=5))
         assert len(replies) == 1 and replies[0].err is not None
         replies = list(cli.session.get(rep.topics.clock, timeout=5))  # no payload: epoch only
