@@ -29,9 +29,13 @@ import torch
 
 from lasp.shared.data.reader import Dataset
 from lasp.shared.model import LASPDetector
-from lasp.shared.model.precision import compute_precision, outputs_to_float
 from lasp.shared.training.config import TrainConfig
-from lasp.shared.training.loop import clip_tensors, init_from_checkpoint, make_optimizer
+from lasp.shared.training.loop import (
+    clip_tensors,
+    init_from_checkpoint,
+    make_optimizer,
+    training_step,
+)
 from lasp.shared.training.sampling import ClipSampler, step_rng
 
 SETTINGS: dict[str, tuple[str, bool, dict]] = {  # name -> (precision, channels-last, model)
@@ -63,13 +67,8 @@ def build(cfg: TrainConfig, init: str | None, names: list[str]) -> dict[str, tup
 
 def train_step(model: LASPDetector, opt: torch.optim.Optimizer, precision: str,
                frames: list, targets: list, grad_clip: float) -> float:
-    with compute_precision(precision):
-        outputs, _ = model.forward_clip(frames, targets)
-    losses = model.loss([outputs_to_float(o) for o in outputs], targets)
-    opt.zero_grad(set_to_none=True)
-    losses["loss"].backward()
-    torch.nn.utils.clip_grad_norm_(model.parameters(), grad_clip)
-    opt.step()
+    """One step exactly as `lasp train` takes it; the loss."""
+    losses, _, _ = training_step(model, opt, frames, targets, precision, grad_clip)
     return float(losses["loss"].detach())
 
 

@@ -161,7 +161,7 @@ def raise_priority(nice: int) -> int:
     """Set this thread's niceness (threads created later inherit it); returns what holds."""
     try:
         os.setpriority(os.PRIO_PROCESS, 0, nice)
-    except (PermissionError, OSError) as exc:
+    except OSError as exc:
         log.info("niceness %d refused (%s); kept %d", nice, exc.strerror,
                  os.getpriority(os.PRIO_PROCESS, 0))
     return os.getpriority(os.PRIO_PROCESS, 0)

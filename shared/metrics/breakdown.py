@@ -69,11 +69,12 @@ def error_breakdown(
     gt_speed = np.hypot(g.velocity[:, 0], g.velocity[:, 1])
     known = np.isfinite(gt_speed)
     dv = p.velocity - g.velocity
+    p_speed = speed_pred[pi]
     errs = {
         "trans_err_m": dist[0, pi],
         "vel_err_mps": np.hypot(dv[:, 0], dv[:, 1]),
-        "speed_err_mps": np.abs(np.hypot(p.velocity[:, 0], p.velocity[:, 1]) - gt_speed),
-        "pred_speed_mps": np.hypot(p.velocity[:, 0], p.velocity[:, 1]),
+        "speed_err_mps": np.abs(p_speed - gt_speed),
+        "pred_speed_mps": p_speed,
     }
     rng = np.hypot(*(g.center[:, :2] - origin).T)
     by_speed = {_bin_label(lo, hi, "m/s"): known & (gt_speed >= lo) & (gt_speed < hi)

@@ -69,9 +69,8 @@ class Backbone(nn.Module):
     def forward(self, images: torch.Tensor) -> torch.Tensor:
         b, n = images.shape[:2]
         x = images.flatten(0, 1).float()
-        # channels-last: the layout oneDNN's fast (AMX / AVX-512) convolution kernels use
         x = (x - self.mean) / self.std
-        if self.channels_last:
+        if self.channels_last:  # the layout oneDNN's fast (AMX / AVX-512) conv kernels use
             x = x.contiguous(memory_format=torch.channels_last)
         x = self.neck(self.stages(self.stem(x)))
         return x.view(b, n, *x.shape[1:])

@@ -59,8 +59,8 @@ class ModelConfig:
     ode_state_dims: int = 64  # size of the hidden state z
     ode_bases: int = 4  # K basis matrices sharing one orthogonal eigenbasis
     detach_memory: bool = True  # memory embeddings carry no gradient into older frames
-    # velocity of propagated queries from their observed displacement against their memory
-    # entry (heads.VelocityFromMotion); off in checkpoints trained before it existed
+    # velocity from each box's observed displacement against the nearest memory entry of
+    # the last frames (heads.VelocityFromMotion); off in checkpoints trained before it existed
     velocity_cue: bool = False
 
     # -- intention-guided predictive head

@@ -432,10 +432,7 @@ def _replayer_counts(run: RunData) -> dict | None:
 
 
 def _published_frames(run: RunData) -> int:
-    for _, c in run.controls:
-        if c.op == "end_of_stream" and "frames" in c.counts:
-            return int(c.counts["frames"])
-    return 0
+    return int((_replayer_counts(run) or {}).get("frames", 0))
 
 
 def _trajectories(run: RunData, gt_cache: GroundTruthCache) -> dict | None:

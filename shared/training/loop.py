@@ -103,6 +103,27 @@ def init_from_checkpoint(model: LASPDetector, path: str | Path, reinit: tuple[st
     return sorted({k.rsplit(".", 1)[0] for k in ours if k not in keep})
 
 
+def training_step(
+    model: LASPDetector, opt: torch.optim.Optimizer, frames: list, targets: list,
+    precision: str, grad_clip: float,
+) -> tuple[dict[str, torch.Tensor], float, bool]:
+    """Forward (in `precision`), fp32 loss, clipped update; (losses, grad norm, finite).
+
+    A non-finite loss skips the update: it would poison AdamW's moments.
+    """
+    with compute_precision(precision):
+        outputs, _ = model.forward_clip(frames, targets)
+    losses = model.loss([outputs_to_float(o) for o in outputs], targets)
+    opt.zero_grad(set_to_none=True)
+    finite = bool(torch.isfinite(losses["loss"]))
+    grad_norm = float("nan")
+    if finite:
+        losses["loss"].backward()
+        grad_norm = float(torch.nn.utils.clip_grad_norm_(model.parameters(), grad_clip))
+        opt.step()
+    return losses, grad_norm, finite
+
+
 def train(
     cfg: TrainConfig,
     data: str | Path,
@@ -187,19 +208,9 @@ def train(
                 group["lr"] = lr
             clips = sampler.batch(step_rng(cfg.seed, step), cfg.batch_size)
             frames, targets = clip_tensors(ds, clips, mcfg)
-            with compute_precision(cfg.precision):
-                outputs, _ = model.forward_clip(frames, targets)
-            losses = model.loss([outputs_to_float(o) for o in outputs], targets)
-            opt.zero_grad(set_to_none=True)
-            finite = bool(torch.isfinite(losses["loss"]))
-            grad_norm = float("nan")
-            if finite:
-                losses["loss"].backward()
-                grad_norm = float(torch.nn.utils.clip_grad_norm_(model.parameters(),
-                                                                 cfg.grad_clip))
-                opt.step()
-            else:  # a non-finite loss would poison AdamW's moments: skip the update
-                skipped += 1
+            losses, grad_norm, finite = training_step(model, opt, frames, targets,
+                                                      cfg.precision, cfg.grad_clip)
+            skipped += not finite
             dt = time.perf_counter() - t0
             elapsed += dt
             timed.append(dt)
