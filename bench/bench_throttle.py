@@ -63,7 +63,6 @@ import argparse
 import json
 import math
 import os
-import socket
 import subprocess
 import sys
 import threading
@@ -74,6 +73,7 @@ import numpy as np
 
 from lasp.shared.clock import now_us
 from lasp.shared.messages import Tick
+from lasp.shared.ports import free_port
 from lasp.shared.throttle import (
     DEFAULT_PERIOD_US,
     ComputeThread,
@@ -89,12 +89,6 @@ TARGET_RECV_P99_MS = 2.0
 TARGET_JITTER_REL = 1.2
 TARGET_SPEED_TOL = 0.2  # p50 within 20 % of 1/s x the unthrottled one-thread p50
 CHECKPOINT = Path(__file__).resolve().parents[1] / "deploy" / "models" / "lasp_small.pt"
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _config(port: int, listen: bool) -> BusConfig:

@@ -47,7 +47,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import socket
 import struct
 import subprocess
 import sys
@@ -61,6 +60,7 @@ import zenoh
 from lasp.shared import messages as m
 from lasp.shared import wire
 from lasp.shared.clock import now_us, sleep_until
+from lasp.shared.ports import free_port
 from lasp.shared.topics import Topics
 from lasp.shared.transport import Bus, BusClosed, BusConfig
 
@@ -96,12 +96,6 @@ STAGES = (  # (label, from stamp, to stamp) over the stage path's stamps
     ("total: put -> consumer", "te", "t6"),
     ("total: build -> consumer", "tb", "t6"),
 )
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def config(port: int, shm: bool, listen: bool) -> BusConfig:

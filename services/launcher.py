@@ -28,7 +28,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from lasp.shared.compose import ComposeError, LocalService, free_port, load_compose, local_plan
+from lasp.shared.compose import ComposeError, LocalService, load_compose, local_plan
+from lasp.shared.ports import free_port
 
 if TYPE_CHECKING:
     from lasp.shared.netns import Placement
@@ -203,13 +204,12 @@ def run_bench(cfg: BenchConfig) -> BenchResult:
                 break
             for name, p in group.procs.items():
                 if p.poll() not in (None, 0) and name not in reported:
-                    log.warning("%s exited with code %s", name, p.returncode)
+                    last = _last_line(group.logs / f"{name}.log")
+                    why = f"{name} exited with code {p.returncode}" + (f": {last}" if last else "")
+                    log.warning("%s", why)
                     reported.add(name)
                     if name in VITAL:
-                        last = _last_line(group.logs / f"{name}.log")
-                        error = f"{name} exited with code {p.returncode}" + (
-                            f": {last}" if last else ""
-                        )
+                        error = why
                         log.error("%s: stopping the run", error)
             time.sleep(0.2)
     finally:

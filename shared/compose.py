@@ -11,12 +11,13 @@ from __future__ import annotations
 
 import os
 import re
-import socket
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import yaml
+
+from .ports import free_port
 
 _VAR = re.compile(
     r"\$(?:\$|\{([A-Za-z_][A-Za-z0-9_]*)(?:(:?[-?])([^}]*))?\}|([A-Za-z_][A-Za-z0-9_]*))"
@@ -81,12 +82,6 @@ class LocalService:
     one_shot: bool = False  # others wait for it to complete
     depends_on: list[str] = field(default_factory=list)
     metrics_port: int | None = None
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def local_plan(doc: dict, project_dir: Path, keep_ports: bool = False) -> list[LocalService]:

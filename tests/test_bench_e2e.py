@@ -49,6 +49,16 @@ def _start(world: Path, tmp: Path, run: str, **env: str) -> tuple[threading.Thre
     return th, box, port
 
 
+def _failures(result: BenchResult) -> str:
+    """The exit codes and, for every service that failed, the tail of its log."""
+    lines = [str(result.exit_codes)]
+    for name, code in result.exit_codes.items():
+        log = result.run_dir / "logs" / f"{name}.log"
+        if code not in (0, None) and log.is_file():
+            lines += [f"--- {name} ---", *log.read_text(errors="replace").splitlines()[-15:]]
+    return "\n".join(lines)
+
+
 def _pids(tmp: Path, run: str) -> dict:
     path = tmp / "runs" / run / "pids.json"
     try:
@@ -91,7 +101,7 @@ def test_fixed_latency_run_garbage_and_rescore(world: Path, tmp_path: Path) -> N
     result: BenchResult = box["result"]
     report = result.report
     assert report is not None, "no report"
-    assert all(code == 0 for code in result.exit_codes.values()), result.exit_codes
+    assert all(code == 0 for code in result.exit_codes.values()), _failures(result)
     m = report["methods"]
     zh, cv = m["zero-hold"], m["constant-velocity"]
     # a fixed 250 ms latency on moving traffic: extrapolating beats holding, online < offline
@@ -191,7 +201,7 @@ def test_the_default_detector_is_the_shipped_lasp_model_end_to_end(
     result: BenchResult = box["result"]
     report = result.report
     assert report is not None, "no report"
-    assert all(code == 0 for code in result.exit_codes.values()), result.exit_codes
+    assert all(code == 0 for code in result.exit_codes.values()), _failures(result)
     assert report["detector"].startswith("LASP (ode, ")
     assert report["detector"].endswith("lasp_small.pt)")
     w = report["workers"]["detector-0"]

@@ -1,25 +1,19 @@
 """Loopback Zenoh for tests: unique ports, no multicast, short lease.
 
 Every test session listens or connects on ``tcp/127.0.0.1:<port>`` with a port
-the OS just handed out, so parallel test runs (and other engineers' runs on the
-same host) never meet on the bus.
+`lasp.shared.ports.free_port` chose (below the kernel's ephemeral range, so no
+outgoing connection takes it first), so parallel test runs (and other engineers'
+runs on the same host) never meet on the bus.
 """
 
 from __future__ import annotations
 
-import socket
 import sys
 import time
 from collections.abc import Callable
 
+from lasp.shared.ports import free_port  # noqa: F401  (the tests' port source)
 from lasp.shared.transport import BusConfig
-
-
-def free_port() -> int:
-    """A TCP port that was free a moment ago (bind to 0, read it, release it)."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def endpoint(port: int) -> str:
