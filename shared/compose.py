@@ -5,6 +5,9 @@ command and environment, with `${VAR:-default}` interpolated, volume targets
 mapped back to their host paths, service host names mapped to 127.0.0.1,
 `--metrics-port` values moved to free ports, and `cpus:` handed to the service
 as LASP_CPUS (the detector worker applies it as a CFS quota, as compose does).
+
+`lasp experiment` rewrites the topology before that (`derive_compose`): only the
+compensators a grid reports are started, which frees CPU for the rest.
 """
 
 from __future__ import annotations
@@ -19,6 +22,8 @@ import yaml
 
 from .ports import free_port
 
+REPO = Path(__file__).resolve().parents[1]  # shared/ and services/ sit side by side in it
+DEFAULT_COMPOSE = REPO / "docker-compose.yml"
 _VAR = re.compile(
     r"\$(?:\$|\{([A-Za-z_][A-Za-z0-9_]*)(?:(:?[-?])([^}]*))?\}|([A-Za-z_][A-Za-z0-9_]*))"
 )
@@ -185,3 +190,56 @@ def _localise(value: str, mounts: list[tuple[str, str]], hosts: set[str]) -> str
     for host in hosts:  # tcp/router:7447 -> tcp/127.0.0.1:7447
         value = value.replace(f"/{host}:", "/127.0.0.1:")
     return value
+
+
+def _command(svc: dict) -> list[str]:
+    c = svc.get("command") or []
+    return c.split() if isinstance(c, str) else [str(x) for x in c]
+
+
+def _serves(svc: dict, what: str) -> bool:
+    c = _command(svc)
+    return "serve" in c and c.index("serve") + 1 < len(c) and c[c.index("serve") + 1] == what
+
+
+def _method_of(svc: dict) -> str | None:
+    c = _command(svc)
+    if "--method" in c and c.index("--method") + 1 < len(c):
+        return c[c.index("--method") + 1]
+    return None
+
+
+def derive_compose(methods: list[str], compose: Path = DEFAULT_COMPOSE) -> tuple[dict, list[str]]:
+    """The compose topology with only the compensators of `methods`; and the detector
+    services (placed on their own host when a point has a link).
+
+    The document is read without interpolation: the rewrite is written out as a compose
+    file of its own, which `lasp bench` interpolates when it runs it."""
+    try:
+        doc = yaml.safe_load(compose.read_text())
+    except (OSError, yaml.YAMLError) as exc:
+        raise ComposeError(f"{compose}: cannot read the topology: {exc}") from None
+    services = doc.get("services") or {}
+    comps = {n: _method_of(s) for n, s in services.items() if _serves(s, "compensator")}
+    missing = [m for m in methods if m not in comps.values()]
+    if missing:
+        raise ComposeError(
+            f"methods {missing} have no compensator in {compose.name} "
+            f"(there: {sorted(m for m in comps.values() if m)})"
+        )
+    dropped = {n for n, m in comps.items() if m not in methods}
+    for n in dropped:
+        del services[n]
+    for svc in services.values():
+        cmd = svc.get("command")
+        if isinstance(cmd, list) and "--wait-for" in cmd:
+            i = cmd.index("--wait-for") + 1
+            cmd[i] = ",".join(x for x in str(cmd[i]).split(",") if x not in dropped)
+        deps = svc.get("depends_on")
+        if isinstance(deps, dict):
+            for n in dropped:
+                deps.pop(n, None)
+        elif isinstance(deps, list):
+            svc["depends_on"] = [d for d in deps if d not in dropped]
+    detectors = [n for n, s in services.items() if _serves(s, "detector")]
+    return doc, detectors

@@ -8,7 +8,7 @@ netem — which some kernels (this project's CI machine among them) do not have;
 `netem_unavailable()` first. Deleting a namespace deletes its end of the veth and its
 qdiscs, so `down()` leaves nothing behind.
 
-`Placement` tells `lasp bench` (services.launcher) which services run on which host.
+`Placement` tells `lasp bench` (lasp.experiment.launcher) which services run on which host.
 Everything here needs root and the `ip`/`tc` commands (Debian's iproute2).
 """
 

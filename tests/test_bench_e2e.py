@@ -16,7 +16,7 @@ import pytest
 from synth_world import fixed_profile, make_world
 from zenoh_helpers import free_port, wait_for
 
-from lasp.services.launcher import BenchConfig, BenchResult, run_bench
+from lasp.experiment.launcher import BenchConfig, BenchResult, run_bench
 
 pytestmark = pytest.mark.slow
 

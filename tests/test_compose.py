@@ -7,8 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from lasp.services.launcher import REPO
-from lasp.shared.compose import ComposeError, interpolate, load_compose, local_plan
+from lasp.shared.compose import REPO, ComposeError, interpolate, load_compose, local_plan
 
 
 def test_interpolation_follows_compose_rules() -> None:

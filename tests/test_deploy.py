@@ -38,8 +38,8 @@ import yaml
 from synth_world import make_world
 from zenoh_helpers import connect_config, free_port, wait_for
 
-from lasp.services.launcher import REPO, BenchConfig, BenchResult, run_bench
-from lasp.shared.compose import load_compose
+from lasp.experiment.launcher import BenchConfig, BenchResult, run_bench
+from lasp.shared.compose import REPO, load_compose
 
 COMPOSE = REPO / "docker-compose.yml"
 DEPLOY = REPO / "deploy"

@@ -11,7 +11,9 @@ import pytest
 import yaml
 from synth_world import fixed_profile, make_world
 
-from lasp.services.experiment import GridError, derive_compose, load_grid, points
+from lasp.experiment.grid import GridError, load_grid, points
+from lasp.experiment.run import run_experiment
+from lasp.shared.compose import ComposeError, derive_compose
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -91,8 +93,13 @@ def test_methods_choose_the_compensators_started(tmp_path: Path) -> None:
     wait = doc["services"]["replayer"]["command"]
     waited = wait[wait.index("--wait-for") + 1].split(",")
     assert "compensator-kalman" in waited and "compensator-trajectory" not in waited
-    with pytest.raises(GridError, match="no compensator"):
+    with pytest.raises(ComposeError, match="no compensator"):
         derive_compose(["zero-hold", "clairvoyant"])
+    # the experiment refuses such a grid as a grid error, before any point runs
+    grid = load_grid(_grid(tmp_path / "g.yaml", methods=["zero-hold", "clairvoyant"]))
+    with pytest.raises(GridError, match="no compensator"):
+        run_experiment(grid, tmp_path / "world", tmp_path / "out", progress=lambda _: None)
+    assert not (tmp_path / "out" / "runs").exists()
 
 
 @pytest.mark.slow

@@ -19,8 +19,8 @@ import pytest
 from synth_world import make_world
 from zenoh_helpers import wait_for
 
-from lasp.services.experiment import derive_compose
-from lasp.services.launcher import REPO, BenchConfig, BenchResult, run_bench
+from lasp.experiment.launcher import BenchConfig, BenchResult, run_bench
+from lasp.shared.compose import REPO, derive_compose
 from lasp.shared.netns import (
     LinkShape,
     Placement,

@@ -42,8 +42,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _bench(args: argparse.Namespace) -> int:
-    from lasp.services.launcher import BenchConfig, run_bench
-    from lasp.shared.compose import ComposeError
+    from lasp.experiment.launcher import BenchConfig, run_bench
+    from lasp.shared.compose import DEFAULT_COMPOSE, ComposeError
     from lasp.shared.scoring.report import format_table
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s bench %(message)s")
@@ -78,13 +78,11 @@ def _bench(args: argparse.Namespace) -> int:
             return 2
         k, v = item.split("=", 1)
         env[k] = v
-    from lasp.services.launcher import REPO
-
     cfg = BenchConfig(
         data=data,
         runs=Path(args.runs),
         run=args.run or time.strftime("bench-%Y%m%d-%H%M%S"),
-        compose=Path(args.compose) if args.compose else REPO / "docker-compose.yml",
+        compose=Path(args.compose) if args.compose else DEFAULT_COMPOSE,
         env=env,
         timeout_s=args.timeout,
     )

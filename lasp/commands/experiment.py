@@ -3,7 +3,7 @@
 Each point of the grid (CPU share x latency profile x network link x other compose
 variables) is a complete `lasp bench` run; the compensators of `methods` run side by
 side on each point's one detector stream. Writes experiment.json, experiment.md and
-experiment.png / score_vs_fps.png / ratio.png into --out. See services/experiment.py
+experiment.png / score_vs_fps.png / ratio.png into --out. See lasp/experiment/grid.py
 for the grid format and deploy/experiments/ for examples.
 """
 
@@ -30,14 +30,9 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _experiment(args: argparse.Namespace) -> int:
-    from lasp.services.experiment import (
-        GridError,
-        check_prerequisites,
-        grid_summary,
-        load_grid,
-        run_experiment,
-        table,
-    )
+    from lasp.experiment.grid import GridError, check_prerequisites, grid_summary, load_grid
+    from lasp.experiment.report import table
+    from lasp.experiment.run import run_experiment
 
     logging.basicConfig(
         level=logging.INFO if args.verbose else logging.WARNING,

@@ -28,14 +28,20 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from lasp.shared.compose import ComposeError, LocalService, load_compose, local_plan
+from lasp.shared.compose import (
+    DEFAULT_COMPOSE,
+    REPO,
+    ComposeError,
+    LocalService,
+    load_compose,
+    local_plan,
+)
 from lasp.shared.ports import free_port
 
 if TYPE_CHECKING:
     from lasp.shared.netns import Placement
 
 log = logging.getLogger("lasp.bench")
-REPO = Path(__file__).resolve().parents[1]
 
 
 @dataclass
@@ -43,7 +49,7 @@ class BenchConfig:
     data: Path
     runs: Path
     run: str
-    compose: Path = REPO / "docker-compose.yml"
+    compose: Path = DEFAULT_COMPOSE
     env: dict[str, str] = field(default_factory=dict)  # compose variables (LASP_CPUS, ...)
     timeout_s: float = 600.0
     keep_ports: bool = False
