@@ -91,9 +91,9 @@ class OffsetEstimate:
     samples: int
 
 
-def _session(x: Any) -> zenoh.Session:
-    """Accept a :class:`~lasp.shared.transport.Bus` or a bare zenoh session."""
-    return getattr(x, "session", x)
+def _session(x: Any) -> Any:
+    """A :class:`~lasp.shared.transport.Bus` (its ``get``) or a bare zenoh session."""
+    return x
 
 
 class ClockServer:
@@ -108,7 +108,7 @@ class ClockServer:
         self._lock = threading.Lock()
         self.answered = 0
         self.key = Topics(bus.run).clock
-        self._q = bus.session.declare_queryable(self.key, zenoh.handlers.FifoChannel(256))
+        self._q = bus.queryable(self.key)
         self._thread = threading.Thread(target=self._serve, name="lasp-clock", daemon=True)
         self._thread.start()
 
@@ -161,7 +161,7 @@ def probe(session: Any, run: str, timeout: float = 1.0) -> tuple[ClockReply, int
     sess = _session(session)
     key = Topics(run).clock
     t1 = now_us()
-    replies = sess.get(key, payload=encode(ClockProbe(t1=t1)), timeout=timeout)
+    replies = sess.get(key, payload=encode(ClockProbe(t1=t1)), timeout=timeout)  # Bus or session
     for reply in replies:
         t4 = now_us()
         if reply.ok is None:

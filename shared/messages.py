@@ -21,7 +21,6 @@ clock), ``wall``/``w_``-named fields are the sender's realtime clock
 from __future__ import annotations
 
 import math
-import re
 import sys
 from collections.abc import Mapping, Sequence
 from dataclasses import MISSING, dataclass, field, fields
@@ -32,6 +31,7 @@ import numpy as np
 from . import wire
 from .boxes import Boxes
 from .classes import ATTRIBUTES, DETECTION_CLASSES
+from .topics import NAME
 
 SCHEMA_VERSION = 1
 TIME_MAX = 2**62  # µs; anything above is not a timestamp (year 146,000)
@@ -68,7 +68,7 @@ class MessageError(ValueError):
 
 # -- field checks -------------------------------------------------------------------------
 
-_NAME = re.compile(r"[A-Za-z0-9_.\-]{1,64}")
+_NAME = NAME  # names in messages are key chunks too (topics.NAME)
 
 
 def _fail(where: str, reason: str) -> MessageError:
@@ -620,11 +620,6 @@ class Detections(_Msg):
         _check_worker_times(k, self.w_recv, self.w_start, self.w_end)
         _boxes(f"{k}.boxes", self.boxes)
         _set(self, "info", _scalars(f"{k}.info", self.info))
-
-    @property
-    def latency_us(self) -> int:
-        """Processing time, frame receipt to answer (the worker's own clock)."""
-        return self.w_end - self.w_recv
 
 
 @dataclass(frozen=True, slots=True, eq=False)

@@ -13,16 +13,16 @@ from dataclasses import dataclass
 
 PREFIX = "lasp"
 FAMILIES = ("frames", "ticks", "clock", "detections", "stream", "control", "alive")
-_NAME = re.compile(r"[A-Za-z0-9_.\-]{1,64}")
+NAME = re.compile(r"[A-Za-z0-9_.\-]{1,64}")  # a key chunk: no wildcards, no levels
 
-__all__ = ["FAMILIES", "Topics", "check_name", "family", "label"]
+__all__ = ["FAMILIES", "NAME", "Topics", "check_name", "family", "label", "leaf"]
 
 
 def check_name(name: str, what: str = "name", *, wildcard: bool = False) -> str:
     """``name`` if it is a safe key-expression chunk, else ValueError saying why."""
     if wildcard and name == "*":
         return name
-    if not isinstance(name, str) or not _NAME.fullmatch(name):
+    if not isinstance(name, str) or not NAME.fullmatch(name):
         raise ValueError(f"{what} {name!r} must be 1-64 chars of [A-Za-z0-9_.-]")
     return name
 

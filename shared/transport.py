@@ -53,17 +53,8 @@ from typing import Any, Generic, TypeVar
 import zenoh
 
 from . import topics as _topics
-from .messages import (
-    Control,
-    Detections,
-    Frame,
-    Message,
-    MessageError,
-    Stream,
-    Tick,
-    decode,
-    encode,
-)
+from .contract import CONTRACT, MESSAGE_OF, Family
+from .messages import Message, MessageError, decode, encode
 from .telemetry import Telemetry
 from .topics import Topics
 
@@ -219,18 +210,14 @@ class Qos:
     latest: bool  # receive side: ring of one (latest wins) instead of a FIFO
 
 
-_CC, _P = zenoh.CongestionControl, zenoh.Priority
-QOS: dict[str, Qos] = {
-    # Ticks and control ahead of bulky frames in Zenoh's priority queues.
-    "frames": Qos(_CC.DROP, True, _P.DATA, latest=True),
-    "ticks": Qos(_CC.BLOCK, True, _P.INTERACTIVE_HIGH, latest=False),
-    "detections": Qos(_CC.BLOCK, True, _P.DATA_HIGH, latest=False),
-    "stream": Qos(_CC.BLOCK, True, _P.DATA_HIGH, latest=False),
-    "control": Qos(_CC.BLOCK, True, _P.INTERACTIVE_HIGH, latest=False),
-}
-KIND_OF: dict[str, type] = {
-    "frames": Frame, "ticks": Tick, "detections": Detections, "stream": Stream, "control": Control,
-}
+def _qos(fam: Family) -> Qos:
+    cc = zenoh.CongestionControl.BLOCK if fam.reliable else zenoh.CongestionControl.DROP
+    return Qos(cc, fam.express, getattr(zenoh.Priority, fam.priority), latest=fam.latest)
+
+
+# QoS and message class per family, from the one contract table (shared/contract.py).
+QOS: dict[str, Qos] = {n: _qos(f) for n, f in CONTRACT.items() if f.message is not None}
+KIND_OF: dict[str, type] = dict(MESSAGE_OF)
 
 
 # -- receiving -------------------------------------------------------------------------------
@@ -648,12 +635,14 @@ class Bus:
         latest = QOS[fam].latest if latest is None and fam in QOS else bool(latest)
         return Inbox(self, key, kind, latest=latest, capacity=capacity, stamped=stamped)
 
-    def on(self, key: str, fn: Callable[[M], Any], kind: type[M] | tuple[type, ...] | None = None,
-           *, latest: bool | None = None, capacity: int = 4096) -> Subscription:
+    def on(self, key: str, fn: Callable[..., Any], kind: type[M] | tuple[type, ...] | None = None,
+           *, latest: bool | None = None, capacity: int = 4096,
+           stamped: bool = False) -> Subscription:
         """Call ``fn(msg)`` for each valid message on ``key``, from one daemon thread.
 
         Messages of one subscription are delivered in order, never concurrently.
         An exception in ``fn`` is logged and counted, and delivery goes on.
+        ``stamped`` calls ``fn(arrival wall µs, msg)``, the arrival taken before decoding.
         """
         fam = _topics.family(key)
         kind = KIND_OF.get(fam) if kind is None else kind
@@ -662,17 +651,52 @@ class Bus:
         errors = self._cb_errors.labels(topic=_topics.label(key))
 
         def on_sample(sample: zenoh.Sample) -> None:
+            arrival = time.time_ns() // 1000 if stamped else 0
             msg = decoder(sample)
             if msg is None:
                 return
             try:
-                fn(msg)
+                if stamped:
+                    fn(arrival, msg)
+                else:
+                    fn(msg)
             except Exception:
                 errors.inc()
                 log.exception("callback for %s failed", key)
 
         handler = zenoh.handlers.RingChannel(1) if latest else zenoh.handlers.FifoChannel(capacity)
         return Subscription(self, key, handler, on_sample)
+
+    def on_raw(self, key: str, fn: Callable[[str, bytes, int], Any], *,
+               capacity: int = 8192) -> Subscription:
+        """Call ``fn(key, payload, arrival wall µs)`` for every sample, valid or not.
+
+        For a recorder (the scorer's run log keeps even malformed payloads); samples
+        are counted as received, and ``fn``'s exceptions are logged and counted.
+        """
+        errors = self._cb_errors.labels(topic=_topics.label(key))
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            arrival = time.time_ns() // 1000
+            try:
+                fn(str(sample.key_expr), sample.payload.to_bytes(), arrival)
+            except Exception:
+                errors.inc()
+                log.exception("raw callback for %s failed", key)
+
+        return Subscription(self, key, zenoh.handlers.FifoChannel(capacity), on_sample)
+
+    # -- queries (the clock)
+    def queryable(self, key: str, capacity: int = 256) -> Any:
+        """A declared Zenoh queryable on ``key``: its ``handler.recv()`` yields queries."""
+        try:
+            return self.session.declare_queryable(key, zenoh.handlers.FifoChannel(capacity))
+        except zenoh.ZError as exc:
+            raise BusError(f"cannot declare a queryable on {key}: {exc}") from None
+
+    def get(self, key: str, payload: bytes | None = None, timeout: float = 1.0) -> Any:
+        """The replies to one query on ``key`` (an iterator, ended by ``timeout``)."""
+        return self.session.get(key, payload=payload, timeout=timeout)
 
     # -- liveliness
     def watch_alive(self, on_change: Callable[[str, bool], None] | None = None) -> AliveWatcher:

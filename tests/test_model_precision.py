@@ -8,8 +8,9 @@ import pytest
 import torch
 
 from lasp.shared.data.reader import Dataset
-from lasp.shared.detectors.base import make_detector
+from lasp.shared.detectors.registry import make_detector
 from lasp.shared.model import LASPDetector, frame_targets, make_batch, save_checkpoint, tiny_config
+from lasp.shared.model.losses import LASPCriterion
 from lasp.shared.model.precision import check_precision, compute_precision, outputs_to_float
 from lasp.shared.training.config import TrainConfig, TrainConfigError
 
@@ -51,7 +52,7 @@ def test_bf16_training_step_has_fp32_loss_and_finite_gradients(world: Dataset) -
     with compute_precision("bf16"):
         outs, _ = model.forward_clip([make_batch([f], cfg) for f in clip], tg)
     assert outs[0].logits.dtype == torch.bfloat16  # autocast reached the heads
-    losses = model.loss([outputs_to_float(o) for o in outs], tg)
+    losses = LASPCriterion(cfg).clip([outputs_to_float(o) for o in outs], tg)
     assert losses["loss"].dtype == torch.float32 and torch.isfinite(losses["loss"])
     losses["loss"].backward()
     grads = [p.grad for p in model.parameters() if p.grad is not None]
@@ -75,7 +76,7 @@ def test_the_worker_passes_the_precision_to_plugins_that_take_one() -> None:
     import argparse
 
     from lasp.services import detector
-    from lasp.services.detector import _plugin_options
+    from lasp.shared.detectors.worker import plugin_options
 
     def options(argv: list[str], env: dict[str, str] | None = None) -> dict:
         p = argparse.ArgumentParser()
@@ -84,7 +85,7 @@ def test_the_worker_passes_the_precision_to_plugins_that_take_one() -> None:
             for k, v in (env or {}).items():
                 mp.setenv(k, v)
             detector.add_arguments(p)
-            return _plugin_options(p.parse_args(argv))
+            return plugin_options(p.parse_args(argv))
 
     ck = ["--detector", "lasp", "--checkpoint", "m.pt"]
     assert options(ck)["precision"] == "fp32"

@@ -7,7 +7,7 @@ import threading
 
 import numpy as np
 
-from lasp.services.replayer import publish_stats, raise_priority
+from lasp.shared.data.playback import publish_stats, raise_priority
 
 
 def test_the_period_is_measured_against_the_data_period_over_the_rate() -> None:

@@ -156,7 +156,7 @@ def test_worker_period_option_and_env(capsys: pytest.CaptureFixture[str]) -> Non
 
 
 def test_worker_passes_threads_to_plugins_that_take_them() -> None:
-    from lasp.services.detector import _plugin_options
+    from lasp.shared.detectors.worker import plugin_options as _plugin_options
 
     ck = ["--detector", "lasp", "--checkpoint", "m.pt"]
     assert _plugin_options(_worker_args([*ck, "--cpus", "1.5"]))["threads"] == 2
@@ -179,9 +179,10 @@ _BUILD_CHILD = textwrap.dedent("""
     import argparse, json, sys
     import torch
     from lasp.services import detector
+    from lasp.shared.detectors.worker import build_detector
     p = argparse.ArgumentParser()
     detector.add_arguments(p)
-    det, threads = detector.build_detector(p.parse_args(sys.argv[1:]))
+    det, threads = build_detector(p.parse_args(sys.argv[1:]))
     print(json.dumps({"plugin": det.threads, "reported": threads,
                       "torch": torch.get_num_threads()}))
 """)
@@ -429,11 +430,12 @@ _WORKER_CHILD = textwrap.dedent("""
     import numpy as np
     from lasp.services import detector
     from lasp.shared.detectors.base import CameraInput, FrameInput
+    from lasp.shared.detectors.worker import detect_timed, start_plugin
     p = argparse.ArgumentParser()
     detector.add_arguments(p)
     args = p.parse_args(sys.argv[1:])
     assert "torch" not in sys.modules  # torch is first imported on the compute thread
-    throttle, worker, det, threads = detector.start_plugin(args)
+    throttle, worker, det, threads = start_plugin(args)
     rng = np.random.default_rng(0)
     img = rng.integers(0, 255, (90, 160, 3), dtype=np.uint8)
     jpeg = cv2.imencode(".jpg", img)[1].tobytes()
@@ -441,7 +443,7 @@ _WORKER_CHILD = textwrap.dedent("""
     cams = tuple(CameraInput(f"CAM_{i}", jpeg, k, np.eye(4), np.eye(4))
                  for i in range(det.model.cfg.num_cameras))
     for i in range(2):
-        boxes, compute_s = worker.call(detector._detect, det, FrameInput("s", i, i * 100_000, "",
+        boxes, compute_s = worker.call(detect_timed, det, FrameInput("s", i, i * 100_000, "",
                                                                          cams))
     placed = throttle.placement()
     out = {"mechanism": throttle.mechanism, "threads": threads, "compute": worker.tid,

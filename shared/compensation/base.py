@@ -28,6 +28,7 @@ class Compensator(Protocol):
     detection result, predict on every tick."""
 
     name: str
+    stale_updates: int  # results refused as older than the one held
 
     def reset(self) -> None:
         """Forget everything (scene change, loop, end of stream)."""
@@ -43,7 +44,26 @@ class Compensator(Protocol):
         """Data time of the newest detection result taken, or None."""
 
 
-class LatestResultCompensator:
+class InOrder:
+    """Refuses a result older than the one held (out-of-order arrival, e.g. two workers):
+    the newest data time is always the better basis. Refusals are counted in
+    `stale_updates`, which the compensator service reports as drops."""
+
+    stale_updates: int = 0
+
+    @property
+    def data_time_us(self) -> int | None:
+        raise NotImplementedError
+
+    def _stale(self, t0_us: int) -> bool:
+        held = self.data_time_us
+        if held is not None and t0_us < held:
+            self.stale_updates += 1
+            return True
+        return False
+
+
+class LatestResultCompensator(InOrder):
     """Base for the stateless methods: keep the newest result, precompute on
     update so that `predict` is a handful of vectorised numpy operations.
 
@@ -68,8 +88,7 @@ class LatestResultCompensator:
 
     def update(self, boxes: Boxes, t0_us: int) -> None:
         t0_us = int(t0_us)
-        if self._t0_us is not None and t0_us < self._t0_us:
-            self.stale_updates += 1
+        if self._stale(t0_us):
             return
         self._prepare(boxes)  # may raise ValueError; then the held state is unchanged
         self._boxes = boxes

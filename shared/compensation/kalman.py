@@ -16,7 +16,7 @@ from ..boxes import Boxes
 from ..classes import DETECTION_CLASSES
 from . import ct_model as ct
 from .association import associate
-from .base import US_PER_S
+from .base import US_PER_S, InOrder
 from .kalman_params import ClassParams, class_table
 
 
@@ -56,7 +56,7 @@ class _Tracks:
         return len(self.label)
 
 
-class KalmanCompensator:
+class KalmanCompensator(InOrder):
     """Kalman tracker over the detection stream; answers with the tracks at t_q.
 
     Life cycle: every unmatched detection starts a *tentative* track; it is
@@ -135,8 +135,7 @@ class KalmanCompensator:
         births and deaths. A result older than the tracks' time is not taken
         (an out-of-sequence measurement; counted in `stale_updates`)."""
         t0_us = int(t0_us)
-        if self._t_us is not None and t0_us < self._t_us:
-            self.stale_updates += 1
+        if self._stale(t0_us):
             return
         label = np.asarray(boxes.label, np.int64)
         if np.any((label < 0) | (label >= len(DETECTION_CLASSES))):

@@ -1,0 +1,120 @@
+"""The bus contract in one table: every topic family, its key, message, QoS and who uses it.
+
+DESIGN §2-§4 in code. A family's row says what travels (`message`), how
+(`reliable`: congestion control BLOCK, never dropped; else DROP; `latest`: a
+subscriber keeps only the newest; `priority`: Zenoh's queue priority; `express`:
+sent at once, not batched), and which service roles publish and subscribe. The
+transport takes its QoS from here, every service declares its own families in a
+:class:`NodeSpec` that must agree with this table, and a test holds both against
+DESIGN §2.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from .messages import Control, Detections, Frame, Stream, Tick
+
+ROLES = ("router", "replayer", "detector", "compensator", "scorer")
+# Service names of the one-per-run roles (liveliness tokens, end-of-stream senders).
+ROUTER, REPLAYER, SCORER = "router", "replayer", "scorer"
+
+
+def compensator_name(method: str) -> str:
+    """The one spelling of a compensator's service name."""
+    return f"compensator-{method}"
+
+
+@dataclass(frozen=True)
+class Family:
+    """One row of the contract."""
+
+    name: str
+    key: str  # the key expression, <run> and <name> as placeholders
+    message: type | None  # None: not a message topic (queryable, liveliness tokens)
+    reliable: bool
+    latest: bool
+    priority: str  # zenoh.Priority member name
+    express: bool
+    publishers: tuple[str, ...]
+    subscribers: tuple[str, ...]
+
+
+_ALL = ("replayer", "detector", "compensator", "scorer")
+CONTRACT: dict[str, Family] = {
+    f.name: f
+    for f in (
+        # Frames are bulky and droppable: a slow detector must see the newest one.
+        Family("frames", "lasp/<run>/frames", Frame, False, True, "DATA", True,
+               ("replayer",), ("detector",)),
+        # Ticks and control ahead of bulky frames in Zenoh's priority queues.
+        Family("ticks", "lasp/<run>/ticks", Tick, True, False, "INTERACTIVE_HIGH", True,
+               ("replayer",), ("compensator", "scorer")),
+        Family("detections", "lasp/<run>/detections/<worker>", Detections, True, False,
+               "DATA_HIGH", True, ("detector",), ("compensator", "scorer")),
+        Family("stream", "lasp/<run>/stream/<method>", Stream, True, False, "DATA_HIGH", True,
+               ("compensator",), ("scorer",)),
+        # end_of_stream from every producer, shutdown from an operator.
+        Family("control", "lasp/<run>/control", Control, True, False, "INTERACTIVE_HIGH", True,
+               _ALL, _ALL),
+        # The replayer's queryable (epoch and NTP-style probes); "subscribers" query it.
+        Family("clock", "lasp/<run>/clock", None, True, False, "INTERACTIVE_HIGH", True,
+               ("replayer",), ("detector", "scorer")),
+        # Liveliness tokens: every service holds one; these watch them.
+        Family("alive", "lasp/<run>/alive/<service>", None, True, False, "DATA", False,
+               ("router", *_ALL), ("router", "replayer", "scorer")),
+    )
+}
+
+MESSAGE_OF: dict[str, type] = {n: f.message for n, f in CONTRACT.items() if f.message is not None}
+
+
+class ContractError(ValueError):
+    """A service declared or used a family against the contract."""
+
+
+@dataclass(frozen=True)
+class NodeSpec:
+    """What one service subscribes to and publishes (the families, by name)."""
+
+    role: str
+    subscribes: tuple[str, ...]
+    publishes: tuple[str, ...]
+
+    def __post_init__(self) -> None:
+        if self.role not in ROLES:
+            raise ContractError(f"unknown role {self.role!r}; roles are {', '.join(ROLES)}")
+        for fam in self.subscribes:
+            if self.role not in _family(fam).subscribers:
+                raise ContractError(f"{self.role} may not subscribe to {fam} (contract)")
+        for fam in self.publishes:
+            if self.role not in _family(fam).publishers:
+                raise ContractError(f"{self.role} may not publish on {fam} (contract)")
+
+    def check_subscribe(self, fam: str) -> None:
+        if fam not in self.subscribes:
+            raise ContractError(f"{self.role} subscribes to {fam} but did not declare it")
+
+    def check_publish(self, fam: str) -> None:
+        if fam not in self.publishes:
+            raise ContractError(f"{self.role} publishes on {fam} but did not declare it")
+
+
+def _family(name: str) -> Family:
+    try:
+        return CONTRACT[name]
+    except KeyError:
+        raise ContractError(f"unknown topic family {name!r}") from None
+
+
+def table_markdown() -> str:
+    """The contract as a Markdown table (README, closing notes)."""
+    rows = ["| family | key | message | delivery | priority | publishers | subscribers |",
+            "|---|---|---|---|---|---|---|"]
+    for f in CONTRACT.values():
+        delivery = ("latest wins, droppable" if f.latest else
+                    "reliable" if f.reliable else "droppable")
+        msg = f.message.__name__ if f.message else ("queryable" if f.name == "clock" else "token")
+        rows.append(f"| {f.name} | `{f.key}` | {msg} | {delivery} | {f.priority} | "
+                    f"{', '.join(f.publishers)} | {', '.join(f.subscribers)} |")
+    return "\n".join(rows)

@@ -1,0 +1,195 @@
+"""A detector worker's logic: a plugin run on the newest frame, throttled and padded.
+
+No bus here: the detector service feeds :meth:`DetectionWorker.process` the frames
+its node loop yields and publishes what it returns. The plugin is built and run
+on one :class:`ComputeThread` that enters the CPU quota first (so torch's pool,
+created there, is inside too), while receiving and publishing stay outside: a
+spent quota slows the detector, not the receiver. Under a share s the plugin
+runs ceil(s) compute threads unless told otherwise. Frames the worker never took
+(replaced by newer ones while it was busy) are counted from the index gaps.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..boxes import Boxes
+from ..clock import now_us
+from ..messages import Detections, Frame
+from ..profiles import LatencyProfile, load_profile
+from ..throttle import ComputeThread, ShareMeter, Throttle, default_threads, limit_cpu
+from .base import CameraInput, FrameInput
+from .registry import detector_accepts, make_detector
+
+log = logging.getLogger("lasp.services.detector")
+
+NO_PROFILE = ("", "none")  # profile values that turn latency padding off
+
+
+def plugin_options(args: argparse.Namespace) -> dict:
+    """The plugin's keyword options; `threads` = --threads or ceil(--cpus) if it takes one."""
+    if args.detector == "replay":
+        if not args.results:
+            raise ValueError("the replay detector needs --results FILE (or LASP_RESULTS)")
+        opts: dict = {"results": args.results}
+    else:
+        opts = {"checkpoint": args.checkpoint} if args.checkpoint else {}
+    if detector_accepts(args.detector, "threads"):
+        threads = args.threads or default_threads(args.cpus or None)
+        if threads:
+            opts["threads"] = threads
+    elif args.threads:
+        raise ValueError(f"the {args.detector} detector takes no threads option (--threads)")
+    precision = getattr(args, "precision", "fp32")
+    if detector_accepts(args.detector, "precision"):
+        opts["precision"] = precision
+    elif precision != "fp32":
+        raise ValueError(f"the {args.detector} detector runs in one precision only "
+                         f"(--precision {precision})")
+    return opts
+
+
+def build_detector(args: argparse.Namespace) -> tuple[object, int]:
+    """The plugin (given its threads, see `plugin_options`) and its compute thread count."""
+    detector = make_detector(args.detector, **plugin_options(args))
+    return detector, _compute_threads(detector, args.threads or default_threads(args.cpus or None))
+
+
+def _compute_threads(detector: object, wanted: int | None) -> int:
+    """Cap torch's intra-op threads (if torch is loaded) and say how many compute threads run."""
+    torch = sys.modules.get("torch")
+    if torch is not None:
+        if wanted:
+            torch.set_num_threads(wanted)
+        return int(torch.get_num_threads())
+    return int(getattr(detector, "threads", None) or 1)
+
+
+def start_plugin(args: argparse.Namespace) -> tuple[Throttle, ComputeThread, object, int]:
+    """(throttle, compute thread, plugin, its compute threads): the plugin built on the thread.
+
+    The quota comes first, then the thread that enters it builds the plugin with the
+    quota lifted meanwhile (start-up is not what is measured). On an error everything
+    is released and raised.
+    """
+    throttle = limit_cpu(args.cpus or None, args.name, args.cfs_period_us, per_thread=True)
+    worker = ComputeThread(throttle)
+    try:
+        with throttle.lifted():
+            detector, threads = worker.call(build_detector, args)
+    except BaseException:
+        worker.close()
+        throttle.release()
+        raise
+    return throttle, worker, detector, threads
+
+
+def detect_timed(detector, frame: FrameInput) -> tuple[Boxes, float]:
+    """On the compute thread: the plugin's boxes and its time in seconds."""
+    t0 = time.perf_counter()
+    boxes = detector.detect(frame)
+    return boxes, time.perf_counter() - t0
+
+
+def frame_input(frame: Frame) -> FrameInput:
+    """The plugin's view of a bus frame."""
+    cams = tuple(CameraInput(c.channel, c.jpeg, c.intrinsic, c.sensor_to_ego, c.ego_to_global)
+                 for c in frame.cameras)
+    return FrameInput(frame.scene, frame.index, frame.t, frame.sample_token, cams)
+
+
+def profile_of(name: str | None) -> LatencyProfile | None:
+    return None if (name or "").lower() in NO_PROFILE else load_profile(str(name))
+
+
+@dataclass
+class FrameAccount:
+    """Which frames of the playing scene were taken and which were never seen."""
+
+    scene: str | None = None
+    last_index: int = -1
+    dropped: int = 0
+    processed: int = 0
+    failed: int = 0
+    skipped_now: int = field(default=0, repr=False)
+
+    def take(self, scene: str, index: int) -> bool:
+        """Account for a frame; True if it starts a new scene (the plugin must reset)."""
+        new_scene = scene != self.scene
+        if new_scene:
+            self.scene, self.last_index = scene, -1
+        self.skipped_now = max(0, index - self.last_index - 1) if self.last_index >= 0 else index
+        self.dropped += self.skipped_now
+        self.last_index = index
+        return new_scene
+
+
+class DetectionWorker:
+    """The plugin on its compute thread, under its throttle, padded to its profile."""
+
+    def __init__(self, args: argparse.Namespace, profile: LatencyProfile | None) -> None:
+        self.name, self.profile = args.name, profile
+        self.throttle, self.compute, self.detector, self.threads = start_plugin(args)
+        self.description = str(getattr(self.detector, "description", self.detector.name))
+        self.rng = np.random.default_rng(args.seed)
+        self.meter = ShareMeter(self.throttle.cpu_time)  # the quota's threads
+        self.frames = FrameAccount()
+        self.clock_offset_us = 0
+
+    def describe(self) -> str:
+        return (f"plugin {self.detector.name}, {self.threads} compute threads, throttle "
+                f"{self.throttle.describe()}, profile "
+                f"{self.profile.name if self.profile else 'none'}")
+
+    def process(self, frame: Frame, arrival_us: int) -> tuple[Detections, float] | None:
+        """The result for `frame` and the plugin's compute seconds, or None if it failed."""
+        if self.frames.take(frame.scene, frame.index):
+            self.compute.call(self.detector.reset)
+        w_start = now_us()
+        with self.meter.measure():
+            try:
+                boxes, compute_s = self.compute.call(detect_timed, self.detector,
+                                                     frame_input(frame))
+            except Exception:
+                self.frames.failed += 1
+                log.exception("detector failed on %s/%d; frame skipped", frame.scene, frame.index)
+                return None
+            self.throttle.after_compute(compute_s)  # the duty-cycle fallback idles here
+        if self.profile is not None:
+            target = w_start + int(self.profile.sample_ms(self.rng) * 1e3)
+            while now_us() < target:
+                time.sleep(max(0.0, (target - now_us()) / 1e6))
+        share, process_share = self.meter.share, self.meter.process_share
+        det = Detections(
+            worker=self.name, seq=self.frames.processed, detector=self.detector.name,
+            scene=frame.scene, index=frame.index, t0=frame.t, w_frame=frame.wall,
+            w_recv=arrival_us, w_start=w_start, w_end=now_us(), boxes=boxes,
+            info={
+                "dropped": self.frames.dropped,
+                "compute_ms": round(compute_s * 1e3, 3),
+                "cpu_share": round(share, 4) if share else 0.0,
+                # the quota's threads plus the harness's (receiving, encoding)
+                "process_cpu_share": round(process_share or 0.0, 4),
+                "threads": self.threads,
+                "throttle": self.throttle.describe(),
+                "clock_offset_us": self.clock_offset_us,
+                "profile": self.profile.name if self.profile else "",
+                "description": self.description,
+            },
+        )
+        self.frames.processed += 1
+        return det, compute_s
+
+    def counts(self) -> dict[str, int]:
+        """What the end of stream reports."""
+        return {"processed": self.frames.processed, "dropped": self.frames.dropped}
+
+    def close(self) -> None:
+        self.compute.close()
+        self.throttle.release()

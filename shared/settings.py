@@ -1,0 +1,72 @@
+"""Every `LASP_*` setting a service reads, with its one default, in one table.
+
+Services take their option defaults from here (`default("LASP_RATE")`); docker
+compose writes the same defaults as `${LASP_RATE:-1.0}`, or the topology's own
+choice stated in the `compose` column (a test holds the file to this table);
+`lasp bench` passes its options on as these variables. The transport's own
+`LASP_ZENOH_*` variables are read by `BusConfig.from_env`.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class Setting:
+    env: str
+    default: str  # "" = unset (the option has no default value)
+    help: str
+    compose: str | None = None  # the topology's own choice where it differs (docker-compose.yml)
+
+
+GRACE_MS = 50.0  # an answer counts for its query if it arrived by w(t_q) + grace
+DETECTOR = "lasp"  # the shipped model; `replay` plays a results file
+PROFILE = "orin"  # the latency profile the benchmark is quoted on; "none" turns padding off
+WORKER = "detector-0"  # the detector worker's name (compensators follow any worker)
+
+SETTINGS: dict[str, Setting] = {
+    s.env: s
+    for s in (
+        Setting("LASP_RUN", "bench", "run id: the key space lasp/<run>/..."),
+        Setting("LASP_METRICS_PORT", "0", "Prometheus /metrics port, 0 = off"),
+        Setting("LASP_LOG_LEVEL", "INFO", "log level"),
+        Setting("LASP_DATA", "", "dataroot (nuScenes layout)"),
+        Setting("LASP_SPLIT", "", "scenes of this split in splits.json (default: all)",
+                compose="val"),
+        Setting("LASP_RATE", "1.0", "playback speed: 2 plays twice as fast as real time"),
+        Setting("LASP_WAIT_FOR", "", "comma-separated services the replayer awaits"),
+        Setting("LASP_REPLAYER_NICE", "-10", "scheduling niceness of the replayer"),
+        Setting("LASP_OUT", "runs/latest", "the scorer's run folder"),
+        Setting("LASP_GRACE_MS", f"{GRACE_MS:g}",
+                "grace after w(t_q) an answer may arrive by (ms)"),
+        Setting("LASP_LIVE_EVERY", "5", "seconds between the scorer's live scores, 0 = off"),
+        Setting("LASP_DETECTOR_LABEL", "", "what produced the detections (report)"),
+        Setting("LASP_METHOD", "", "compensation method of a compensator"),
+        Setting("LASP_WORKER", "", f"detector worker name (detector: default {WORKER}; "
+                "compensator: the worker to follow, default any)"),
+        Setting("LASP_DETECTOR", DETECTOR, "detector plugin: lasp or replay"),
+        Setting("LASP_RESULTS", "", "results file of the replay plugin",
+                compose="/runs/inputs/noisy_gt.json"),
+        Setting("LASP_CHECKPOINT", "", "model checkpoint of the lasp plugin (default: shipped)",
+                compose="/models/lasp_small.pt"),
+        Setting("LASP_CPUS", "0", "CPU share of the detector worker, 0 = unlimited",
+                compose="1.0"),
+        Setting("LASP_PROFILE", PROFILE, "latency profile name or file; none = no padding"),
+        Setting("LASP_THREADS", "", "compute threads of the detector plugin"),
+        Setting("LASP_CFS_PERIOD_US", "10000", "CFS period of the CPU quota (us)"),
+        Setting("LASP_PRECISION", "fp32", "inference precision: fp32 or bf16"),
+    )
+}
+
+
+def default(env: str, environ: Mapping[str, str] | None = None) -> str | None:
+    """The value of setting `env`: the environment's if set and non-empty, else its default.
+
+    None when neither gives one. An unknown name is a programming error (KeyError).
+    """
+    setting = SETTINGS[env]
+    value = (os.environ if environ is None else environ).get(env, "")
+    return value or setting.default or None

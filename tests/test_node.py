@@ -1,0 +1,126 @@
+"""The node loop on real Zenoh sessions: typed events in order, latest-wins frames, built-in end."""
+
+from __future__ import annotations
+
+import argparse
+import threading
+import time
+
+import pytest
+from test_messages import make_frame
+from test_transport import det, tick
+from zenoh_helpers import connect_config, free_port, listen_config, wait_for
+
+from lasp.shared import messages as m
+from lasp.shared.clock import now_us
+from lasp.shared.contract import ContractError, NodeSpec
+from lasp.shared.node import Node
+from lasp.shared.transport import Bus
+
+RUN = "t1"
+COMP = NodeSpec("compensator", subscribes=("ticks", "detections", "control"),
+                publishes=("stream", "control"))
+DET = NodeSpec("detector", subscribes=("frames", "control"), publishes=("detections", "control"))
+
+
+def _args() -> argparse.Namespace:
+    return argparse.Namespace(log_level="WARNING", run=RUN, metrics_port=0)
+
+
+@pytest.fixture
+def world():
+    """A listening bus (the 'replayer' side) and a port for a node to dial."""
+    port = free_port()
+    with Bus(listen_config(port), RUN, "replayer") as bus:
+        yield bus, port
+
+
+def _node(port: int, name: str, spec: NodeSpec) -> Node:
+    return Node(_args(), name, spec, bus_config=connect_config(port))
+
+
+def _eos(sender: str = "replayer") -> m.Control:
+    return m.Control(op="end_of_stream", sender=sender, wall=now_us(), counts={})
+
+
+def _collect(node: Node, out: list, **kw) -> threading.Thread:
+    th = threading.Thread(target=lambda: out.extend(node.events(**kw)), daemon=True)
+    th.start()
+    return th
+
+
+def test_events_come_in_order_and_end_after_the_replayers_end_and_drain(world) -> None:
+    bus, port = world
+    with _node(port, "compensator-x", COMP) as node:
+        node.subscribe("ticks")
+        node.subscribe("detections")
+        got: list = []
+        th = _collect(node, got, drain_s=0.3)
+        assert node.bus.session is not None
+        pub_t, pub_d = bus.publisher(bus.topics.ticks), bus.publisher(bus.topics.detections("w0"))
+        assert wait_for(lambda: pub_t.matched and pub_d.matched, 10)
+        for i in range(5):
+            pub_t.put(tick(i))
+            pub_d.put(det(i))
+        bus.publish(bus.topics.control, _eos("detector-0"))  # not the replayer: no end
+        assert wait_for(lambda: len(got) >= 11, 10)
+        assert th.is_alive() and not node.ended.is_set()
+        t_end = time.monotonic()
+        bus.publish(bus.topics.control, _eos())
+        th.join(10)
+        assert not th.is_alive()
+        assert time.monotonic() - t_end >= 0.25  # the drain was kept
+        # in order within a family (across families Zenoh's priorities may reorder)
+        for fam in ("ticks", "detections"):
+            idx = [e.message.index for e in got if e.family == fam]
+            assert idx == list(range(5)), fam
+        assert [e.message.sender for e in got if e.family == "control"] == [
+            "detector-0", "replayer"]
+        assert all(e.arrival_us > 0 for e in got)
+
+
+def test_frames_are_latest_wins_and_overwritten_ones_counted(world) -> None:
+    bus, port = world
+    with _node(port, "detector-0", DET) as node:
+        node.subscribe("frames")
+        pub = bus.publisher(bus.topics.frames)
+        assert wait_for(lambda: pub.matched, 10)
+        for i in range(6):
+            pub.put(make_frame(index=i))
+            time.sleep(0.05)
+        assert wait_for(lambda: node.overwritten.get("frames", 0) >= 5, 10)
+        ev = next(node.events(idle_s=1.0))
+        assert ev.family == "frames" and ev.message.index == 5
+        assert node.overwritten["frames"] == 5
+
+
+def test_a_shutdown_control_stops_the_loop_at_once(world) -> None:
+    bus, port = world
+    with _node(port, "compensator-x", COMP) as node:
+        got: list = []
+        th = _collect(node, got, drain_s=60.0)
+        pub = bus.publisher(bus.topics.control)
+        assert wait_for(lambda: pub.matched, 10)
+        pub.put(m.Control(op="shutdown", sender="operator", wall=now_us(), counts={}))
+        th.join(5)
+        assert not th.is_alive() and node.stop.is_set()
+
+
+def test_finish_sends_this_nodes_end_of_stream(world) -> None:
+    bus, port = world
+    inbox = bus.subscribe(bus.topics.control)
+    with _node(port, "compensator-x", COMP) as node:
+        assert wait_for(lambda: node.publisher("control").matched, 10)
+        node.finish({"ticks": 3})
+    got = inbox.recv(5)
+    assert got.op == "end_of_stream" and got.sender == "compensator-x"
+    assert got.counts == {"ticks": 3}
+
+
+def test_undeclared_topics_are_refused(world) -> None:
+    _, port = world
+    with _node(port, "detector-0", DET) as node:
+        with pytest.raises(ContractError, match="did not declare"):
+            node.publisher("stream", "x")
+        with pytest.raises(ContractError, match="did not declare"):
+            node.subscribe("ticks")
