@@ -17,6 +17,8 @@ import threading
 import time
 from pathlib import Path
 
+from lasp.shared.scoring.run_report import RunReport
+
 from .common import add_common_arguments, service
 
 log = logging.getLogger("lasp.services.scorer")
@@ -193,6 +195,8 @@ def run(args: argparse.Namespace) -> int:
         writer.append_meta({"finished": sorted(rec.finished), "alive_at_end": sorted(alive.alive)})
         alive.close()
         writer.sync()
+        from lasp.shared.scoring.run import score_and_report
+
         report = score_and_report(out / "run.log", ds, args.grace_ms, out)
         gauges.set_final(report)
         from lasp.shared.scoring.report import format_table
@@ -217,30 +221,6 @@ def _await_finish(rec: _Recorder, alive, timeout: float, stop: threading.Event) 
     )
 
 
-def score_and_report(log_path: Path, ds, grace_ms: float, out: Path) -> dict:
-    """Score a run log and write its report (the live scorer and `lasp score` share this)."""
-    import numpy as np
-
-    from lasp.shared.scoring.report import write_report
-    from lasp.shared.scoring.runlog import read_log
-    from lasp.shared.scoring.streaming import parse_records, score_run
-
-    records, torn = read_log(log_path)
-    run = parse_records(records)
-    report = score_run(run, ds, grace_ms)
-    report["log"] = {"path": str(log_path), "records": len(records), "torn_tail_bytes": torn}
-    report["controls"] = [
-        {"op": c.op, "sender": c.sender, "counts": c.counts} for _, c in run.controls
-    ]
-    report["finished"] = run.meta.get("finished")
-    report["alive_at_end"] = run.meta.get("alive_at_end")
-    latencies = {}
-    for _, d in run.detections:
-        latencies.setdefault(d.worker, []).append((d.w_end - d.w_recv) / 1e3)
-    write_report(report, out, {k: np.asarray(v) for k, v in latencies.items()})
-    return report
-
-
 class _LiveGauges:
     def __init__(self, rt) -> None:
         tm = rt.telemetry
@@ -251,22 +231,23 @@ class _LiveGauges:
         self.drop = tm.gauge("lasp_scorer_drop_rate", "Frames the worker never took", ["worker"])
 
     def update(self, records: list, ds, grace_ms: float) -> None:
-        from lasp.shared.scoring.streaming import parse_records, score_run
+        from lasp.shared.scoring.records import parse_records
+        from lasp.shared.scoring.score import score_run
 
         try:
             self.set_final(score_run(parse_records(records), ds, grace_ms, with_age_bins=False))
         except Exception:  # a live score must never stop the scorer
             log.exception("live scoring failed")
 
-    def set_final(self, report: dict) -> None:
-        self.queries.set(report.get("queries") or 0)
-        for m, e in report.get("methods", {}).items():
+    def set_final(self, report: RunReport) -> None:
+        self.queries.set(report.queries or 0)
+        for m, e in report.methods.items():
             if e["online"].get("mAP") is not None:
                 self.map.labels(method=m).set(e["online"]["mAP"])
                 self.nds.labels(method=m).set(e["online"]["NDS"])
-        for w, o in report.get("offline", {}).items():
+        for w, o in report.offline.items():
             if o.get("mAP") is not None:
                 self.offline.labels(worker=w).set(o["mAP"])
-        for w, s in report.get("workers", {}).items():
+        for w, s in report.workers.items():
             if s.get("drop_rate") is not None:
                 self.drop.labels(worker=w).set(s["drop_rate"])

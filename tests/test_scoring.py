@@ -10,8 +10,10 @@ import pytest
 from lasp.shared.boxes import Boxes
 from lasp.shared.data.reader import Dataset
 from lasp.shared.messages import Detections, Stream, Tick, encode
+from lasp.shared.scoring.deadlines import select_outputs
+from lasp.shared.scoring.records import parse_records
 from lasp.shared.scoring.runlog import RunLogError, RunLogWriter, read_log
-from lasp.shared.scoring.streaming import parse_records, score_run, select_outputs
+from lasp.shared.scoring.score import score_run
 
 W0 = 1_800_000_000_000_000
 
@@ -100,14 +102,14 @@ def test_score_run_rewards_fresh_answers(synth_root: Path, tmp_path: Path) -> No
     records, torn = read_log(log)
     assert torn == 0
     report = score_run(parse_records(records), ds, grace_ms=50)
-    fresh, late = report["methods"]["fresh"], report["methods"]["late"]
+    fresh, late = report.methods["fresh"], report.methods["late"]
     assert fresh["online"]["mAP"] > 0.95 and fresh["stale"] == 0
     assert late["online"]["mAP"] < fresh["online"]["mAP"]
     assert late["stale"] > 0
-    assert report["offline"]["w"]["mAP"] > 0.95
-    assert report["malformed"] == {"stream": 1} and report["duplicates"] == 1
+    assert report.offline["w"]["mAP"] > 0.95
+    assert report.malformed == {"stream": 1} and report.duplicates == 1
     assert fresh["online_offline_ratio"] == pytest.approx(
-        fresh["online"]["mAP"] / report["offline"]["w"]["mAP"]
+        fresh["online"]["mAP"] / report.offline["w"]["mAP"]
     )
 
 

@@ -30,8 +30,8 @@ def _record(args: argparse.Namespace) -> int:
     import numpy as np
 
     from lasp.shared.profiles import ProfileError, profile_from_latencies
+    from lasp.shared.scoring.records import parse_records
     from lasp.shared.scoring.runlog import RunLogError, read_log
-    from lasp.shared.scoring.streaming import parse_records
 
     try:
         run = parse_records(read_log(args.log)[0])

@@ -17,10 +17,10 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _score(args: argparse.Namespace) -> int:
-    from lasp.services.scorer import score_and_report
     from lasp.shared.data.errors import DatasetError
     from lasp.shared.data.reader import Dataset
     from lasp.shared.scoring.report import format_table
+    from lasp.shared.scoring.run import score_and_report
     from lasp.shared.scoring.runlog import RunLogError, meta_of, read_log
 
     try:

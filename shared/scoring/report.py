@@ -8,15 +8,24 @@ from pathlib import Path
 
 import numpy as np
 
+from .run_report import RunReport
+
 METHOD_ORDER = ("zero-hold", "constant-velocity", "kalman", "trajectory")
+Report = RunReport | dict  # a fresh report, or one read back from report.json
+
+
+def as_dict(report: Report) -> dict:
+    """The report.json form of a report (what the tables and plots read)."""
+    return report.to_dict() if isinstance(report, RunReport) else report
 
 
 def _f(x: float | None, digits: int = 3) -> str:
     return "—" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{x:.{digits}f}"
 
 
-def method_rows(report: dict) -> list[dict]:
+def method_rows(report: Report) -> list[dict]:
     """One row per method, in a stable order: the bench table."""
+    report = as_dict(report)
     names = sorted(
         report.get("methods", {}),
         key=lambda m: (METHOD_ORDER.index(m) if m in METHOD_ORDER else 99, m),
@@ -43,7 +52,7 @@ def method_rows(report: dict) -> list[dict]:
     return rows
 
 
-def format_table(report: dict) -> str:
+def format_table(report: Report) -> str:
     """The per-method table as Markdown (also printed by `lasp bench`)."""
     head = (
         "| method | online mAP | online NDS | online mATE | offline mAP | online/offline "
@@ -60,7 +69,9 @@ def format_table(report: dict) -> str:
     return "\n".join(lines)
 
 
-def markdown(report: dict) -> str:
+def markdown(report: Report) -> str:
+    """report.md: the table, each worker's delays, the replayer's timing, trajectories."""
+    report = as_dict(report)
     lines = [f"# LASP-Stream run `{report.get('run')}`", ""]
     if report.get("detector"):
         lines += [f"**Detector:** {report['detector']}", ""]
@@ -121,8 +132,11 @@ def markdown(report: dict) -> str:
     return "\n".join(lines)
 
 
-def write_report(report: dict, out_dir: str | Path, latencies_ms: dict[str, np.ndarray]) -> Path:
+def write_report(
+    report: Report, out_dir: str | Path, latencies_ms: dict[str, np.ndarray]
+) -> Path:
     """report.json, report.md and the plots into out_dir; returns the Markdown path."""
+    report = as_dict(report)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     (out / "report.json").write_text(json.dumps(report, indent=1, default=_json_default))

@@ -4,9 +4,9 @@ The model streams through each scene (memory kept, reset at the scene's start)
 over the frames a detector of a given latency would have taken: every k-th sweep
 for a fixed interval, or gaps drawn from a platform latency profile (Orin-like)
 for an irregular one. Each output is scored at its own frame time with the
-scorer's metric code (`scored_classes` / `_metrics` / `GroundTruthCache` of
-shared/scoring/streaming.py, so the numbers mean what the benchmark's offline
-numbers mean) and its trajectories by minADE / minFDE against the GT futures.
+scorer's metric code (`GroundTruthCache` / `scored_classes` of shared/scoring/ground_truth.py,
+`detection_metrics` of shared/scoring/detection.py, so the numbers mean what the benchmark's
+offline numbers mean) and its trajectories by minADE / minFDE against the GT futures.
 """
 
 from __future__ import annotations
@@ -24,7 +24,8 @@ from ..metrics import DetectionConfig
 from ..metrics.breakdown import error_breakdown
 from ..metrics.trajectory import evaluate_trajectories
 from ..model import LASPDetector, decode_boxes, make_batch
-from ..scoring.streaming import GroundTruthCache, _metrics, scored_classes
+from ..scoring.detection import detection_metrics
+from ..scoring.ground_truth import GroundTruthCache, scored_classes
 from .sampling import IntervalConfig, frame_period_ms
 
 
@@ -112,7 +113,7 @@ def evaluate(
         entry["interval_ms"] = ({"mean": float(all_gaps.mean()), "min": float(all_gaps.min()),
                                  "max": float(all_gaps.max())} if len(all_gaps) else None)
         if classes:
-            entry |= _metrics(gt_cache, keys, preds, DetectionConfig(class_names=classes))
+            entry |= detection_metrics(gt_cache, keys, preds, DetectionConfig(class_names=classes))
         else:
             entry["error"] = "no ground truth in range at any evaluated frame"
         times = np.asarray(model.cfg.traj_times, np.float64)

@@ -1,0 +1,80 @@
+"""The deadline rule of streaming scoring (DESIGN section 6): which answer counts for a query.
+
+For method m and query time t_q the scorer uses m's answer for t_q if it had
+arrived by w(t_q) + grace, else the latest earlier answer of m that had (stale,
+as in streaming AP), else nothing. w(t_q) = W0 + (t_q - T0) / rate is the
+replayer's schedule, carried by each tick (its `wall`; one epoch per scene);
+arrival times are the scorer's receive times moved onto the replayer's clock by
+the measured offset (the run's `clock_offset_us` meta).
+"""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..messages import Stream, Tick
+from .records import RunData
+
+DEFAULT_GRACE_MS = 50.0
+
+
+@dataclass(frozen=True)
+class Deadlines:
+    """Each query's deadline is its tick's scheduled wall time w(t_q) on the replayer's
+    clock (one epoch per scene); arrivals are moved onto that clock by the scorer's offset."""
+
+    offset_us: int  # replayer clock minus scorer clock
+    due: dict[tuple[str, int], int]  # (scene, t) -> scheduled wall time of that sweep
+
+    def wall_of(self, scene: str, t: int) -> float:
+        """w(t) of a sweep on the replayer's clock, NaN if no tick for it was logged."""
+        w = self.due.get((scene, int(t)))
+        return float("nan") if w is None else float(w)
+
+
+def deadlines_of(run: RunData) -> Deadlines:
+    """The run's schedule (from its ticks) and the scorer's measured offset (0 if none was)."""
+    due = {(tick.scene, tick.t): tick.wall for _, tick in run.ticks}
+    return Deadlines(int(run.meta.get("clock_offset_us", 0)), due)
+
+
+def queries_of(run: RunData) -> list[Tick]:
+    """The query times: one tick per (scene, t), in scene then time order."""
+    return sorted({(t.scene, t.t): t for _, t in run.ticks}.values(), key=lambda q: (q.scene, q.t))
+
+
+def select_outputs(
+    queries: list[Tick], streams: list[tuple[int, Stream]], offset_us: int, grace_us: float
+) -> list[tuple[Stream | None, bool]]:
+    """For each query, the stream answer that had arrived by its deadline (and whether it is
+    stale: an answer for an earlier query time); (None, False) if none had.
+
+    `streams` are (scorer receive time, answer) of one method; `offset_us` moves the receive
+    times onto the replayer's clock, where the deadline is the query's tick wall + grace.
+    """
+    by_scene: dict[str, list[tuple[int, Stream]]] = defaultdict(list)
+    for recv, s in streams:
+        by_scene[s.scene].append((recv, s))
+    asked: dict[str, list[int]] = defaultdict(list)
+    for i, q in enumerate(queries):
+        asked[q.scene].append(i)
+    out: list[tuple[Stream | None, bool]] = [(None, False)] * len(queries)
+    for scene, rows in asked.items():
+        items = by_scene.get(scene)
+        if not items:
+            continue
+        t = np.array([s.t for _, s in items], np.int64)
+        arrival = np.array([recv for recv, _ in items], np.int64) + offset_us
+        q_t = np.array([queries[i].t for i in rows], np.int64)
+        deadline = np.array([queries[i].wall for i in rows], np.int64) + grace_us
+        ok = (t <= q_t[:, None]) & (arrival <= deadline[:, None])  # queries x answers
+        # the latest data time among the usable answers (the first such, as logged)
+        best = np.argmax(np.where(ok, t, np.iinfo(np.int64).min), axis=1)
+        for j, i in enumerate(rows):
+            k = int(best[j])
+            if ok[j, k]:
+                out[i] = (items[k][1], int(t[k]) != int(q_t[j]))
+    return out

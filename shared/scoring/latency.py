@@ -1,0 +1,136 @@
+"""Latency figures of a run: per-worker delays and rates, and the score by detection age.
+
+Every delay is the difference of two wall times on one clock: the replayer's.
+The scorer's receive times are moved there by its offset (`Deadlines.offset_us`),
+a worker's by the offset it measured and sent in its `info`.
+"""
+
+from __future__ import annotations
+
+import itertools
+from collections import defaultdict
+
+import numpy as np
+
+from ..messages import Detections, Stream, Tick
+from ..metrics import DetectionConfig
+from .deadlines import Deadlines
+from .detection import detection_metrics
+from .ground_truth import GroundTruthCache
+from .records import RunData, replayer_counts
+
+AGE_BINS_MS = (0.0, 100.0, 200.0, 300.0, 500.0, np.inf)
+
+
+def _pct(x: np.ndarray, q: float) -> float | None:
+    return float(np.percentile(x, q)) if len(x) else None
+
+
+def stats_ms(x_us: np.ndarray) -> dict:
+    """Count, mean, p50/p95/p99 and max in ms of µs samples (None where there are none)."""
+    x = np.asarray(x_us, np.float64) / 1e3
+    return {
+        "count": len(x),
+        "mean": float(x.mean()) if len(x) else None,
+        "p50": _pct(x, 50),
+        "p95": _pct(x, 95),
+        "p99": _pct(x, 99),
+        "max": float(x.max()) if len(x) else None,
+    }
+
+
+def played_s(queries: list[Tick]) -> float:
+    """Seconds of wall time the replayer played: per scene, first to last tick plus one
+    frame interval (what the worker had to keep up with)."""
+    total = 0.0
+    by_scene: dict[str, list[int]] = defaultdict(list)
+    for q in queries:
+        by_scene[q.scene].append(q.wall)
+    for walls in by_scene.values():
+        w = np.sort(np.asarray(walls, np.int64))
+        step = float(np.median(np.diff(w))) if len(w) > 1 else 0.0
+        total += (float(w[-1] - w[0]) + step) / 1e6
+    return total
+
+
+def worker_stats(
+    run: RunData, deadlines: Deadlines, n_queries: int, played: float = 0.0
+) -> dict[str, dict]:
+    """Per worker: frames taken and dropped, streaming rate, and each stage's delay."""
+    out = {}
+    by_worker: dict[str, list[tuple[int, Detections]]] = defaultdict(list)
+    for recv, d in run.detections:
+        by_worker[d.worker].append((recv, d))
+    published = int((replayer_counts(run) or {}).get("frames", 0)) or n_queries
+    for worker, items in by_worker.items():
+        d = [x for _, x in items]
+        recv = np.array([r for r, _ in items], np.int64)
+        off_w = np.array([int(x.info.get("clock_offset_us", 0)) for x in d], np.int64)
+        w_end = np.array([x.w_end for x in d], np.int64) + off_w
+        out[worker] = {
+            "detector": d[0].detector,
+            "frames_processed": len(d),
+            # streaming frame rate: frames the worker answered per second of play
+            "fps": len(d) / played if played > 0 else None,
+            "frames_published": published,
+            "drop_rate": float(1 - len(d) / published) if published else None,
+            "processing_ms": stats_ms(np.array([x.w_end - x.w_start for x in d])),
+            "worker_latency_ms": stats_ms(np.array([x.w_end - x.w_recv for x in d])),
+            "frame_transport_ms": stats_ms(
+                np.array([x.w_recv for x in d]) + off_w - np.array([x.w_frame for x in d])
+            ),
+            "detection_transport_ms": stats_ms(recv + deadlines.offset_us - w_end),
+            "end_to_end_ms": stats_ms(
+                recv
+                + deadlines.offset_us
+                - np.array([deadlines.wall_of(x.scene, x.t0) for x in d])
+            ),
+            "cpu_share": _last_info(d, "cpu_share"),
+            "threads": _last_info(d, "threads"),  # the worker's compute threads
+            "throttle": _last_info(d, "throttle"),
+            "clock_offset_us": _last_info(d, "clock_offset_us"),  # the worker's, to the replayer
+        }
+    return out
+
+
+def _last_info(d: list[Detections], key: str) -> object:
+    for x in reversed(d):
+        if key in x.info:
+            return x.info[key]
+    return None
+
+
+def by_age(
+    gt_cache: GroundTruthCache,
+    queries: list[Tick],
+    chosen: list[tuple[Stream | None, bool]],
+    config: DetectionConfig,
+) -> list[dict]:
+    """Online mAP/mATE of the queries whose answer came from a detection of each age bin
+    (bins with fewer than three queries are left out)."""
+    age = np.array(
+        [
+            (q.t - s.t0) / 1e3 if s is not None and s.has_source else np.nan
+            for q, (s, _) in zip(queries, chosen, strict=True)
+        ]
+    )
+    rows = []
+    for lo, hi in itertools.pairwise(AGE_BINS_MS):
+        sel = np.flatnonzero((age >= lo) & (age < hi))
+        if len(sel) < 3:
+            continue
+        m = detection_metrics(
+            gt_cache,
+            [(queries[i].scene, queries[i].t) for i in sel],
+            [chosen[i][0].boxes for i in sel],
+            config,
+        )
+        rows.append(
+            {
+                "age_ms": [lo, None if np.isinf(hi) else hi],
+                "queries": len(sel),
+                "mAP": m.get("mAP"),
+                "mATE": m.get("mATE"),
+            }
+        )
+    return rows

@@ -1,0 +1,90 @@
+"""The decoded run log: what reached the scorer and when, with bad and repeated messages counted.
+
+Scoring is recomputed from this alone, so `lasp score --log` gives the numbers the
+live scorer gave. Receive times are the scorer's clock (µs); the deadline rule
+(deadlines.py) moves them onto the replayer's.
+"""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from dataclasses import dataclass, field
+
+from ..messages import Control, Detections, MessageError, Stream, Tick, decode
+from ..topics import family
+from .runlog import META_TOPIC, LogRecord, meta_of
+
+
+@dataclass
+class RunData:
+    """The decoded log: what arrived, when (scorer clock, us)."""
+
+    meta: dict
+    ticks: list[tuple[int, Tick]] = field(default_factory=list)
+    detections: list[tuple[int, Detections]] = field(default_factory=list)
+    streams: dict[str, list[tuple[int, Stream]]] = field(default_factory=lambda: defaultdict(list))
+    controls: list[tuple[int, Control]] = field(default_factory=list)
+    malformed: dict[str, int] = field(default_factory=lambda: defaultdict(int))
+    duplicates: int = 0
+
+
+def parse_records(records: list[LogRecord]) -> RunData:
+    """Decode every logged payload; malformed ones are counted per topic, duplicates dropped."""
+    run = RunData(meta=meta_of(records))
+    seen: set[tuple] = set()
+    for rec in records:
+        if rec.topic == META_TOPIC:
+            continue
+        try:
+            msg = decode(rec.payload)
+        except MessageError:
+            run.malformed[_malformed_key(rec.topic)] += 1
+            continue
+        key = _identity(msg)
+        if key is not None:
+            if key in seen:
+                run.duplicates += 1
+                continue
+            seen.add(key)
+        if isinstance(msg, Tick):
+            run.ticks.append((rec.recv_wall, msg))
+        elif isinstance(msg, Detections):
+            run.detections.append((rec.recv_wall, msg))
+        elif isinstance(msg, Stream):
+            run.streams[msg.method].append((rec.recv_wall, msg))
+        elif isinstance(msg, Control):
+            run.controls.append((rec.recv_wall, msg))
+    return run
+
+
+def _malformed_key(topic: str) -> str:
+    """The topic family a malformed payload came on; the whole topic if it is not a lasp one."""
+    try:
+        return family(topic)
+    except ValueError:
+        return topic
+
+
+def _identity(msg: object) -> tuple | None:
+    """What makes a message a repeat (a re-delivered sample), or None if it cannot be one."""
+    if isinstance(msg, Tick):
+        return ("tick", msg.scene, msg.t)
+    if isinstance(msg, Detections):
+        return ("det", msg.worker, msg.seq)
+    if isinstance(msg, Stream):
+        return ("stream", msg.method, msg.scene, msg.t)
+    return None
+
+
+def replayer_counts(run: RunData) -> dict | None:
+    """The replayer's own end-of-stream figures (frames, jitter, achieved period)."""
+    for _, c in run.controls:
+        if c.op == "end_of_stream" and c.sender == "replayer":
+            return dict(c.counts)
+    return None
+
+
+def described_detectors(run: RunData) -> str | None:
+    """What the workers said they run (Detections.info `description`, else the plugin name)."""
+    seen = sorted({str(d.info.get("description") or d.detector) for _, d in run.detections})
+    return "; ".join(seen) if seen else None

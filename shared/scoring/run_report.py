@@ -1,0 +1,92 @@
+"""The result of scoring a run, typed; `to_dict()` is exactly what report.json holds.
+
+report.json is read by people, `lasp bench`, experiments and CI, so its keys, their
+order and their values stay as they were when the scorer built a dict: keys that
+belong to a stage the scoring did not reach (an error stopped it) are left out, not
+written as null.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+
+@dataclass(frozen=True)
+class LogSummary:
+    """Where a report came from: the log file and what the run said about its own end."""
+
+    path: str
+    records: int
+    torn_tail_bytes: int
+    controls: list[dict]  # every Control message: {"op", "sender", "counts"}
+    finished: list[str] | None  # services that sent their end of stream
+    alive_at_end: list[str] | None  # services alive when the scorer stopped waiting
+
+    def to_dict(self) -> dict:
+        return {
+            "log": {
+                "path": self.path,
+                "records": self.records,
+                "torn_tail_bytes": self.torn_tail_bytes,
+            },
+            "controls": self.controls,
+            "finished": self.finished,
+            "alive_at_end": self.alive_at_end,
+        }
+
+
+@dataclass(frozen=True)
+class RunReport:
+    """Per-method online and offline metrics and latency figures of one run.
+
+    `scorer_clock_offset_us` and `classes` are None when the log held no query (nothing
+    was scored); `error` says why scoring stopped, and then the fields after it are unset.
+    Per-method and per-worker entries are the report.json dicts.
+    """
+
+    run: str | None
+    grace_ms: float
+    queries: int
+    detector: str | None
+    malformed: dict[str, int]
+    duplicates: int
+    methods: dict[str, dict] = field(default_factory=dict)
+    workers: dict[str, dict] = field(default_factory=dict)
+    scorer_clock_offset_us: int | None = None
+    classes: list[str] | None = None
+    error: str | None = None
+    played_s: float | None = None
+    replayer: dict | None = None  # the replayer's end-of-stream counts
+    offline: dict[str, dict] = field(default_factory=dict)  # worker -> metrics
+    trajectory: dict | None = None
+    ground_truth_missing: int = 0
+    source: LogSummary | None = None  # set by score_and_report, not by score_run
+
+    def to_dict(self) -> dict:
+        """The report.json document (same keys, order and values as ever)."""
+        d: dict = {
+            "run": self.run,
+            "grace_ms": self.grace_ms,
+            "queries": self.queries,
+            "detector": self.detector,
+            "malformed": self.malformed,
+            "duplicates": self.duplicates,
+            "methods": self.methods,
+            "workers": self.workers,
+        }
+        if self.scorer_clock_offset_us is not None:
+            d["scorer_clock_offset_us"] = self.scorer_clock_offset_us
+            d["classes"] = self.classes
+        if self.error is not None:
+            d["error"] = self.error
+        else:
+            d |= {
+                "played_s": self.played_s,
+                "replayer": self.replayer,
+                "offline": self.offline,
+                "trajectory": self.trajectory,
+                "ground_truth_missing": self.ground_truth_missing,
+            }
+        if self.source is not None:
+            d |= self.source.to_dict()
+        return d
