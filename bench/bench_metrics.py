@@ -28,10 +28,10 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "tests"))
 
 from devkit_env import devkit_python, run_devkit_detection  # noqa: E402
+from metrics_synthetic import random_case  # noqa: E402
 
 from lasp.shared.metrics import evaluate_detection  # noqa: E402
 from lasp.shared.metrics.results_io import load_results, write_results  # noqa: E402
-from lasp.shared.metrics.synthetic import random_case  # noqa: E402
 
 
 def _flatten_devkit(d: dict) -> dict[str, float]:

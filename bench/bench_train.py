@@ -29,6 +29,7 @@ import torch
 
 from lasp.shared.data.reader import Dataset
 from lasp.shared.model import LASPDetector
+from lasp.shared.model.losses import LASPCriterion
 from lasp.shared.training.config import TrainConfig
 from lasp.shared.training.loop import (
     clip_tensors,
@@ -61,14 +62,14 @@ def build(cfg: TrainConfig, init: str | None, names: list[str]) -> dict[str, tup
         model = copy.deepcopy(base).train()
         model.cfg = replace(model.cfg, **overrides)
         model.backbone.channels_last = channels_last
-        runs[name] = (model, make_optimizer(model, cfg), precision)
+        runs[name] = (model, LASPCriterion(model.cfg), make_optimizer(model, cfg), precision)
     return runs
 
 
-def train_step(model: LASPDetector, opt: torch.optim.Optimizer, precision: str,
-               frames: list, targets: list, grad_clip: float) -> float:
+def train_step(model: LASPDetector, criterion: LASPCriterion, opt: torch.optim.Optimizer,
+               precision: str, frames: list, targets: list, grad_clip: float) -> float:
     """One step exactly as `lasp train` takes it; the loss."""
-    losses, _, _ = training_step(model, opt, frames, targets, precision, grad_clip)
+    losses, _, _ = training_step(model, criterion, opt, frames, targets, precision, grad_clip)
     return float(losses["loss"].detach())
 
 
@@ -98,9 +99,9 @@ def main() -> None:
         frames, targets = clip_tensors(ds, sampler.batch(step_rng(cfg.seed, step),
                                                          cfg.batch_size), cfg.model)
         for name in order:
-            model, opt, precision = runs[name]
+            model, criterion, opt, precision = runs[name]
             t0 = time.perf_counter()
-            train_step(model, opt, precision, frames, targets, cfg.grad_clip)
+            train_step(model, criterion, opt, precision, frames, targets, cfg.grad_clip)
             if step >= args.warmup:
                 times[name].append(time.perf_counter() - t0)
         order = order[1:] + order[:1]
@@ -139,9 +140,9 @@ def loss_agreement(cfg: TrainConfig, args: argparse.Namespace, ds: Dataset,
     for step in tqdm(range(args.loss_steps), unit="step"):
         frames, targets = clip_tensors(ds, sampler.batch(step_rng(cfg.seed, 10_000 + step),
                                                          cfg.batch_size), cfg.model)
-        for name, (model, opt, precision) in runs.items():
+        for name, (model, criterion, opt, precision) in runs.items():
             torch.manual_seed(step)  # the same denoising noise for both
-            curves[name].append(train_step(model, opt, precision, frames, targets,
+            curves[name].append(train_step(model, criterion, opt, precision, frames, targets,
                                            cfg.grad_clip))
     window = 50
     out: dict = {"window": window, "curves": curves, "windows": []}

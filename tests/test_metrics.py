@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from metrics_synthetic import random_case
 
 from lasp.shared.boxes import Boxes
 from lasp.shared.classes import ATTRIBUTE_INDEX, CLASS_INDEX, DETECTION_CLASSES
@@ -30,7 +31,6 @@ from lasp.shared.metrics.results_io import (
     results_document,
     write_results,
 )
-from lasp.shared.metrics.synthetic import random_case
 from lasp.shared.metrics.trajectory import (
     evaluate_trajectories,
     match_boxes,

@@ -14,10 +14,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from metrics_synthetic import random_case
 
 from lasp.shared.metrics import evaluate_detection
 from lasp.shared.metrics.results_io import load_results, write_results
-from lasp.shared.metrics.synthetic import random_case
 
 sys.path.insert(0, str(Path(__file__).parent))
 from devkit_env import devkit_python, run_devkit_detection

@@ -50,9 +50,10 @@ def test_two_training_steps_on_a_clip_give_finite_losses_and_gradients(
     tgts = [[frame_targets(world, f, cfg)] for f in clip]
     assert all(len(t[0]) > 0 for t in tgts)
     opt = torch.optim.AdamW(model.parameters(), lr=1e-3)
+    criterion = LASPCriterion(cfg)
     for _ in range(2):
         outputs, memory = model.forward_clip(batches, tgts)
-        losses = model.loss(outputs, tgts)
+        losses = criterion.clip(outputs, tgts)
         expected = {"cls", "box", "attr", "dn_cls", "dn_box", "traj", "mode", "dense", "loss"}
         assert set(losses) == expected
         for name, value in losses.items():
@@ -261,7 +262,7 @@ def test_every_temporal_mode_trains_and_streams(world: Dataset, temporal: str,
     clip = [world.frames[0], world.frames[2]]
     tg = [[frame_targets(world, f, cfg)] for f in clip]
     outs, _ = model.forward_clip([make_batch([f], cfg) for f in clip], tg)
-    loss = model.loss(outs, tg)["loss"]
+    loss = LASPCriterion(cfg).clip(outs, tg)["loss"]
     loss.backward()
     assert torch.isfinite(loss)
     model.eval()
@@ -278,10 +279,11 @@ def test_a_batch_with_an_empty_item_and_per_item_reset(world: Dataset) -> None:
     empty = replace(t, **{k: getattr(t, k)[:0] for k in t.__dataclass_fields__})
     batch = make_batch([f0, f1], cfg)
     out, memory = model.forward_frame(batch, None, [t, empty])
-    losses = model.loss(out, [t, empty])
+    criterion = LASPCriterion(cfg)
+    losses = criterion(out, [t, empty])
     assert all(torch.isfinite(v) for v in losses.values()) and losses["box"] > 0
     losses["loss"].backward()
-    nothing = model.loss(model.forward_frame(batch, None, [empty, empty])[0], [empty, empty])
+    nothing = criterion(model.forward_frame(batch, None, [empty, empty])[0], [empty, empty])
     assert nothing["box"] == 0 and nothing["traj"] == 0 and torch.isfinite(nothing["loss"])
     out, _ = model.forward_frame(make_batch([f1, f0], cfg, reset=[False, True]), memory)
     propagated = out.query_valid[:, cfg.num_current:]
@@ -297,7 +299,8 @@ def test_training_trajectories_for_the_top_queries_only(world: Dataset) -> None:
     assert out.traj_index.shape == (1, 6) and out.traj.shape[2] == 6
     top = out.scores().topk(6, dim=1).indices
     assert set(out.traj_index[0].tolist()) == set(top[0].tolist())
-    losses = model.loss(out, [t])  # only matched queries among the six get a trajectory loss
+    # only matched queries among the six get a trajectory loss
+    losses = LASPCriterion(cfg)(out, [t])
     assert torch.isfinite(losses["traj"]) and torch.isfinite(losses["loss"])
     everyone = model_for().train().forward_frame(make_batch([f], cfg), None, [t])[0]
     assert everyone.traj_index.shape[1] == everyone.query_valid.shape[1]  # 0: every query

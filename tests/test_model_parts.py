@@ -15,10 +15,11 @@ from lasp.shared.model.backbone import Backbone
 from lasp.shared.model.config import ModelConfig, tiny_config
 from lasp.shared.model.decoder import Decoder
 from lasp.shared.model.denoising import attention_allowed, make_denoising
-from lasp.shared.model.heads import DenseOutput, DetectionHead, decode_code, encode_boxes
+from lasp.shared.model.heads import DetectionHead, decode_code, encode_boxes
 from lasp.shared.model.inputs import FrameTargets, scale_intrinsics
 from lasp.shared.model.losses import dense_targets, gaussian_focal_loss, sigmoid_focal_loss
 from lasp.shared.model.matching import hungarian_match
+from lasp.shared.model.outputs import DenseOutput
 from lasp.shared.model.position import (
     PositionEmbedding3D,
     frustum_points,

@@ -10,6 +10,7 @@ import torch
 from lasp.shared.data.reader import Dataset
 from lasp.shared.model import LASPDetector, frame_targets, make_batch, tiny_config
 from lasp.shared.model.heads import DetectionHead, MotionCue, VelocityFromMotion, associate
+from lasp.shared.model.losses import LASPCriterion
 from lasp.shared.model.memory import MemoryQueue
 from lasp.shared.model.temporal import propagate_reference
 
@@ -124,7 +125,7 @@ def test_the_model_gives_every_query_the_memory_of_the_last_frames(world: Datase
     hook = model.heads[0].register_forward_hook(lambda m, args, out: seen.append(args[2]))
     outs, _ = model.forward_clip([make_batch([f], cfg) for f in clip], tg)
     hook.remove()
-    losses = model.loss(outs, tg)
+    losses = LASPCriterion(cfg).clip(outs, tg)
     losses["loss"].backward()
     assert torch.isfinite(losses["loss"])
     first, second = seen

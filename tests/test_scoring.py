@@ -4,7 +4,6 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 from lasp.shared.boxes import Boxes
@@ -127,4 +126,5 @@ def test_torn_tail_is_skipped_and_garbage_refused(tmp_path: Path) -> None:
         read_log(tmp_path / "bad.log")
     with pytest.raises(RunLogError, match="cannot read"):
         read_log(tmp_path / "missing.log")
-    assert np.isfinite(len(records))
+    # the records before the torn one survive intact, in order
+    assert [(r.topic, r.payload) for r in records] == [("x", bytes([i]) * 10) for i in range(4)]

@@ -317,10 +317,15 @@ def _frame_input(frame):
     return FrameInput(frame.scene_name, frame.index, frame.timestamp, frame.sample_token, cams)
 
 
+def _memory_entries(det) -> int:
+    """Valid entries in the plugin's memory queue (0 after a reset)."""
+    return 0 if det.memory is None else int(det.memory.valid.sum())
+
+
 @pytest.mark.slow
 def test_lasp_plugin_streams_global_boxes_with_memory_and_resets(root: Path,
                                                                  trained: Path) -> None:
-    from lasp.shared.detectors.base import make_detector
+    from lasp.shared.detectors.registry import make_detector
     from lasp.shared.model import decode_boxes, load_checkpoint, make_batch
 
     ckpt = str(trained / "model.pt")
@@ -330,7 +335,7 @@ def test_lasp_plugin_streams_global_boxes_with_memory_and_resets(root: Path,
     a, b = ds.scenes[0].frames, ds.scenes[1].frames
     seq = [a[0], a[2], a[5]]
     outs = [det.detect(_frame_input(f)) for f in seq]
-    assert det.memory_size > 0
+    assert _memory_entries(det) > 0
     model, _ = load_checkpoint(ckpt)
     cfg = model.cfg
 
@@ -351,7 +356,7 @@ def test_lasp_plugin_streams_global_boxes_with_memory_and_resets(root: Path,
         ego_xyz = boxes.center @ inv[:3, :3].T + inv[:3, 3]  # global -> this frame's ego
         assert np.all(np.abs(ego_xyz[:, :2]) <= 51.2 + 1e-3)
     det.reset()
-    assert det.memory_size == 0
+    assert _memory_entries(det) == 0
     first_b = det.detect(_frame_input(b[0]))
     assert np.allclose(first_b.center, ref([b[0]]).center, atol=1e-4)
     # a frame of another scene without a reset() clears the memory too

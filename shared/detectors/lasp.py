@@ -4,7 +4,7 @@ The memory queue is kept across frames (so history is integrated over the
 irregular intervals a busy worker produces) and cleared at a scene change: the
 worker calls `reset()`, and a frame from another scene or earlier in time clears
 it too, so a missed reset cannot leak one scene's objects into the next. torch is
-imported when the plugin is built, not when the registry is loaded.
+imported when the plugin is built, not when this module is.
 """
 
 from __future__ import annotations
@@ -13,18 +13,17 @@ import os
 from typing import Any
 
 from ..boxes import Boxes
-from .base import FrameInput, register_detector
+from .base import FrameInput
 
 
-def default_threads() -> int:
+def affinity_cpus() -> int:
     """The CPUs this process may run on (its affinity), at least 1."""
     if hasattr(os, "sched_getaffinity"):
         return max(1, len(os.sched_getaffinity(0)))
     return 1
 
 
-@register_detector("lasp")
-class LaspDetector:
+class LaspPlugin:
     """Global-frame boxes with multimodal trajectories from a LASP checkpoint.
 
     `precision` "bf16" is the accelerated setting: the same checkpoint under bf16
@@ -48,7 +47,7 @@ class LaspDetector:
         from ..model.precision import check_precision
 
         self.precision = check_precision(precision or "fp32")
-        self.threads = max(1, int(threads)) if threads else default_threads()
+        self.threads = max(1, int(threads)) if threads else affinity_cpus()
         torch.set_num_threads(self.threads)
         try:
             self.model, self.extra = load_checkpoint(checkpoint, map_location=device)
@@ -82,10 +81,3 @@ class LaspDetector:
         self._last = (frame.scene, frame.timestamp)
         return decode_boxes(out, self.model.cfg.traj_times, score_threshold=self.score_threshold,
                             max_boxes=self.max_boxes)
-
-    @property
-    def memory_size(self) -> int:
-        """Valid entries in the memory queue (0 after a reset)."""
-        if self.memory is None:
-            return 0
-        return int(self.memory.valid.sum())

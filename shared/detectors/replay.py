@@ -10,11 +10,10 @@ import numpy as np
 
 from ..boxes import Boxes
 from ..metrics.results_io import load_results
-from .base import FrameInput, register_detector
+from .base import FrameInput
 
 
-@register_detector("replay")
-class ReplayDetector:
+class ReplayPlugin:
     """Boxes of the frame's sample token (or its CAM_FRONT sample_data token for sweeps)."""
 
     name = "replay"
@@ -40,14 +39,15 @@ class ReplayDetector:
         pass
 
     def detect(self, frame: FrameInput) -> Boxes:
-        key = frame.sample_token if frame.sample_token in self.boxes else frame.extra.get("key", "")
-        ms = self.runtime_ms.get(key, 0.0) * self.runtime_scale
-        if ms > 0:
-            _busy(ms / 1e3)
-        if key not in self.boxes:
+        # the replayer sends the CAM_FRONT sample_data token as a sweep's sample_token
+        boxes = self.boxes.get(frame.sample_token)
+        if boxes is None:
             self.missing += 1
             return Boxes.empty()
-        return self.boxes[key]
+        ms = self.runtime_ms.get(frame.sample_token, 0.0) * self.runtime_scale
+        if ms > 0:
+            _busy(ms / 1e3)
+        return boxes
 
 
 def _busy(seconds: float) -> None:

@@ -58,19 +58,6 @@ class DetectionConfig:
         if unknown:
             raise ValueError(f"unknown detection classes: {sorted(unknown)}")
 
-    @classmethod
-    def from_devkit(cls, content: Mapping) -> DetectionConfig:
-        """From a devkit config JSON (e.g. detection_cvpr_2019.json)."""
-        return cls(
-            class_range=dict(content["class_range"]),
-            dist_ths=tuple(float(t) for t in content["dist_ths"]),
-            dist_th_tp=float(content["dist_th_tp"]),
-            min_recall=float(content["min_recall"]),
-            min_precision=float(content["min_precision"]),
-            max_boxes_per_sample=int(content["max_boxes_per_sample"]),
-            mean_ap_weight=float(content["mean_ap_weight"]),
-        )
-
     def to_dict(self) -> dict:
         return {
             "class_range": dict(self.class_range),

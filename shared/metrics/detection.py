@@ -120,26 +120,15 @@ def _curve(
     return MetricCurve(recall=rec_interp, precision=prec, confidence=conf_i, errors=out)
 
 
-def accumulate_class(
-    gt: Boxes, gt_sample: np.ndarray, pred: Boxes, pred_sample: np.ndarray,
-    class_name: str, dist_ths: Sequence[float],
-) -> dict[float, MetricCurve]:
-    """The devkit's accumulate() for one class and all thresholds at once.
-
-    pred must be in the devkit's enumeration order (sample by sample, boxes in file
-    order); that order breaks score ties.
-    """
-    c = CLASS_INDEX[class_name]
-    gm, pm = gt.label == c, pred.label == c
-    return _accumulate(gt.select(gm), gt_sample[gm], pred.select(pm), pred_sample[pm],
-                       class_name, dist_ths)
-
-
 def _accumulate(
     g: Boxes, g_sample: np.ndarray, p: Boxes, p_sample: np.ndarray,
     class_name: str, dist_ths: Sequence[float],
 ) -> dict[float, MetricCurve]:
-    """accumulate_class on boxes of that class only."""
+    """The devkit's accumulate() for one class (boxes of that class only), all thresholds.
+
+    p must be in the devkit's enumeration order (sample by sample, boxes in file
+    order); that order breaks score ties.
+    """
     npos = len(g)
     if npos == 0:
         return {th: MetricCurve.no_predictions() for th in dist_ths}

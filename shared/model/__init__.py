@@ -5,8 +5,9 @@ Modules, one job each: `config` (ModelConfig), `backbone` (ResNet-style encoder)
 (memory queue), `temporal` (none / mln / ode alignment), `heads` (class, box,
 velocity, attribute; dense aux head), `intention` (k-means intention points,
 predictive trajectory head), `matching` (Hungarian), `denoising` (DN queries),
-`losses` (LASPCriterion), `inputs` (frames and GT -> tensors), `detector`
-(LASPDetector), `decode` (outputs -> global Boxes), `checkpoint`.
+`losses` (LASPCriterion), `inputs` (frames and GT -> tensors), `outputs`
+(FrameOutput, DenseOutput), `detector` (LASPDetector), `decode` (outputs -> global
+Boxes), `checkpoint`.
 
 Frames of reference. The model works in the ego frame of each frame (the
 reference camera's ego pose, `frame.ego_to_global`); camera extrinsics are
@@ -21,12 +22,13 @@ Training loop (what `lasp train` must do)::
     points = compute_intention_points(Dataset(root, split="train"), cfg.num_modes,
                                       cfg.traj_horizon_s, seed=cfg_seed)
     model = LASPDetector(cfg, intention_points=points).train()
+    criterion = LASPCriterion(cfg)                # losses.py; held by training, not the model
     for clip in clips:                            # T consecutive frames per item, any intervals
         frames = [make_batch([c[t] for c in clip_items], cfg) for t in range(T)]
         targets = [[frame_targets(ds, c[t], cfg, label_frame=...) for c in clip_items]
                    for t in range(T)]
         outputs, _ = model.forward_clip(frames, targets)   # memory starts empty per clip
-        losses = model.loss(outputs, targets)     # dict: cls, box, attr, dn_cls, dn_box,
+        losses = criterion.clip(outputs, targets)  # dict: cls, box, attr, dn_cls, dn_box,
         losses["loss"].backward()                 #   traj, mode, dense, loss (weighted sum)
         clip_grad_norm_(...); optimiser.step()
     save_checkpoint(path, model, extra={"step": ..., "command": ...})
@@ -62,7 +64,7 @@ clears memory per item. Inference gives trajectories (and so boxes) for the top
 from .checkpoint import CHECKPOINT_VERSION, load_checkpoint, save_checkpoint
 from .config import ModelConfig, tiny_config
 from .decode import decode_boxes
-from .detector import FrameOutput, LASPDetector
+from .detector import LASPDetector
 from .inputs import (
     FrameBatch,
     FrameTargets,
@@ -74,6 +76,7 @@ from .inputs import (
 )
 from .intention import compute_intention_points
 from .memory import MemoryQueue
+from .outputs import FrameOutput
 
 __all__ = [
     "CHECKPOINT_VERSION",

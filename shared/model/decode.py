@@ -6,17 +6,8 @@ import numpy as np
 import torch
 
 from ..boxes import Boxes
-from ..classes import ATTRIBUTE_INDEX, CLASS_ATTRIBUTES, DETECTION_CLASSES
-from .detector import FrameOutput
-from .heads import decode_code
-
-
-def _attribute_mask(num_classes: int, num_attributes: int) -> torch.Tensor:
-    mask = torch.zeros(num_classes, num_attributes, dtype=torch.bool)
-    for c, name in enumerate(DETECTION_CLASSES[:num_classes]):
-        for a in CLASS_ATTRIBUTES[name]:
-            mask[c, ATTRIBUTE_INDEX[a]] = True
-    return mask
+from .heads import attribute_mask, decode_code
+from .outputs import FrameOutput
 
 
 def decode_boxes(
@@ -41,7 +32,7 @@ def decode_boxes(
     score, label = prob.max(-1)
     boxes = decode_code(out.code[-1, b, idx].float())
     attr_logits = out.attr[-1, b, idx].float()
-    mask = _attribute_mask(logits.shape[-1], attr_logits.shape[-1]).to(attr_logits.device)[label]
+    mask = attribute_mask(logits.shape[-1], attr_logits.shape[-1]).to(attr_logits.device)[label]
     attr = attr_logits.masked_fill(~mask, -torch.inf).argmax(-1)
     attr = torch.where(mask.any(-1), attr, torch.full_like(attr, -1))
     traj = out.traj[-1, b][keep_valid]  # (n, K, S, 2) ego

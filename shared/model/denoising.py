@@ -10,27 +10,13 @@ groups from seeing each other.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
 
 import torch
 
 from .config import ModelConfig
 from .inputs import FrameTargets
+from .outputs import DenoisingQueries
 from .position import normalize_points
-
-
-@dataclass(frozen=True)
-class DenoisingQueries:
-    ref_norm: torch.Tensor  # (B, D, 3) noised centres over the range, [0, 1]
-    labels: torch.Tensor  # (B, D) noised labels (what the query embeds)
-    gt_index: torch.Tensor  # (B, D) index into that item's targets, -1 for padding
-    valid: torch.Tensor  # (B, D) bool
-    groups: int
-    per_group: int
-
-    @property
-    def size(self) -> int:
-        return self.groups * self.per_group
 
 
 def make_denoising(

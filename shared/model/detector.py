@@ -9,7 +9,6 @@ runs a training clip through the same code path the streaming `step` uses.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
 
 import numpy as np
 import torch
@@ -18,48 +17,16 @@ from torch import nn
 from .backbone import Backbone
 from .config import ModelConfig
 from .decoder import Decoder
-from .denoising import DenoisingQueries, attention_allowed, make_denoising
-from .heads import DenseHead, DenseOutput, DetectionHead, MotionCue, decode_code
+from .denoising import attention_allowed, make_denoising
+from .heads import DenseHead, DetectionHead, MotionCue, decode_code
 from .inputs import FrameBatch, FrameTargets
 from .intention import IntentionHead
 from .memory import MemoryQueue, gather_rows
+from .outputs import FrameOutput
 from .position import PositionEmbedding3D, QueryPositionEmbedding, normalize_points
 from .precision import compute_precision, outputs_to_float
 from .proposals import ProposalQueries
 from .temporal import make_temporal, motion_features, propagate_reference
-
-
-@dataclass(frozen=True)
-class FrameOutput:
-    """Everything one frame produced; L decoder layers, B items, M matching queries.
-
-    Matching queries are [new (num_queries) | dense proposals (num_proposals) |
-    propagated (num_propagated)]; box
-    codes are ego-frame (see heads.encode_boxes); `traj*` cover the queries
-    `traj_index` (all of them in training, the top `traj_topk` at inference).
-    """
-
-    logits: torch.Tensor  # (L, B, M, classes)
-    code: torch.Tensor  # (L, B, M, 10)
-    attr: torch.Tensor  # (L, B, M, attributes)
-    ref_norm: torch.Tensor  # (B, M, 3) reference points, [0, 1] over the range
-    query_valid: torch.Tensor  # (B, M) False for empty memory slots
-    traj: torch.Tensor  # (Lt, B, P, K, S, 2) ego-frame xy at cfg.traj_times
-    traj_logits: torch.Tensor  # (Lt, B, P, K)
-    traj_anchor: torch.Tensor  # (B, P, K, S, 2) intention anchors, ego frame
-    traj_index: torch.Tensor  # (B, P) into the matching queries
-    timestamp: torch.Tensor  # (B,) int64 us, data time of the frame
-    ego_to_global: torch.Tensor  # (B, 4, 4) float64
-    intrinsics: torch.Tensor  # (B, N, 3, 3) (for the dense targets)
-    sensor_to_ego: torch.Tensor  # (B, N, 4, 4)
-    dn: DenoisingQueries | None = None
-    dn_logits: torch.Tensor | None = None  # (L, B, D, classes)
-    dn_code: torch.Tensor | None = None  # (L, B, D, 10)
-    dense: DenseOutput | None = None  # dense head outputs (training, or with proposals)
-
-    def scores(self) -> torch.Tensor:
-        """(B, M) best class probability of each matching query, -1 where invalid."""
-        return self.logits[-1].sigmoid().amax(-1).masked_fill(~self.query_valid, -1.0)
 
 
 class LASPDetector(nn.Module):
@@ -79,7 +46,6 @@ class LASPDetector(nn.Module):
         self.dense = DenseHead(cfg) if cfg.aux_dense else None
         self.proposals = ProposalQueries(cfg) if cfg.num_proposals > 0 else None
         self.dn_label = nn.Embedding(cfg.num_classes, c)
-        self._criterion = None
 
     # -- state
     @property
@@ -208,21 +174,6 @@ class LASPDetector(nn.Module):
             outputs.append(out)
         assert memory is not None
         return outputs, memory
-
-    def loss(
-        self,
-        outputs: FrameOutput | Sequence[FrameOutput],
-        targets: Sequence[FrameTargets] | Sequence[Sequence[FrameTargets]],
-    ) -> dict[str, torch.Tensor]:
-        """Loss parts and their weighted sum `loss`, averaged over the clip's frames."""
-        from .losses import LASPCriterion
-
-        if self._criterion is None:
-            self._criterion = LASPCriterion(self.cfg)
-        if isinstance(outputs, FrameOutput):
-            return self._criterion(outputs, targets)  # type: ignore[arg-type]
-        parts = [self._criterion(o, t) for o, t in zip(outputs, targets, strict=True)]
-        return {k: torch.stack([p[k] for p in parts]).mean() for k in parts[0]}
 
     # -- streaming
     def step(self, batch: FrameBatch, memory: MemoryQueue | None = None,

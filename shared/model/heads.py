@@ -14,10 +14,22 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
+from ..classes import ATTRIBUTE_INDEX, CLASS_ATTRIBUTES, DETECTION_CLASSES
 from .config import ModelConfig
+from .outputs import DenseOutput
 from .position import denormalize_points, inverse_sigmoid
 
 PRIOR_BIAS = -math.log((1 - 0.01) / 0.01)  # focal-loss prior: start at p = 0.01
+
+
+def attribute_mask(num_classes: int, num_attributes: int) -> torch.Tensor:
+    """(classes, attributes) True where the class may carry the attribute: the attribute
+    head's valid outputs, for the loss and for decoding alike."""
+    mask = torch.zeros(num_classes, num_attributes, dtype=torch.bool)
+    for c, name in enumerate(DETECTION_CLASSES[:num_classes]):
+        for a in CLASS_ATTRIBUTES[name]:
+            mask[c, ATTRIBUTE_INDEX[a]] = True
+    return mask
 
 
 def mlp(cin: int, hidden: int, cout: int, layers: int = 2) -> nn.Sequential:
@@ -156,15 +168,6 @@ class DetectionHead(nn.Module):
             velocity = self.motion(x, centre, velocity, cue)
         code = torch.cat([centre, raw[..., 3:8], velocity], dim=-1)
         return self.cls(x), code, self.attr(x)
-
-
-@dataclass(frozen=True)
-class DenseOutput:
-    """Per-cell outputs of the dense head for B items of N cameras on an h x w feature map."""
-
-    heat: torch.Tensor  # (B, N, classes, h, w) logits of projected box centres
-    depth: torch.Tensor  # (B, N, h, w) log depth (camera z, m) of the centre seen in the cell
-    offset: torch.Tensor | None  # (B, N, 2, h, w) sub-cell (u, v) of that centre, in cells
 
 
 class DenseHead(nn.Module):

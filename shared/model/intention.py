@@ -10,10 +10,12 @@ trajectories layer by layer, re-encoding each layer's endpoints.
 
 from __future__ import annotations
 
+import warnings
 from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
+from scipy.cluster.vq import kmeans2
 from torch import nn
 
 from ..classes import DETECTION_CLASSES
@@ -34,24 +36,15 @@ def kmeans(points: np.ndarray, k: int, seed: int, iters: int = 100) -> np.ndarra
 
     With fewer distinct points than k, the missing centres repeat existing ones.
     """
-    rng = np.random.default_rng(seed)
     pts = np.asarray(points, np.float64)
     distinct = np.unique(pts, axis=0)
     if len(distinct) <= k:
         reps = np.resize(np.arange(len(distinct)), k)
         return distinct[reps]
-    centres = [pts[rng.integers(len(pts))]]
-    for _ in range(1, k):
-        d2 = ((pts[:, None] - np.array(centres)[None]) ** 2).sum(-1).min(1)
-        centres.append(pts[rng.choice(len(pts), p=d2 / d2.sum())])
-    c = np.array(centres)
-    for _ in range(iters):
-        assign = ((pts[:, None] - c[None]) ** 2).sum(-1).argmin(1)
-        new = np.array([pts[assign == j].mean(0) if np.any(assign == j) else c[j]
-                        for j in range(k)])
-        if np.allclose(new, c):
-            break
-        c = new
+    with warnings.catch_warnings():
+        # a centre left without points keeps its place, which is what we want
+        warnings.filterwarnings("ignore", "One of the clusters is empty")
+        c, _ = kmeans2(pts, k, iter=iters, minit="++", rng=np.random.default_rng(seed))
     # a stable order: by distance travelled, then angle (modes comparable across seeds)
     order = np.lexsort((np.arctan2(c[:, 1], c[:, 0]), np.round(np.hypot(c[:, 0], c[:, 1]), 3)))
     return c[order]

@@ -19,11 +19,11 @@ from collections.abc import Sequence
 import torch
 import torch.nn.functional as F
 
-from ..classes import DETECTION_CLASSES
 from .config import ModelConfig
-from .detector import FrameOutput
+from .heads import attribute_mask
 from .inputs import FrameTargets
 from .matching import hungarian_match
+from .outputs import FrameOutput
 
 
 def sigmoid_focal_loss(logits: torch.Tensor, target: torch.Tensor, alpha: float = 0.25,
@@ -100,16 +100,21 @@ def dense_targets(
 
 
 class LASPCriterion:
+    """The loss of one frame (`__call__`) or a clip (`clip`); training builds and holds it.
+
+    It has no parameters or buffers, so checkpoints (the model's state dict) never held it.
+    """
+
     def __init__(self, cfg: ModelConfig) -> None:
         self.cfg = cfg
         self.code_weights = torch.tensor(cfg.code_weights)
-        # attributes a class may carry, (classes, attributes)
-        from ..classes import ATTRIBUTE_INDEX, CLASS_ATTRIBUTES
-        mask = torch.zeros(cfg.num_classes, cfg.num_attributes, dtype=torch.bool)
-        for c, name in enumerate(DETECTION_CLASSES[: cfg.num_classes]):
-            for a in CLASS_ATTRIBUTES[name]:
-                mask[c, ATTRIBUTE_INDEX[a]] = True
-        self.attr_mask = mask
+        self.attr_mask = attribute_mask(cfg.num_classes, cfg.num_attributes)
+
+    def clip(self, outputs: Sequence[FrameOutput], targets: Sequence[Sequence[FrameTargets]]
+             ) -> dict[str, torch.Tensor]:
+        """Loss parts and their weighted sum `loss`, averaged over the clip's frames."""
+        parts = [self(o, t) for o, t in zip(outputs, targets, strict=True)]
+        return {k: torch.stack([p[k] for p in parts]).mean() for k in parts[0]}
 
     def _box_l1(self, pred: torch.Tensor, gt_code: torch.Tensor, gt_vel: torch.Tensor
                 ) -> torch.Tensor:

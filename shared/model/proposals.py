@@ -15,7 +15,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from .config import ModelConfig
-from .heads import DenseOutput
+from .outputs import DenseOutput
 from .position import normalize_points
 
 

@@ -51,10 +51,6 @@ class IntervalSpec:
             raise ValueError(f"--interval-ms {text}: must be > 0")
         return cls(label=f"fixed:{ms:g}ms", fixed_ms=ms)
 
-    @property
-    def irregular(self) -> bool:
-        return self.profile is not None
-
     def schedule(self, frames: list[Frame], frame_ms: float, rng: np.random.Generator
                  ) -> list[Frame]:
         """The frames of one scene this interval takes, starting at its first."""

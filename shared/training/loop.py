@@ -31,6 +31,7 @@ from ..model import (
     make_batch,
     save_checkpoint,
 )
+from ..model.losses import LASPCriterion
 from ..model.precision import compute_precision, outputs_to_float
 from .config import TrainConfig, TrainConfigError
 from .sampling import Clip, ClipSampler, clip_frames, step_rng
@@ -104,8 +105,8 @@ def init_from_checkpoint(model: LASPDetector, path: str | Path, reinit: tuple[st
 
 
 def training_step(
-    model: LASPDetector, opt: torch.optim.Optimizer, frames: list, targets: list,
-    precision: str, grad_clip: float,
+    model: LASPDetector, criterion: LASPCriterion, opt: torch.optim.Optimizer, frames: list,
+    targets: list, precision: str, grad_clip: float,
 ) -> tuple[dict[str, torch.Tensor], float, bool]:
     """Forward (in `precision`), fp32 loss, clipped update; (losses, grad norm, finite).
 
@@ -113,7 +114,7 @@ def training_step(
     """
     with compute_precision(precision):
         outputs, _ = model.forward_clip(frames, targets)
-    losses = model.loss([outputs_to_float(o) for o in outputs], targets)
+    losses = criterion.clip([outputs_to_float(o) for o in outputs], targets)
     opt.zero_grad(set_to_none=True)
     finite = bool(torch.isfinite(losses["loss"]))
     grad_norm = float("nan")
@@ -169,6 +170,7 @@ def train(
                                               seed=cfg.seed, frame_stride=cfg.intention_stride)
             model = LASPDetector(mcfg, intention_points=points)
     model.train()
+    criterion = LASPCriterion(model.cfg)
     opt = make_optimizer(model, cfg)
     elapsed = 0.0
     if resume:
@@ -208,7 +210,7 @@ def train(
                 group["lr"] = lr
             clips = sampler.batch(step_rng(cfg.seed, step), cfg.batch_size)
             frames, targets = clip_tensors(ds, clips, mcfg)
-            losses, grad_norm, finite = training_step(model, opt, frames, targets,
+            losses, grad_norm, finite = training_step(model, criterion, opt, frames, targets,
                                                       cfg.precision, cfg.grad_clip)
             skipped += not finite
             dt = time.perf_counter() - t0

@@ -1,4 +1,5 @@
-"""Random but nuScenes-like GT / prediction sets, for agreement tests and benchmarks.
+"""Random but nuScenes-like GT / prediction sets, for agreement tests and benchmarks
+(bench/bench_metrics.py puts tests/ on its path for it).
 
 Not a world model: boxes scattered around an ego position, detections made from
 GT by noise, duplicates, class confusion and false positives, with the awkward
@@ -13,8 +14,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..boxes import Boxes
-from ..classes import ATTRIBUTE_INDEX, CLASS_ATTRIBUTES, DETECTION_CLASSES
+from lasp.shared.boxes import Boxes
+from lasp.shared.classes import ATTRIBUTE_INDEX, CLASS_ATTRIBUTES, DETECTION_CLASSES
 
 _TYPICAL_WLH = np.array([
     [1.9, 4.6, 1.7], [2.5, 6.9, 2.8], [2.9, 11.0, 3.5], [2.9, 12.0, 3.9], [2.8, 6.4, 3.2],
