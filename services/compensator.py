@@ -19,8 +19,8 @@ from lasp.shared.settings import default
 
 log = logging.getLogger("lasp.services.compensator")
 
-SPEC = NodeSpec("compensator", subscribes=("ticks", "detections", "control"),
-                publishes=("stream", "control"))
+SPEC = NodeSpec("compensator", subscribes=("ticks", "detections", "control", "alive"),
+                publishes=("stream", "control", "alive"))
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

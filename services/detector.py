@@ -23,8 +23,8 @@ from lasp.shared.throttle import DEFAULT_PERIOD_US, check_period
 
 log = logging.getLogger("lasp.services.detector")
 
-SPEC = NodeSpec("detector", subscribes=("frames", "control", "clock"),
-                publishes=("detections", "control"))
+SPEC = NodeSpec("detector", subscribes=("frames", "control", "clock", "alive"),
+                publishes=("detections", "control", "alive"))
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

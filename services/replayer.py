@@ -30,7 +30,7 @@ from lasp.shared.settings import default
 log = logging.getLogger("lasp.services.replayer")
 
 SPEC = NodeSpec("replayer", subscribes=("control", "alive"),
-                publishes=("frames", "ticks", "clock", "control"))
+                publishes=("frames", "ticks", "clock", "control", "alive"))
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

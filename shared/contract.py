@@ -60,9 +60,9 @@ CONTRACT: dict[str, Family] = {
         # The replayer's queryable (epoch and NTP-style probes); "subscribers" query it.
         Family("clock", "lasp/<run>/clock", None, True, False, "INTERACTIVE_HIGH", True,
                ("replayer",), ("detector", "scorer")),
-        # Liveliness tokens: every service holds one; these watch them.
+        # Liveliness tokens: every service holds one (the Bus declares it) and watches them.
         Family("alive", "lasp/<run>/alive/<service>", None, True, False, "DATA", False,
-               ("router", *_ALL), ("router", "replayer", "scorer")),
+               ("router", *_ALL), ("router", *_ALL)),
     )
 }
 

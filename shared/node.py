@@ -47,7 +47,22 @@ def add_node_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--metrics-port", type=int, default=int(default("LASP_METRICS_PORT")),
                         help="Prometheus /metrics port, 0 = off (env LASP_METRICS_PORT)")
     parser.add_argument("--log-level", default=default("LASP_LOG_LEVEL"))
+    parser.add_argument("--upstream-timeout", type=_non_negative,
+                        default=float(default("LASP_UPSTREAM_TIMEOUT")),
+                        help="seconds the replayer may be gone (its liveliness token) before "
+                        "this service ends its run; rides out a router restart "
+                        "(env LASP_UPSTREAM_TIMEOUT)")
     BusConfig.add_arguments(parser)
+
+
+def _non_negative(v: str) -> float:
+    try:
+        x = float(v)
+    except ValueError:
+        x = -1.0
+    if not x >= 0:
+        raise argparse.ArgumentTypeError(f"must be a number of seconds >= 0, got {v!r}")
+    return x
 
 
 def setup_logging(level: str, service: str) -> None:
@@ -131,6 +146,10 @@ class Node:
         self.name, self.spec, self.run = name, spec, args.run
         self.stop = threading.Event()  # stop now: a signal or a shutdown control
         self.ended = threading.Event()  # the replayer's end of stream has arrived
+        self.lost = threading.Event()  # the replayer was gone longer than upstream_timeout
+        self.upstream_timeout = float(getattr(args, "upstream_timeout", 5.0))
+        self._gone_since: float | None = None
+        self.alive: AliveWatcher | None = None
         self.clock: OffsetEstimate | None = None
         self._mail = _Mailbox()
         self._previous: dict[int, Any] = {}
@@ -146,6 +165,31 @@ class Node:
         self._subs: list[Subscription] = []
         if "control" in spec.subscribes:
             self._subscribe_control()
+        if "alive" in spec.subscribes:
+            self.alive = self.bus.watch_alive(self._on_alive)
+
+    def _on_alive(self, service: str, up: bool) -> None:
+        if service != REPLAYER or self.name == REPLAYER:
+            return
+        if up:
+            if self._gone_since is not None:
+                log.info("the replayer is back after %.1f s",
+                         time.monotonic() - self._gone_since)
+            self._gone_since = None
+        else:
+            self._gone_since = time.monotonic()
+            log.warning("the replayer is gone; waiting %.1f s for it", self.upstream_timeout)
+        self._mail.wake()
+
+    def _upstream_lost(self) -> bool:
+        """The replayer has been gone for longer than `upstream_timeout` (then `lost` is set)."""
+        since = self._gone_since
+        if since is not None and not self.ended.is_set() and not self.lost.is_set() and (
+                time.monotonic() - since > self.upstream_timeout):
+            log.warning("the replayer has been gone %.1f s without its end of stream: ending",
+                        time.monotonic() - since)
+            self.lost.set()
+        return self.lost.is_set()
 
     # -- lifecycle
     def __enter__(self) -> Node:
@@ -202,15 +246,22 @@ class Node:
         return self.bus.publisher(self.key(family, name) if name else self.key(family))
 
     def watch_alive(self, on_change: Callable[[str, bool], None] | None = None) -> AliveWatcher:
+        """A watcher of the run's liveliness tokens of its own (callbacks on its thread)."""
         self.spec.check_subscribe("alive")
         return self.bus.watch_alive(on_change)
 
+    def record(self, family: str, fn: Callable[[str, bytes, int], Any]) -> None:
+        """Call `fn(key, payload, arrival µs)` for every sample of `family`, valid or not."""
+        self.spec.check_subscribe(family)
+        self._subs.append(self.bus.on_raw(self.key(family), fn))
+
     # -- the loop
     def events(self, drain_s: float = 0.0, idle_s: float = 0.2) -> Iterator[Event]:
-        """Every event until stopped, or until `drain_s` after the replayer's end of stream."""
+        """Every event until stopped, or until `drain_s` after the replayer's end of stream
+        (or after it was gone for longer than `upstream_timeout`)."""
         end_at: float | None = None
         while not self.stop.is_set():
-            if self.ended.is_set() and end_at is None:
+            if (self.ended.is_set() or self._upstream_lost()) and end_at is None:
                 end_at = time.monotonic() + drain_s
             if end_at is not None and time.monotonic() >= end_at and not len(self._mail):
                 return

@@ -33,6 +33,8 @@ SETTINGS: dict[str, Setting] = {
         Setting("LASP_RUN", "bench", "run id: the key space lasp/<run>/..."),
         Setting("LASP_METRICS_PORT", "0", "Prometheus /metrics port, 0 = off"),
         Setting("LASP_LOG_LEVEL", "INFO", "log level"),
+        Setting("LASP_UPSTREAM_TIMEOUT", "5", "seconds the replayer may be gone before a "
+                "service ends its run"),
         Setting("LASP_DATA", "", "dataroot (nuScenes layout)"),
         Setting("LASP_SPLIT", "", "scenes of this split in splits.json (default: all)",
                 compose="val"),

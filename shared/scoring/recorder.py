@@ -1,0 +1,76 @@
+"""The scorer's logic while a run plays: every payload into the durable run log first,
+then what the end of the run needs to know (who produced, who finished, the first tick).
+
+No bus here: the scorer service feeds :meth:`Recorder.on_sample` with every raw
+sample of its topics, malformed ones included (the log keeps them; re-scoring
+counts them the same way).
+"""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Callable
+
+from ..contract import REPLAYER, compensator_name
+from ..messages import Control, Detections, MessageError, Stream, Tick, decode
+from ..telemetry import Telemetry
+from .runlog import LogRecord, RunLogWriter
+
+
+class Recorder:
+    """Appends every sample to the run log; tracks producers, finishes and the first tick."""
+
+    def __init__(self, writer: RunLogWriter, telemetry: Telemetry,
+                 on_first_tick: Callable[[], None] | None = None) -> None:
+        self.writer = writer
+        self.lock = threading.Lock()
+        self.records: list[LogRecord] = []
+        self.replayer_done = threading.Event()
+        self.finished: set[str] = set()
+        self.producers: set[str] = set()
+        self._on_first_tick = on_first_tick
+        self._seen_tick = False
+        tm = telemetry
+        self._logged = tm.counter("lasp_scorer_records_total", "Records appended to the run log",
+                                  ["kind"])
+        self._age = tm.histogram("lasp_scorer_detection_age_seconds",
+                                 "Data-time age of the detection behind each stream answer",
+                                 ["method"])
+        self._delay = tm.histogram("lasp_scorer_transport_delay_seconds",
+                                   "Sender wall time to scorer receipt", ["kind"])
+
+    def on_sample(self, topic: str, payload: bytes, recv: int) -> None:
+        with self.lock:
+            self.writer.append(topic, payload, recv_wall=recv)
+            self.records.append(LogRecord(recv, topic, payload))
+        try:
+            msg = decode(payload)
+        except MessageError:
+            self._logged.labels(kind="malformed").inc()
+            return
+        self._logged.labels(kind=type(msg).__name__.lower()).inc()
+        if isinstance(msg, Control) and msg.op == "end_of_stream":
+            if msg.sender == REPLAYER:
+                self.replayer_done.set()
+            else:
+                self.finished.add(msg.sender)
+        elif isinstance(msg, Stream):
+            self.producers.add(compensator_name(msg.method))
+            if msg.has_source:
+                self._age.labels(method=msg.method).observe((msg.t - msg.t0) / 1e6)
+            self._delay.labels(kind="stream").observe(max(0, recv - msg.wall) / 1e6)
+        elif isinstance(msg, Detections):
+            self.producers.add(msg.worker)
+            self._delay.labels(kind="detections").observe(max(0, recv - msg.w_end) / 1e6)
+        elif isinstance(msg, Tick) and not self._seen_tick:
+            self._seen_tick = True
+            if self._on_first_tick is not None:
+                self._on_first_tick()
+
+    def pending(self, alive: frozenset[str] | set[str]) -> set[str]:
+        """Producers still alive that have not sent their end of stream."""
+        return {p for p in self.producers if p not in self.finished and p in alive}
+
+    def snapshot(self) -> list[LogRecord]:
+        with self.lock:
+            return list(self.records)
