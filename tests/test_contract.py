@@ -129,3 +129,7 @@ def test_compose_defaults_are_the_settings_table() -> None:
         assert value == want, (env, value, want)
         checked += 1
     assert checked >= 8
+
+
+def test_the_readme_shows_the_contract_as_it_is() -> None:
+    assert table_markdown() in (REPO / "README.md").read_text()

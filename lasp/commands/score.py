@@ -6,6 +6,8 @@ import argparse
 import sys
 from pathlib import Path
 
+from lasp.shared.settings import GRACE_MS
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("score", help="re-score a run from its run log")
@@ -34,7 +36,7 @@ def _score(args: argparse.Namespace) -> int:
     except (RunLogError, DatasetError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    grace = args.grace_ms if args.grace_ms is not None else float(meta.get("grace_ms", 50.0))
+    grace = args.grace_ms if args.grace_ms is not None else float(meta.get("grace_ms", GRACE_MS))
     out = Path(args.out) if args.out else Path(args.log).parent
     report = score_and_report(Path(args.log), ds, grace, out)
     print(format_table(report))

@@ -18,8 +18,6 @@ import numpy as np
 from ..messages import Stream, Tick
 from .records import RunData
 
-DEFAULT_GRACE_MS = 50.0
-
 
 @dataclass(frozen=True)
 class Deadlines:

@@ -17,7 +17,8 @@ from ..data.reader import Dataset
 from ..messages import Detections, Stream, Tick
 from ..metrics import DetectionConfig
 from ..metrics.trajectory import evaluate_trajectories
-from .deadlines import DEFAULT_GRACE_MS, Deadlines, deadlines_of, queries_of, select_outputs
+from ..settings import GRACE_MS
+from .deadlines import Deadlines, deadlines_of, queries_of, select_outputs
 from .detection import detection_metrics
 from .ground_truth import GroundTruthCache, scored_classes
 from .latency import by_age, played_s, stats_ms, worker_stats
@@ -26,7 +27,7 @@ from .run_report import RunReport
 
 
 def score_run(
-    run: RunData, ds: Dataset, grace_ms: float = DEFAULT_GRACE_MS, with_age_bins: bool = True
+    run: RunData, ds: Dataset, grace_ms: float = GRACE_MS, with_age_bins: bool = True
 ) -> RunReport:
     """The whole evaluation of a run: per-method online and offline metrics, latency stats."""
     deadlines = deadlines_of(run)
