@@ -6,7 +6,8 @@ nothing and `lasp score --log` gives the same numbers. While the run plays,
 Prometheus gauges show the online mAP/NDS per method; after the replayer's end
 of stream (or once it has been gone past `--upstream-timeout`) the scorer waits
 for the workers and compensators still alive to finish, then scores the log and
-writes report.json/.md and plots (shared/scoring/ holds the logic).
+writes report.json/.md and plots (shared/scoring/ holds the logic). Its exit code
+is the run's outcome: 0 complete, 3 partial, 4 failed (nothing to score).
 """
 
 from __future__ import annotations
@@ -21,8 +22,9 @@ from lasp.shared.data.errors import DatasetError
 from lasp.shared.data.reader import Dataset
 from lasp.shared.node import Node, add_node_arguments
 from lasp.shared.scoring.live import LiveGauges
+from lasp.shared.scoring.outcome import COMPLETE, FAILED, PARTIAL
 from lasp.shared.scoring.recorder import Recorder
-from lasp.shared.scoring.report import format_table
+from lasp.shared.scoring.report import format_table, outcome_lines
 from lasp.shared.scoring.run import score_and_report
 from lasp.shared.scoring.runlog import RunLogWriter
 from lasp.shared.settings import default
@@ -32,6 +34,7 @@ log = logging.getLogger("lasp.services.scorer")
 SPEC = NodeSpec("scorer", subscribes=("ticks", "detections", "stream", "control", "clock",
                                       "alive"), publishes=("control", "alive"))
 RECORDED = ("ticks", "detections", "stream", "control")
+EXIT_CODES = {COMPLETE: 0, PARTIAL: 3, FAILED: 4}  # the run's outcome is the exit code
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -71,6 +74,7 @@ def run(args: argparse.Namespace) -> int:
                                           "clock_delay_us": c.delay_us})))
         for fam in RECORDED:
             node.record(fam, rec.on_sample)
+        node.on_alive(rec.on_alive)
         gauges = LiveGauges(node.telemetry)
         gauges.start(args.live_every, rec.snapshot, ds, args.grace_ms)
         log.info("scoring run %s into %s", args.run, out)
@@ -87,9 +91,11 @@ def run(args: argparse.Namespace) -> int:
         writer.sync()
         report = score_and_report(out / "run.log", ds, args.grace_ms, out)
         gauges.set_from(report)
-        print(format_table(report), flush=True)
-        log.info("report written to %s", out / "report.md")
-    return 0
+        print("\n".join(outcome_lines(report)), flush=True)
+        if report.status != FAILED:  # a table of nothing is not printed
+            print(format_table(report), flush=True)
+        log.info("report written to %s (%s)", out / "report.md", report.status)
+    return EXIT_CODES[report.status]
 
 
 def _await_finish(node: Node, rec: Recorder, timeout: float) -> None:

@@ -150,6 +150,7 @@ class Node:
         self.upstream_timeout = float(getattr(args, "upstream_timeout", 5.0))
         self._gone_since: float | None = None
         self.alive: AliveWatcher | None = None
+        self._alive_listeners: list[Callable[[str, bool], None]] = []
         self.clock: OffsetEstimate | None = None
         self._mail = _Mailbox()
         self._previous: dict[int, Any] = {}
@@ -168,7 +169,16 @@ class Node:
         if "alive" in spec.subscribes:
             self.alive = self.bus.watch_alive(self._on_alive)
 
+    def on_alive(self, fn: Callable[[str, bool], None]) -> None:
+        """Also call `fn(service, up)` on every liveliness change (on the watcher's thread)."""
+        self._alive_listeners.append(fn)
+
     def _on_alive(self, service: str, up: bool) -> None:
+        for fn in list(self._alive_listeners):
+            try:
+                fn(service, up)
+            except Exception:
+                log.exception("liveliness listener failed")
         if service != REPLAYER or self.name == REPLAYER:
             return
         if up:

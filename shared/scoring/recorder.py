@@ -11,9 +11,13 @@ from __future__ import annotations
 import threading
 from collections.abc import Callable
 
+import msgpack
+
+from ..clock import now_us
 from ..contract import REPLAYER, compensator_name
 from ..messages import Control, Detections, MessageError, Stream, Tick, decode
 from ..telemetry import Telemetry
+from .records import ALIVE_TOPIC
 from .runlog import LogRecord, RunLogWriter
 
 
@@ -38,6 +42,11 @@ class Recorder:
                                  ["method"])
         self._delay = tm.histogram("lasp_scorer_transport_delay_seconds",
                                    "Sender wall time to scorer receipt", ["kind"])
+        # labelled `peer`: `service` is every sample's own label (the scorer)
+        self._up = tm.gauge("lasp_scorer_peer_up",
+                            "1 while the service's liveliness token is seen, else 0", ["peer"])
+        self._gone = tm.counter("lasp_scorer_peer_gone_total",
+                                "Times the service's liveliness token vanished", ["peer"])
 
     def on_sample(self, topic: str, payload: bytes, recv: int) -> None:
         with self.lock:
@@ -66,6 +75,15 @@ class Recorder:
             self._seen_tick = True
             if self._on_first_tick is not None:
                 self._on_first_tick()
+
+    def on_alive(self, service: str, up: bool) -> None:
+        """Log a liveliness change (outages are found from these when the log is scored)."""
+        payload = msgpack.packb({"service": service, "up": up}, use_bin_type=True)
+        with self.lock:
+            self.writer.append(ALIVE_TOPIC, payload, recv_wall=now_us())
+        self._up.labels(peer=service).set(1 if up else 0)
+        if not up:
+            self._gone.labels(peer=service).inc()
 
     def pending(self, alive: frozenset[str] | set[str]) -> set[str]:
         """Producers still alive that have not sent their end of stream."""

@@ -10,9 +10,13 @@ from __future__ import annotations
 from collections import defaultdict
 from dataclasses import dataclass, field
 
+import msgpack
+
 from ..messages import Control, Detections, MessageError, Stream, Tick, decode
 from ..topics import family
 from .runlog import META_TOPIC, LogRecord, meta_of
+
+ALIVE_TOPIC = "_alive"  # a liveliness change the scorer saw: {"service": str, "up": bool}
 
 
 @dataclass
@@ -26,6 +30,7 @@ class RunData:
     controls: list[tuple[int, Control]] = field(default_factory=list)
     malformed: dict[str, int] = field(default_factory=lambda: defaultdict(int))
     duplicates: int = 0
+    alive: list[tuple[int, str, bool]] = field(default_factory=list)  # (recv, service, up)
 
 
 def parse_records(records: list[LogRecord]) -> RunData:
@@ -34,6 +39,9 @@ def parse_records(records: list[LogRecord]) -> RunData:
     seen: set[tuple] = set()
     for rec in records:
         if rec.topic == META_TOPIC:
+            continue
+        if rec.topic == ALIVE_TOPIC:
+            _alive_event(run, rec)
             continue
         try:
             msg = decode(rec.payload)
@@ -55,6 +63,14 @@ def parse_records(records: list[LogRecord]) -> RunData:
         elif isinstance(msg, Control):
             run.controls.append((rec.recv_wall, msg))
     return run
+
+
+def _alive_event(run: RunData, rec: LogRecord) -> None:
+    try:
+        ev = msgpack.unpackb(rec.payload, raw=False)
+        run.alive.append((rec.recv_wall, str(ev["service"]), bool(ev["up"])))
+    except (ValueError, TypeError, KeyError, msgpack.UnpackException):
+        run.malformed[ALIVE_TOPIC] += 1
 
 
 def _malformed_key(topic: str) -> str:

@@ -47,9 +47,35 @@ def method_rows(report: Report) -> list[dict]:
                 "latency_p95_ms": w.get("worker_latency_ms", {}).get("p95"),
                 "drop_rate": w.get("drop_rate"),
                 "age_p50_ms": e["detection_age_ms"].get("p50"),
+                "unanswered": e.get("unanswered"),
+                "marked": e.get("marked"),
             }
         )
     return rows
+
+
+def outcome_lines(report: Report) -> list[str]:
+    """The run's status and, unless it is complete, every reason (report.md and console)."""
+    out = as_dict(report).get("outcome") or {}
+    status = out.get("status", "unknown")
+    lines = [f"**Outcome: {status}**"]
+    lines += [f"- {r}" for r in out.get("reasons", [])]
+    return lines
+
+
+def outage_table(report: Report) -> list[str]:
+    """Every outage of the run as a Markdown table (none: no lines)."""
+    rows = as_dict(report).get("outages") or []
+    if not rows:
+        return []
+    lines = ["| service | kind | from (s) | to (s) | duration (s) | ticks missed | "
+             "detections missed |", "|" + "---|" * 7]
+    for o in rows:
+        lines.append(f"| {o['service']} | {o['kind']} | {_f(o['start_s'], 1)} | "
+                     f"{_f(o['end_s'], 1) if o['end_s'] is not None else 'never back'} | "
+                     f"{_f(o['duration_s'], 1)} | {o['ticks_missed']} | "
+                     f"{o['detections_missed']} |")
+    return lines
 
 
 def format_table(report: Report) -> str:
@@ -60,8 +86,10 @@ def format_table(report: Report) -> str:
     )
     lines = [head, "|" + "---|" * 10]
     for r in method_rows(report):
+        name = r["method"] if not r["marked"] else (
+            f"{r['method']} (**{r['marked']}**; {r['unanswered']} unanswered)")
         lines.append(
-            f"| {r['method']} | {_f(r['online_mAP'])} | {_f(r['online_NDS'])} | "
+            f"| {name} | {_f(r['online_mAP'])} | {_f(r['online_NDS'])} | "
             f"{_f(r['online_mATE'])} | {_f(r['offline_mAP'])} | {_f(r['ratio'])} | "
             f"{_f(r['latency_p50_ms'], 1)} | {_f(r['latency_p95_ms'], 1)} | "
             f"{_f(r['drop_rate'])} | {_f(r['age_p50_ms'], 1)} |"
@@ -77,6 +105,12 @@ def markdown(report: Report) -> str:
         lines += [f"**Detector:** {report['detector']}", ""]
     if report.get("error"):
         lines += [f"**Error:** {report['error']}", ""]
+    if report.get("outcome"):
+        lines += [*outcome_lines(report), ""]
+    if report.get("outages"):
+        lines += ["## Outages", "", "Seconds from the first tick; gone = liveliness token "
+                  "lost, stalled = no results while ticks flowed.", "",
+                  *outage_table(report), ""]
     lines += [
         f"Queries: {report.get('queries')}, grace {report.get('grace_ms')} ms. "
         "Online = what had arrived by each query time (stale answers count, missing ones "

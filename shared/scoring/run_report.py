@@ -60,7 +60,13 @@ class RunReport:
     offline: dict[str, dict] = field(default_factory=dict)  # worker -> metrics
     trajectory: dict | None = None
     ground_truth_missing: int = 0
+    outages: list[dict] = field(default_factory=list)  # Outage.to_dict(), seconds from 1st tick
+    outcome: dict = field(default_factory=dict)  # {"status": complete|partial|failed, "reasons"}
     source: LogSummary | None = None  # set by score_and_report, not by score_run
+
+    @property
+    def status(self) -> str:
+        return str(self.outcome.get("status", "failed"))
 
     def to_dict(self) -> dict:
         """The report.json document (same keys, order and values as ever)."""
@@ -87,6 +93,7 @@ class RunReport:
                 "trajectory": self.trajectory,
                 "ground_truth_missing": self.ground_truth_missing,
             }
+        d |= {"outages": self.outages, "outcome": self.outcome}
         if self.source is not None:
             d |= self.source.to_dict()
         return d

@@ -13,6 +13,7 @@ from collections import defaultdict
 import numpy as np
 
 from ..boxes import Boxes
+from ..contract import compensator_name
 from ..data.reader import Dataset
 from ..messages import Detections, Stream, Tick
 from ..metrics import DetectionConfig
@@ -22,6 +23,8 @@ from .deadlines import Deadlines, deadlines_of, queries_of, select_outputs
 from .detection import detection_metrics
 from .ground_truth import GroundTruthCache, scored_classes
 from .latency import by_age, played_s, stats_ms, worker_stats
+from .outages import Outage, find_outages
+from .outcome import run_outcome
 from .records import RunData, described_detectors, replayer_counts
 from .run_report import RunReport
 
@@ -43,12 +46,13 @@ def score_run(
     }
     if not queries:
         error = "the log holds no ticks: nothing was played or nothing reached the scorer"
-        return RunReport(**head, error=error)
+        return RunReport(**head, error=error, outcome=run_outcome(run, [], error, []))
     keys = [(q.scene, q.t) for q in queries]
     classes = scored_classes(gt_cache, keys)
     head |= {"scorer_clock_offset_us": deadlines.offset_us, "classes": list(classes)}
     if not classes:
-        return RunReport(**head, error="no ground truth at any query time")
+        error = "no ground truth at any query time"
+        return RunReport(**head, error=error, outcome=run_outcome(run, [], error, []))
     config = DetectionConfig(class_names=classes)
     offline = _offline(run, gt_cache, config)
     played = played_s(queries)
@@ -60,8 +64,13 @@ def score_run(
         )
         for method, streams in sorted(run.streams.items())
     }
+    outages = find_outages(run)
+    origin = min(r for r, _ in run.ticks)
+    _mark_gone_compensators(methods, outages, run, origin)
     return RunReport(
         **head,
+        outages=[o.to_dict(origin) for o in outages],
+        outcome=run_outcome(run, outages, None, list(methods)),
         methods=methods,
         workers=workers,
         played_s=played,
@@ -118,6 +127,23 @@ def _method_entry(
     if with_age_bins:
         entry["mAP_by_age_ms"] = by_age(gt_cache, queries, chosen, config)
     return entry
+
+
+def _mark_gone_compensators(methods: dict[str, dict], outages: list[Outage], run: RunData,
+                            origin: int) -> None:
+    """A method whose compensator was gone or never finished says so in its entry (`marked`),
+    so its row is not read as if it had run."""
+    finished = {c.sender for _, c in run.controls if c.op == "end_of_stream"}
+    for method, entry in methods.items():
+        name = compensator_name(method)
+        gone = [o for o in outages if o.service == name]
+        notes = [f"gone at {(o.start_us - origin) / 1e6:.1f} s"
+                 + (", never back" if o.end_us is None else
+                    f" for {(o.end_us - o.start_us) / 1e6:.1f} s") for o in gone]
+        if name not in finished:
+            notes.append("no end of stream")
+        if notes:
+            entry["marked"] = "; ".join(notes)
 
 
 def _ratio(a: float | None, b: float | None) -> float | None:
