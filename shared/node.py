@@ -170,8 +170,11 @@ class Node:
             self.alive = self.bus.watch_alive(self._on_alive)
 
     def on_alive(self, fn: Callable[[str, bool], None]) -> None:
-        """Also call `fn(service, up)` on every liveliness change (on the watcher's thread)."""
+        """Also call `fn(service, up)` on every liveliness change (on the watcher's thread),
+        starting with an `up` for each service alive now."""
         self._alive_listeners.append(fn)
+        for service in sorted(self.alive.alive if self.alive else ()):
+            fn(service, True)
 
     def _on_alive(self, service: str, up: bool) -> None:
         for fn in list(self._alive_listeners):

@@ -48,6 +48,7 @@ def method_rows(report: Report) -> list[dict]:
                 "drop_rate": w.get("drop_rate"),
                 "age_p50_ms": e["detection_age_ms"].get("p50"),
                 "unanswered": e.get("unanswered"),
+                "stale": e.get("stale"),
                 "marked": e.get("marked"),
             }
         )
@@ -87,7 +88,8 @@ def format_table(report: Report) -> str:
     lines = [head, "|" + "---|" * 10]
     for r in method_rows(report):
         name = r["method"] if not r["marked"] else (
-            f"{r['method']} (**{r['marked']}**; {r['unanswered']} unanswered)")
+            f"{r['method']} (**{r['marked']}**; {r['unanswered']} unanswered, "
+            f"{r['stale']} stale)")
         lines.append(
             f"| {name} | {_f(r['online_mAP'])} | {_f(r['online_NDS'])} | "
             f"{_f(r['online_mATE'])} | {_f(r['offline_mAP'])} | {_f(r['ratio'])} | "
@@ -162,8 +164,21 @@ def markdown(report: Report) -> str:
         ]
     if report.get("malformed"):
         lines += [f"Malformed messages dropped: {report['malformed']}", ""]
+    if skipped := skipped_line(report):
+        lines += [f"**Run log:** {skipped}", ""]
     lines += ["Plots: `latency.png`, `score_vs_age.png`, `methods.png`.", ""]
     return "\n".join(lines)
+
+
+def skipped_line(report: Report) -> str | None:
+    """One line on the damaged records the log reader skipped, None if it skipped none."""
+    log = as_dict(report).get("log") or {}
+    if not log.get("skipped"):
+        return None
+    offsets = ", ".join(str(o) for o in log.get("skipped_offsets", []))
+    more = ", ..." if log["skipped"] > len(log.get("skipped_offsets", [])) else ""
+    return (f"{log['skipped']} damaged record(s) skipped ({log.get('skipped_bytes')} bytes at "
+            f"byte offsets {offsets}{more}); every valid record was scored")
 
 
 def write_report(

@@ -60,9 +60,10 @@ def score_run(
     replayer = replayer_counts(run)
     methods = {
         method: _method_entry(
-            streams, queries, deadlines, grace_ms, gt_cache, config, offline, with_age_bins
+            run.streams.get(method, []), queries, deadlines, grace_ms, gt_cache, config,
+            offline, with_age_bins,
         )
-        for method, streams in sorted(run.streams.items())
+        for method in sorted(set(run.streams) | _compensators_seen(run))
     }
     outages = find_outages(run)
     origin = min(r for r, _ in run.ticks)
@@ -127,6 +128,13 @@ def _method_entry(
     if with_age_bins:
         entry["mAP_by_age_ms"] = by_age(gt_cache, queries, chosen, config)
     return entry
+
+
+def _compensators_seen(run: RunData) -> set[str]:
+    """Methods whose compensator held a liveliness token during the run: scored even if
+    none of their answers arrived (then every query is unanswered)."""
+    prefix = compensator_name("")
+    return {s[len(prefix):] for _, s, up in run.alive if up and s.startswith(prefix)}
 
 
 def _mark_gone_compensators(methods: dict[str, dict], outages: list[Outage], run: RunData,

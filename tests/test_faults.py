@@ -1,0 +1,137 @@
+"""Fault injection on the real topology: every fault ends in an honest report.
+
+Each test runs `lasp bench`'s launcher (all services as processes over Zenoh on
+loopback, the noisy-GT replay detector) on one 14-second scene and injects one
+fault: the router killed and restarted, a compensator killed, the detector
+stopped for 5 s, the replayer killed.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from synth_world import make_world
+from test_bench_e2e import _pids, _start
+from zenoh_helpers import wait_for
+
+from lasp.experiment.launcher import BenchResult
+
+pytestmark = pytest.mark.slow
+
+RUN_S = 14.0
+
+
+@pytest.fixture(scope="module")
+def world(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """Two 14-second scenes; the val one is played."""
+    return make_world(tmp_path_factory.mktemp("fault-world"), scenes=2, duration=RUN_S,
+                      width=160, height=90, split_val=0.5)
+
+
+def _playing(tmp: Path, run: str) -> dict:
+    """Wait until the replayer plays (its log says so); the run's pids."""
+    log = tmp / "runs" / run / "logs" / "replayer.log"
+    assert wait_for(lambda: log.is_file() and "playing" in log.read_text(), 90), "never played"
+    time.sleep(3.0)  # the first frame comes 1 s after "playing" (--lead)
+    return _pids(tmp, run)
+
+
+def _finish(th, box: dict) -> BenchResult:
+    th.join(240)
+    assert not th.is_alive(), "the run did not end"
+    return box["result"]
+
+
+def test_a_router_restart_is_ridden_out_and_recorded(world: Path, tmp_path: Path) -> None:
+    th, box, port = _start(world, tmp_path, "router")
+    pids = _playing(tmp_path, "router")
+    os.kill(pids["router"], signal.SIGKILL)
+    time.sleep(2.0)
+    env = {**os.environ, "LASP_RUN": "router", "LASP_ZENOH_MULTICAST": "false",
+           "LASP_ZENOH_LEASE_MS": "1000"}
+    router = subprocess.Popen(
+        [sys.executable, "-m", "lasp.cli", "serve", "router", "--listen",
+         f"tcp/127.0.0.1:{port}"], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    try:
+        result = _finish(th, box)
+    finally:
+        router.terminate()
+        router.wait(10)
+    report = result.report
+    assert report is not None, result.error
+    assert report["queries"] > 0.8 * RUN_S * 12  # the run went on to its end
+    gone = {o["service"] for o in report["outages"] if o["kind"] == "gone"}
+    assert "replayer" in gone and "detector-0" in gone, report["outages"]
+    assert all(o["end_s"] is not None for o in report["outages"]), "everyone came back"
+    assert report["outcome"]["status"] == "partial"
+    assert any("gone" in r for r in report["outcome"]["reasons"])
+
+
+def test_a_killed_compensator_is_marked_and_the_run_is_partial(world: Path,
+                                                              tmp_path: Path) -> None:
+    th, box, _ = _start(world, tmp_path, "comp")
+    pids = _playing(tmp_path, "comp")
+    os.kill(pids["compensator-kalman"], signal.SIGKILL)
+    result = _finish(th, box)
+    report = result.report
+    assert report is not None, result.error
+    entry = report["methods"]["kalman"]
+    # after its death its last answer serves every query, stale (DESIGN §6)
+    assert "never back" in entry["marked"] and entry["stale"] > report["methods"]["zero-hold"][
+        "stale"]
+    assert "marked" not in report["methods"]["zero-hold"]
+    assert report["outcome"]["status"] == "partial"
+    assert result.exit_codes["scorer"] == 3
+    md = (result.run_dir / "report.md").read_text()
+    assert "kalman (**gone at" in md and "never back" in md
+
+
+def test_a_stopped_detector_is_an_outage(world: Path, tmp_path: Path) -> None:
+    th, box, _ = _start(world, tmp_path, "stall")
+    pids = _playing(tmp_path, "stall")
+    os.kill(pids["detector"], signal.SIGSTOP)
+    time.sleep(5.0)
+    os.kill(pids["detector"], signal.SIGCONT)
+    result = _finish(th, box)
+    report = result.report
+    assert report is not None, result.error
+    mine = [o for o in report["outages"] if o["service"] == "detector-0"]
+    assert mine, report["outages"]
+    assert max(o["duration_s"] or 0 for o in mine) >= 3.0
+    assert report["outcome"]["status"] == "partial"
+
+
+def test_without_the_replayer_every_service_ends_by_itself(world: Path, tmp_path: Path) -> None:
+    th, box, _ = _start(world, tmp_path, "norep")
+    pids = _playing(tmp_path, "norep")
+    t_kill = time.monotonic()
+    os.kill(pids["replayer"], signal.SIGKILL)
+    others = {k: v for k, v in pids.items() if k not in ("replayer", "router", "inputs")}
+
+    def all_gone() -> bool:
+        return all(not _running(p) for p in others.values())
+
+    assert wait_for(all_gone, 60), {k: _running(p) for k, p in others.items()}
+    ended_s = time.monotonic() - t_kill
+    result = _finish(th, box)
+    assert ended_s < 30, ended_s  # upstream timeout 5 s + drain + finish wait
+    report = result.report
+    assert report is not None, result.error
+    assert report["outcome"]["status"] == "partial"
+    assert any("replayer" in r for r in report["outcome"]["reasons"])
+    assert result.exit_codes["scorer"] == 3
+
+
+def _running(pid: int) -> bool:
+    """Alive and not a zombie."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().split(") ", 1)[1][0] != "Z"
+    except (OSError, IndexError):
+        return False
