@@ -1,0 +1,96 @@
+"""Outages and the run outcome, from hand-built run data (the fault tests do it for real)."""
+
+from __future__ import annotations
+
+import numpy as np
+from test_transport import T
+
+from lasp.shared import messages as m
+from lasp.shared.boxes import Boxes
+from lasp.shared.scoring.outages import find_outages, missing_times
+from lasp.shared.scoring.outcome import run_outcome
+from lasp.shared.scoring.records import RunData
+
+W0 = 1_700_000_000_000_000
+DT = 83_333
+
+
+def _run(n: int = 60, lost_ticks: tuple[int, ...] = (), lost_dets: tuple[int, ...] = (),
+         eos: tuple[str, ...] = ("replayer", "detector-0", "compensator-zero-hold")) -> RunData:
+    run = RunData(meta={})
+    for i in range(n):
+        if i not in lost_ticks:
+            tick = m.Tick(scene="s1", index=i, t=T + i * DT, wall=W0 + i * DT)
+            run.ticks.append((W0 + i * DT + 500, tick))
+    for k in range(n // 3):
+        if k in lost_dets:
+            continue
+        i = 3 * k
+        det = m.Detections(worker="detector-0", seq=k, detector="x", scene="s1", index=i,
+                           t0=T + i * DT, w_frame=W0, w_recv=W0, w_start=W0, w_end=W0,
+                           boxes=Boxes.empty())
+        run.detections.append((W0 + i * DT + 200_000, det))
+    end = W0 + n * DT + 1000
+    for sender in eos:
+        counts = {"ticks": n} if sender == "replayer" else {}
+        run.controls.append((end, m.Control(op="end_of_stream", sender=sender, wall=end,
+                                            counts=counts)))
+    return run
+
+
+def test_missing_sequence_numbers_get_interpolated_receive_times() -> None:
+    got = missing_times(np.array([0, 1, 4, 5]), np.array([0, 10, 40, 50]))
+    assert got.tolist() == [20, 30]
+    assert missing_times(np.array([3]), np.array([7])).size == 0
+
+
+def test_a_clean_run_is_complete() -> None:
+    run = _run()
+    assert find_outages(run) == []
+    assert run_outcome(run, [], None, ["zero-hold"]) == {"status": "complete", "reasons": []}
+
+
+def test_a_service_gone_mid_run_is_an_outage_with_what_went_missing() -> None:
+    run = _run(lost_ticks=(20, 21, 22), lost_dets=(6,))  # det 6: received at 1.7 s
+    a, b = W0 + 19 * DT + 600, W0 + 23 * DT
+    run.alive += [(W0, "replayer", True), (a, "replayer", False), (b, "replayer", True),
+                  (W0 + 40 * DT, "compensator-zero-hold", False)]
+    outages = find_outages(run)
+    assert [(o.service, o.kind) for o in outages] == [("replayer", "gone"),
+                                                        ("compensator-zero-hold", "gone")]
+    rep, comp = outages
+    assert rep.ticks_missed == 3 and rep.detections_missed == 1 and rep.end_us == b
+    assert comp.end_us is None
+    out = run_outcome(run, outages, None, ["zero-hold"])
+    assert out["status"] == "partial"
+    assert any("3 ticks never reached" in r for r in out["reasons"])
+    assert any("never came back" in r for r in out["reasons"])
+
+
+def test_going_away_after_the_end_of_stream_is_no_outage() -> None:
+    run = _run()
+    run.alive.append((W0 + 61 * DT, "detector-0", False))
+    assert find_outages(run) == []
+
+
+def test_results_that_stop_while_ticks_flow_are_a_stall() -> None:
+    run = _run(n=120)
+    # the worker's results from 2 s to 6 s never came: a stall, not a liveliness loss
+    run.detections = [(r, d) for r, d in run.detections if not (2e6 < r - W0 < 6e6)]
+    (o,) = find_outages(run)
+    assert o.service == "detector-0" and o.kind == "stalled"
+    assert (o.end_us - o.start_us) / 1e6 > 3.5
+
+
+def test_no_detections_or_no_queries_is_a_failed_run() -> None:
+    run = _run()
+    run.detections = []
+    assert run_outcome(run, [], None, [])["status"] == "failed"
+    assert run_outcome(run, [], "the log holds no ticks", [])["status"] == "failed"
+
+
+def test_a_missing_end_of_stream_is_named() -> None:
+    run = _run(eos=("replayer", "detector-0"))
+    out = run_outcome(run, [], None, ["zero-hold"])
+    assert out["status"] == "partial"
+    assert "no end of stream from compensator-zero-hold" in out["reasons"]
