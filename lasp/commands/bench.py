@@ -13,6 +13,10 @@ import logging
 import sys
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from lasp.experiment.launcher import BenchResult
 
 BENCH_WORLD = {"scenes": 6, "seed": 0, "split_val": 1 / 3}
 
@@ -43,8 +47,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def _bench(args: argparse.Namespace) -> int:
     from lasp.experiment.launcher import BenchConfig, run_bench
+    from lasp.experiment.signals import Interrupted, owned_signals
     from lasp.shared.compose import DEFAULT_COMPOSE, ComposeError
-    from lasp.shared.scoring.report import format_table
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s bench %(message)s")
     data = Path(args.data)
@@ -86,17 +90,33 @@ def _bench(args: argparse.Namespace) -> int:
         env=env,
         timeout_s=args.timeout,
     )
-    try:
-        result = run_bench(cfg)
-    except (ComposeError, RuntimeError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 1
-    if result.report is None:
-        print(
-            f"error: no report was written; see the logs in {result.run_dir / 'logs'}",
-            file=sys.stderr,
-        )
-        return 1
+    with owned_signals():
+        try:
+            result = run_bench(cfg)
+        except Interrupted as exc:
+            print(f"error: stopped by {exc.name} before the run started", file=sys.stderr)
+            return exc.exit_code
+        except ComposeError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 2
+        return _verdict(result)
+
+
+def _verdict(result: BenchResult) -> int:
+    """The table of a complete run (exit 0); else the reasons, and a non-zero exit:
+    128 + the signal if the launcher was stopped by one, 1 for a run that went wrong."""
+    from lasp.shared.scoring.report import format_table
+
+    for note in result.notes:
+        print(f"note: {note}", file=sys.stderr)
+    problems = result.problems()
+    if problems:
+        print(f"error: run {result.run_dir.name} is not complete:", file=sys.stderr)
+        for why in problems:
+            print(f"  - {why}", file=sys.stderr)
+        where = result.run_dir / ("report.md" if result.report else "logs")
+        print(f"see {where} (logs in {result.run_dir / 'logs'})", file=sys.stderr)
+        return 128 + result.interrupted if result.interrupted else 1
     r = result.report
     print()
     if r.get("detector"):

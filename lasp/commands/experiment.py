@@ -33,6 +33,7 @@ def _experiment(args: argparse.Namespace) -> int:
     from lasp.experiment.grid import GridError, check_prerequisites, grid_summary, load_grid
     from lasp.experiment.report import table
     from lasp.experiment.run import run_experiment
+    from lasp.experiment.signals import Interrupted, owned_signals
 
     logging.basicConfig(
         level=logging.INFO if args.verbose else logging.WARNING,
@@ -62,16 +63,21 @@ def _experiment(args: argparse.Namespace) -> int:
     def progress(line: str) -> None:
         print(line, file=sys.stderr, flush=True)
 
-    try:
-        result = run_experiment(grid, data, out, progress=progress)
-    except GridError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+    with owned_signals():
+        try:
+            result = run_experiment(grid, data, out, progress=progress)
+        except GridError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 2
+        except Interrupted as exc:
+            print(f"error: stopped by {exc.name}; the points done so far are in "
+                  f"{out / 'experiment.json'}", file=sys.stderr)
+            return exc.exit_code
     print()
     print(table(result))
-    failed = [p["id"] for p in result["points"] if p["status"] != "ok"]
+    bad = [f"{p['id']} ({p['status']})" for p in result["points"] if p["status"] != "ok"]
     print(f"\nexperiment: {out / 'experiment.md'} (experiment.json and plots beside it)")
-    if failed:
-        print(f"{len(failed)} of {len(result['points'])} points failed: {', '.join(failed)}")
+    if bad:
+        print(f"{len(bad)} of {len(result['points'])} points did not complete: {', '.join(bad)}")
         return 1
     return 0

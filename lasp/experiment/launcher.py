@@ -7,20 +7,22 @@ its report; the others are then stopped (SIGTERM, then SIGKILL). Each service's
 output goes to `<run>/logs/<service>.log`; `<run>/targets.json` lists the
 metrics endpoints (Prometheus file_sd format) and `<run>/pids.json` the processes.
 
+A run that cannot start stops within seconds: until the replayer plays, any
+service that exits has failed the start-up (the replayer would wait for it), so
+the run is stopped at once with that service's last log line as the reason. A stop
+signal to the launcher stops every service in order (processes.py, signals.py).
+
 A run with a `placement` (lasp.shared.netns) puts services on separate test hosts
 (network namespaces): each is started with `ip netns exec`, dials the router at its
 host's address, and has shared memory off (hosts do not share memory, and Zenoh
 would otherwise pass frames through /dev/shm, which namespaces share, around the link).
-If the router or the replayer fails, the run cannot complete: it is stopped at once.
 """
 
 from __future__ import annotations
 
-import contextlib
 import json
 import logging
 import os
-import signal
 import socket
 import subprocess
 import time
@@ -30,13 +32,15 @@ from typing import TYPE_CHECKING
 
 from lasp.shared.compose import (
     DEFAULT_COMPOSE,
-    REPO,
     ComposeError,
     LocalService,
     load_compose,
     local_plan,
 )
 from lasp.shared.ports import free_port
+
+from .processes import ProcessGroup
+from .signals import Interrupted
 
 if TYPE_CHECKING:
     from lasp.shared.netns import Placement
@@ -57,64 +61,43 @@ class BenchConfig:
     placement: Placement | None = None  # services on separate test hosts (network namespaces)
 
 
+SCORER_EXIT = {"partial": 3, "failed": 4}  # services/scorer.py exits with the run's outcome
+
+
 @dataclass
 class BenchResult:
     run_dir: Path
     report: dict | None
     exit_codes: dict[str, int | None]
-    error: str | None = None  # why the run was stopped early (timeout, a vital service failed)
+    error: str | None = None  # why the run was stopped early (timeout, a start-up failure)
+    interrupted: int | None = None  # the signal the launcher was stopped by
+    notes: list[str] = field(default_factory=list)  # what the pre-flight found (coverage)
+    stopped: set[str] = field(default_factory=set)  # services the launcher had to stop
 
+    @property
+    def outcome(self) -> str | None:
+        """The report's status (complete, partial or failed); None if it has none."""
+        return ((self.report or {}).get("outcome") or {}).get("status")
 
-class ProcessGroup:
-    """The started services; stopping is always complete (nothing is left running)."""
-
-    def __init__(self, run_dir: Path) -> None:
-        self.run_dir = run_dir
-        self.procs: dict[str, subprocess.Popen] = {}
-        self.logs = run_dir / "logs"
-        self.logs.mkdir(parents=True, exist_ok=True)
-
-    def start(self, svc: LocalService) -> subprocess.Popen:
-        env = {**os.environ, **svc.env, "PYTHONUNBUFFERED": "1"}
-        out = open(self.logs / f"{svc.name}.log", "wb")  # noqa: SIM115 (owned by the process)
-        proc = subprocess.Popen(
-            svc.argv,
-            env=env,
-            stdout=out,
-            stderr=subprocess.STDOUT,
-            stdin=subprocess.DEVNULL,
-            start_new_session=True,
-            cwd=REPO,
-        )
-        out.close()
-        self.procs[svc.name] = proc
-        self._write_pids()
-        return proc
-
-    def _write_pids(self) -> None:
-        (self.run_dir / "pids.json").write_text(
-            json.dumps({n: p.pid for n, p in self.procs.items()}, indent=1)
-        )
-
-    def stop(self, grace_s: float = 5.0) -> None:
-        for p in self.procs.values():
-            if p.poll() is None:
-                _signal_group(p, signal.SIGTERM)
-        deadline = time.monotonic() + grace_s
-        for p in self.procs.values():
-            try:
-                p.wait(max(0.1, deadline - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                _signal_group(p, signal.SIGKILL)
-                p.wait(5)
-
-    def exit_codes(self) -> dict[str, int | None]:
-        return {n: p.poll() for n, p in self.procs.items()}
-
-
-def _signal_group(p: subprocess.Popen, sig: int) -> None:
-    with contextlib.suppress(ProcessLookupError):
-        os.killpg(p.pid, sig)
+    def problems(self) -> list[str]:
+        """Why this run is not a complete one, one line each (empty: it is)."""
+        out = [self.error] if self.error else []
+        for name, code in self.exit_codes.items():
+            if code == 0 or (self.error or "").startswith(f"{name} exited"):
+                continue
+            if name == "scorer" and SCORER_EXIT.get(self.outcome) == code:
+                continue  # the scorer's code is the outcome, said below
+            if name not in self.stopped:
+                out.append(f"{name} exited with code {code}")
+            elif not self.error:  # stopped at the end of a run, it should have exited cleanly
+                out.append(f"{name} did not stop cleanly (code {code})")
+        if self.report is None:
+            out.append("no report was written")
+        elif self.outcome not in (None, "complete"):
+            reasons = (self.report.get("outcome") or {}).get("reasons") or []
+            why = f": {'; '.join(reasons)}" if reasons else ""
+            out.append(f"the run is {self.outcome}{why}")
+        return out
 
 
 def _wait_port(
@@ -123,7 +106,7 @@ def _wait_port(
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         if proc.poll() is not None:
-            raise RuntimeError(f"the router exited with code {proc.returncode}")
+            raise StartError(f"the router exited with code {proc.returncode}")
         if placement is not None:
             if placement.can_connect("router", port):
                 return
@@ -134,22 +117,16 @@ def _wait_port(
                 return
         except OSError:
             time.sleep(0.1)
-    raise RuntimeError(f"the router did not listen on port {port} within {timeout} s")
+    raise StartError(f"the router did not listen on port {port} within {timeout} s")
 
 
-VITAL = ("router", "replayer")  # without them the run cannot complete
-
-
-def _last_line(path: Path) -> str:
-    try:
-        lines = path.read_text(errors="replace").strip().splitlines()
-    except OSError:
-        return ""
-    return lines[-1][:300] if lines else ""
+class StartError(RuntimeError):
+    """The topology could not be started (a one-shot failed, the router did not listen)."""
 
 
 def run_bench(cfg: BenchConfig) -> BenchResult:
-    """Launch the topology, wait for the report, stop everything."""
+    """Launch the topology, wait for the report, stop everything (also when interrupted:
+    signals.Interrupted raised inside is turned into the result's `interrupted`)."""
     run_dir = cfg.runs / cfg.run
     run_dir.mkdir(parents=True, exist_ok=True)
     router_port = int(cfg.env.get("LASP_ROUTER_PORT") or free_port())
@@ -169,6 +146,27 @@ def run_bench(cfg: BenchConfig) -> BenchResult:
     for needed in ("router", "scorer", "replayer"):
         if needed not in names:
             raise ComposeError(f"{cfg.compose}: the topology needs a '{needed}' service")
+    _write_targets(run_dir, cfg, plan)
+    group = ProcessGroup(run_dir)
+    error = interrupted = None
+    try:
+        _start(cfg, plan, group, router_port)
+        error = _watch(group, {s.name for s in plan if s.one_shot}, cfg.timeout_s)
+    except StartError as exc:
+        error = str(exc)
+    except Interrupted as exc:
+        error, interrupted = f"stopped by {exc.name}", exc.signum
+    finally:
+        late = _stop(group)
+        interrupted = interrupted or late
+    report_path = run_dir / "report.json"
+    report = json.loads(report_path.read_text()) if report_path.is_file() else None
+    return BenchResult(run_dir, report, group.exit_codes(), error, interrupted,
+                       stopped=group.stopped)
+
+
+def _write_targets(run_dir: Path, cfg: BenchConfig, plan: list[LocalService]) -> None:
+    """The metrics endpoints, in Prometheus' file_sd format."""
     (run_dir / "targets.json").write_text(
         json.dumps(
             [
@@ -185,41 +183,77 @@ def run_bench(cfg: BenchConfig) -> BenchResult:
             indent=1,
         )
     )
-    group = ProcessGroup(run_dir)
-    try:
-        for svc in plan:
-            proc = group.start(svc)
-            log.info("started %s (pid %d)", svc.name, proc.pid)
-            if svc.one_shot:
+
+
+def _start(cfg: BenchConfig, plan: list[LocalService], group: ProcessGroup, port: int) -> None:
+    """Every service in dependency order: one-shots to completion, the router listening."""
+    for svc in plan:
+        proc = group.start(svc)
+        log.info("started %s (pid %d)", svc.name, proc.pid)
+        if svc.one_shot:
+            try:
                 code = proc.wait(cfg.timeout_s)
-                if code != 0:
-                    raise RuntimeError(
-                        f"{svc.name} failed with code {code}; see "
-                        f"{group.logs / (svc.name + '.log')}"
-                    )
-            if svc.name == "router":
-                _wait_port(router_port, proc, 30.0, cfg.placement)
-        scorer = group.procs["scorer"]
-        deadline = time.monotonic() + cfg.timeout_s
-        reported: set[str] = set()
-        error = None
-        while scorer.poll() is None and error is None:
-            if time.monotonic() > deadline:
-                error = f"timeout after {cfg.timeout_s:.0f} s"
-                log.error("%s: stopping the run", error)
-                break
-            for name, p in group.procs.items():
-                if p.poll() not in (None, 0) and name not in reported:
-                    last = _last_line(group.logs / f"{name}.log")
-                    why = f"{name} exited with code {p.returncode}" + (f": {last}" if last else "")
-                    log.warning("%s", why)
-                    reported.add(name)
-                    if name in VITAL:
-                        error = why
-                        log.error("%s: stopping the run", error)
-            time.sleep(0.2)
-    finally:
+            except subprocess.TimeoutExpired:
+                raise StartError(f"{svc.name} did not finish within {cfg.timeout_s:.0f} s"
+                                 ) from None
+            if code != 0:
+                last = group.last_line(svc.name)
+                raise StartError(f"{svc.name} exited with code {code}" + (f": {last}" if last
+                                                                          else ""))
+        if svc.name == "router":
+            _wait_port(port, proc, 30.0, cfg.placement)
+
+
+PLAYING = "INFO playing "  # the replayer's log line as a scene starts (services/replayer.py)
+
+
+def _watch(group: ProcessGroup, one_shots: set[str], timeout_s: float) -> str | None:
+    """Wait for the scorer to end; the reason to stop early, if any.
+
+    Until the replayer plays, any service that exits has failed the run's start-up
+    (it would only be waited for): the run stops at once, quoting its last log line.
+    Once it plays, a service that goes is an outage the scorer records (the run goes
+    on: the others end by themselves once the replayer is gone, see shared/node.py).
+    """
+    scorer = group.procs["scorer"]
+    deadline = time.monotonic() + timeout_s
+    reported: set[str] = set(one_shots)
+    playing = False
+    while True:
+        playing = playing or PLAYING in _read(group.logs / "replayer.log")
+        for name, p in group.procs.items():
+            code = p.poll()
+            if code is None or name in reported:
+                continue
+            reported.add(name)
+            if code == 0 and playing:
+                continue
+            last = group.last_line(name)
+            why = f"{name} exited with code {code}" + (f": {last}" if last else "")
+            if not playing:
+                log.error("%s: the run cannot start; stopping it", why)
+                return why
+            log.warning("%s", why)
+        if scorer.poll() is not None:
+            return None
+        if time.monotonic() > deadline:
+            log.error("timeout after %.0f s: stopping the run", timeout_s)
+            return f"timeout after {timeout_s:.0f} s"
+        time.sleep(0.2)
+
+
+def _read(path: Path) -> str:
+    try:
+        return path.read_text(errors="replace")
+    except OSError:
+        return ""
+
+
+def _stop(group: ProcessGroup) -> int | None:
+    """Stop everything; a stop signal that arrives meanwhile cannot break it off."""
+    try:
         group.stop()
-    report_path = run_dir / "report.json"
-    report = json.loads(report_path.read_text()) if report_path.is_file() else None
-    return BenchResult(run_dir, report, group.exit_codes(), error)
+        return None
+    except Interrupted as exc:
+        group.stop()  # later signals are ignored (signals.owned_signals): this one completes
+        return exc.signum

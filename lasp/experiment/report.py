@@ -76,14 +76,14 @@ def table(result: dict) -> str:
     for p in result["points"]:
         a = p["axes"]
         s = p.get("summary")
-        if p["status"] != "ok" or not s:
+        if p["status"] not in ("ok", "partial") or not s:
             lines.append(
                 f"| {p['id']} | {a['cpus']:g} | {a['profile']} | {a['net']} | failed: "
                 f"{p['error']} (logs `{p['logs']}`) |" + " |" * (5 + len(methods))
             )
             continue
         cells = [
-            p["id"],
+            p["id"] if p["status"] == "ok" else f"{p['id']} (partial: {p['error']})",
             f"{a['cpus']:g}",
             str(a["profile"]),
             str(a["net"]),

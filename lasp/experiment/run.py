@@ -1,7 +1,8 @@
 """Running `lasp experiment`: every point of a grid as one full `lasp bench` run.
 
 A point that fails (no report, a service exited with an error, the run timed out) is
-recorded with its reason and its log folder, and the experiment goes on; the results
+recorded with its reason and its log folder, and the experiment goes on; a point whose
+run is partial (its report's outcome) keeps its numbers and is marked as such; the results
 are rewritten after every point, so a stopped experiment keeps what it did.
 """
 
@@ -20,6 +21,7 @@ from lasp.shared.netns import NetnsError, Placement, TwoHosts
 from .grid import Grid, GridError, Point, check_prerequisites, points
 from .launcher import BenchConfig, run_bench
 from .report import fmt, summarise, write
+from .signals import Interrupted
 
 
 def _record(grid: Grid, point: Point, out: Path) -> dict:
@@ -92,23 +94,22 @@ def run_point(
     if result is None:
         return rec
     rec["exit_codes"] = result.exit_codes
-    bad = {n: c for n, c in result.exit_codes.items() if c != 0}
+    rec["notes"] = result.notes
+    if result.interrupted:
+        rec["interrupted"] = result.interrupted
     report = result.report
-    if result.error:
-        rec["error"] = result.error
-    elif report is None:
-        rec["error"] = "no report was written"
-    elif report.get("error"):
-        rec["error"] = f"the scorer reported: {report['error']}"
-    elif bad:
-        rec["error"] = "services exited with errors: " + ", ".join(
-            f"{n} ({c})" for n, c in sorted(bad.items())
-        )
-    elif not report.get("workers"):
-        rec["error"] = "no detections reached the scorer"
-    else:
+    problems = result.problems()
+    if report is not None and report.get("error"):
+        problems.insert(0, f"the scorer reported: {report['error']}")
+    scored = report is not None and bool(report.get("workers"))
+    if report is not None and not scored:
+        problems.append("no detections reached the scorer")
+    rec["error"] = "; ".join(problems) or None
+    if not problems:
         rec["status"] = "ok"
-    if report is not None and report.get("workers"):
+    elif scored and result.outcome == "partial" and not result.error:
+        rec["status"] = "partial"  # scored, with its reasons: marked in the table
+    if scored:
         rec["summary"] = summarise(report, grid.methods)
     return rec
 
@@ -144,17 +145,24 @@ def run_experiment(
         "points": [],
     }
     progress(f"experiment {grid.name}: {len(pts)} points, methods {', '.join(grid.methods)}")
-    for point in pts:
-        progress(f"[{point.index}/{len(pts)}] {point.id} {point.label}: running")
-        try:
-            rec = run_point(grid, point, data, out, derived, detectors)
-        except Exception as exc:  # a bug must not lose the other points: record it, go on
-            rec = _record(grid, point, out)
-            rec["error"] = f"internal error: {type(exc).__name__}: {exc}"
-            rec["duration_s"] = 0.0
-        result["points"].append(rec)
-        progress(f"[{point.index}/{len(pts)}] {point.id} " + progress_line(rec, grid.methods))
-        write(result, out)  # after every point, so a stopped experiment keeps what it did
+    try:
+        for point in pts:
+            progress(f"[{point.index}/{len(pts)}] {point.id} {point.label}: running")
+            try:
+                rec = run_point(grid, point, data, out, derived, detectors)
+            except Exception as exc:  # a bug must not lose the other points: record it, go on
+                rec = _record(grid, point, out)
+                rec["error"] = f"internal error: {type(exc).__name__}: {exc}"
+                rec["duration_s"] = 0.0
+            result["points"].append(rec)
+            progress(f"[{point.index}/{len(pts)}] {point.id} " + progress_line(rec, grid.methods))
+            write(result, out)  # after every point, so a stopped experiment keeps what it did
+            if rec.get("interrupted"):
+                raise Interrupted(rec["interrupted"])
+    except Interrupted as exc:  # stopped by a signal: what was done is written, then exit
+        result["interrupted"] = exc.name
+        write(result, out)
+        raise
     result["finished"] = time.strftime("%Y-%m-%dT%H:%M:%S%z")
     write(result, out)
     return result
@@ -163,6 +171,8 @@ def run_experiment(
 def progress_line(rec: dict, methods: list[str]) -> str:
     """How one point went, in one line: its reason and logs if it failed."""
     s = rec.get("summary") or {}
+    if rec["status"] == "partial":
+        return f"PARTIAL after {rec['duration_s']:.0f} s: {rec['error']} (logs: {rec['logs']})"
     if rec["status"] != "ok":
         return f"FAILED after {rec['duration_s']:.0f} s: {rec['error']} (logs: {rec['logs']})"
     first = methods[0]

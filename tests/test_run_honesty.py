@@ -1,0 +1,154 @@
+"""A run that went wrong says so (issue 12): `lasp bench` and `lasp experiment` as real
+commands over real processes and Zenoh on loopback.
+
+A stop signal to the launcher stops every service of the run and exits non-zero; a
+service that fails at start-up fails the run within seconds, quoting its error line;
+a run that is not complete exits non-zero and prints its reasons, not a table.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+from synth_world import fixed_profile, make_world
+from zenoh_helpers import free_port, wait_for
+
+from lasp.shared.compose import REPO
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module")
+def world(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """Two 6-second scenes; the val one (72 sweeps) is played."""
+    return make_world(tmp_path_factory.mktemp("honest-world"), scenes=2, duration=6.0,
+                      width=160, height=90, split_val=0.5)
+
+
+def _lasp(*args: str) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "lasp.cli", *args], cwd=REPO,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+
+
+def _bench(world: Path, runs: Path, run: str, *extra: str) -> subprocess.Popen:
+    return _lasp("bench", "--data", str(world), "--runs", str(runs), "--run", run,
+                 "--detector", "replay", "--profile", "none", "--timeout", "150",
+                 "--env", f"LASP_ROUTER_PORT={free_port()}", *extra)
+
+
+def _read(path: Path) -> str:
+    try:
+        return path.read_text(errors="replace")
+    except OSError:
+        return ""
+
+
+def _left(pids: dict[str, int]) -> dict[str, list[int]]:
+    """Live processes (not zombies) in the process group of any service of the run."""
+    groups = set(pids.values())
+    out: dict[str, list[int]] = {}
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            state, _ppid, pgrp = _read(entry / "stat").rsplit(") ", 1)[1].split()[:3]
+        except (IndexError, ValueError):
+            continue
+        if int(pgrp) in groups and state != "Z":
+            name = next(n for n, p in pids.items() if p == int(pgrp))
+            out.setdefault(name, []).append(int(entry.name))
+    return out
+
+
+def _sigterm_when_playing(proc: subprocess.Popen, run_dir: Path) -> dict[str, int]:
+    """SIGTERM the launcher a second into playback; the run's pids."""
+    replayer = run_dir / "logs" / "replayer.log"
+    assert wait_for(lambda: "INFO playing " in _read(replayer) or proc.poll() is not None, 120)
+    assert proc.poll() is None, proc.communicate()[0]
+    time.sleep(1.0)
+    pids = json.loads((run_dir / "pids.json").read_text())
+    assert {"router", "scorer", "detector", "replayer"} <= set(pids)
+    proc.send_signal(signal.SIGTERM)
+    return pids
+
+
+def test_sigterm_to_lasp_bench_stops_every_service(world: Path, tmp_path: Path) -> None:
+    runs = tmp_path / "runs"
+    proc = _bench(world, runs, "term")
+    pids = _sigterm_when_playing(proc, runs / "term")
+    out, _ = proc.communicate(timeout=120)
+    assert proc.returncode == 128 + signal.SIGTERM, out
+    assert _left(pids) == {}, out
+    assert "stopped by SIGTERM" in out
+    assert "online mAP" not in out  # no results table for a broken run
+    # the scorer was stopped last and wrote what it had
+    assert (runs / "term" / "report.json").is_file(), out
+
+
+def test_sigterm_to_lasp_experiment_stops_the_point_and_keeps_the_record(
+    world: Path, tmp_path: Path
+) -> None:
+    fixed_profile(tmp_path / "fast.json", 100.0)
+    grid = tmp_path / "one.yaml"
+    grid.write_text(yaml.safe_dump({
+        "name": "one", "profiles": ["fast.json"], "methods": ["zero-hold"],
+        "env": {"LASP_DETECTOR": "replay"}, "timeout_s": 150,
+    }))
+    out_dir = tmp_path / "out"
+    proc = _lasp("experiment", "--grid", str(grid), "--data", str(world), "--out", str(out_dir))
+    run_dir = out_dir / "runs" / "one-p01"
+    assert wait_for(lambda: (run_dir / "pids.json").is_file() or proc.poll() is not None, 120)
+    pids = _sigterm_when_playing(proc, run_dir)
+    out, _ = proc.communicate(timeout=120)
+    assert proc.returncode == 128 + signal.SIGTERM, out
+    assert _left(pids) == {}, out
+    exp = json.loads((out_dir / "experiment.json").read_text())
+    assert exp["interrupted"] == "SIGTERM"
+    (point,) = exp["points"]
+    assert point["status"] != "ok" and "stopped by SIGTERM" in point["error"]
+
+
+def test_a_detector_failing_at_start_fails_the_run_within_seconds(
+    world: Path, tmp_path: Path
+) -> None:
+    """The detector refuses its command line (a value only it checks) and exits at once.
+
+    Deadline (the issue's): the run is stopped within 10 s of the detector's exit (the
+    time its log was last written), not after the replayer's 120 s wait for it."""
+    runs = tmp_path / "runs"
+    t0 = time.monotonic()
+    proc = _bench(world, runs, "baddet", "--env", "LASP_PRECISION=fp64")
+    out, _ = proc.communicate(timeout=150)
+    ended = time.time()
+    assert proc.returncode == 1, out
+    det_log = runs / "baddet" / "logs" / "detector.log"
+    assert ended - det_log.stat().st_mtime < 10.0, out
+    assert time.monotonic() - t0 < 60.0, out  # the whole command, start-up included
+    assert "detector exited with code 2" in out
+    assert "invalid choice: 'fp64'" in out  # its error line, quoted
+    assert "online mAP" not in out
+    pids = json.loads((runs / "baddet" / "pids.json").read_text())
+    assert _left(pids) == {}
+    assert "replayer" in pids  # everyone had been started, and was stopped
+
+
+def test_a_complete_run_exits_0_with_its_table(world: Path, tmp_path: Path) -> None:
+    runs = tmp_path / "runs"
+    proc = _bench(world, runs, "ok")
+    out, _ = proc.communicate(timeout=200)
+    report = json.loads((runs / "ok" / "report.json").read_text())
+    status = report.get("outcome", {}).get("status")
+    if status not in (None, "complete"):  # the run itself went wrong: it must say so
+        assert proc.returncode == 1 and "is not complete" in out and status in out, out
+        return
+    assert proc.returncode == 0, out
+    assert "online mAP" in out or "mAP" in out
+    assert os.path.isfile(runs / "ok" / "report.md")
