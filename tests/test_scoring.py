@@ -98,8 +98,8 @@ def test_score_run_rewards_fresh_answers(synth_root: Path, tmp_path: Path) -> No
             w.append("lasp/t/detections/w", encode(det), recv_wall=on_time + 100)
         w.append("lasp/t/stream/fresh", b"\x00garbage", recv_wall=W0)
         w.append("lasp/t/detections/w", encode(det), recv_wall=on_time + 100)  # a duplicate
-    records, torn = read_log(log)
-    assert torn == 0
+    records, health = read_log(log)
+    assert health.torn_tail_bytes == 0 and health.skipped == 0
     report = score_run(parse_records(records), ds, grace_ms=50)
     fresh, late = report.methods["fresh"], report.methods["late"]
     assert fresh["online"]["mAP"] > 0.95 and fresh["stale"] == 0
@@ -119,8 +119,8 @@ def test_torn_tail_is_skipped_and_garbage_refused(tmp_path: Path) -> None:
             w.append("x", bytes([i]) * 10)
     data = log.read_bytes()
     log.write_bytes(data[:-4])  # the writer died mid-record
-    records, torn = read_log(log)
-    assert len(records) == 4 and torn > 0
+    records, health = read_log(log)
+    assert len(records) == 4 and health.torn_tail_bytes > 0
     (tmp_path / "bad.log").write_bytes(b"\xff\xff\xff\xff" + b"x" * 8)
     with pytest.raises(RunLogError, match="not a run log"):
         read_log(tmp_path / "bad.log")

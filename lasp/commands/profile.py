@@ -31,10 +31,10 @@ def _record(args: argparse.Namespace) -> int:
 
     from lasp.shared.profiles import ProfileError, profile_from_latencies
     from lasp.shared.scoring.records import parse_records
-    from lasp.shared.scoring.runlog import RunLogError, read_log
+    from lasp.shared.scoring.runlog import RunLogError, iter_log
 
     try:
-        run = parse_records(read_log(args.log)[0])
+        run = parse_records(iter_log(args.log))
     except RunLogError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -21,13 +21,12 @@ def register(sub: argparse._SubParsersAction) -> None:
 def _score(args: argparse.Namespace) -> int:
     from lasp.shared.data.errors import DatasetError
     from lasp.shared.data.reader import Dataset
-    from lasp.shared.scoring.report import format_table
+    from lasp.shared.scoring.report import format_table, skipped_line
     from lasp.shared.scoring.run import score_and_report
-    from lasp.shared.scoring.runlog import RunLogError, meta_of, read_log
+    from lasp.shared.scoring.runlog import RunLogError, iter_log, meta_of
 
     try:
-        records, _ = read_log(args.log)
-        meta = meta_of(records)
+        meta = meta_of(iter_log(args.log))
         data = args.data or meta.get("dataroot")
         if not data:
             print("error: the log names no dataroot; pass --data", file=sys.stderr)
@@ -39,6 +38,8 @@ def _score(args: argparse.Namespace) -> int:
     grace = args.grace_ms if args.grace_ms is not None else float(meta.get("grace_ms", GRACE_MS))
     out = Path(args.out) if args.out else Path(args.log).parent
     report = score_and_report(Path(args.log), ds, grace, out)
+    if warning := skipped_line(report):
+        print(f"warning: {warning}", file=sys.stderr)
     print(format_table(report))
     print(f"\nreport: {out / 'report.md'}")
     return 0

@@ -17,6 +17,7 @@ from ..clock import now_us
 from ..contract import REPLAYER, compensator_name
 from ..messages import Control, Detections, MessageError, Stream, Tick, decode
 from ..telemetry import Telemetry
+from .live import LiveWindow
 from .records import ALIVE_TOPIC
 from .runlog import LogRecord, RunLogWriter
 
@@ -25,10 +26,12 @@ class Recorder:
     """Appends every sample to the run log; tracks producers, finishes and the first tick."""
 
     def __init__(self, writer: RunLogWriter, telemetry: Telemetry,
-                 on_first_tick: Callable[[], None] | None = None) -> None:
+                 on_first_tick: Callable[[], None] | None = None,
+                 window: LiveWindow | None = None) -> None:
         self.writer = writer
         self.lock = threading.Lock()
-        self.records: list[LogRecord] = []
+        # what the live gauges score: the recent past, bounded (the log holds the whole run)
+        self.window = LiveWindow() if window is None else window
         self.replayer_done = threading.Event()
         self.finished: set[str] = set()
         self.producers: set[str] = set()
@@ -51,7 +54,7 @@ class Recorder:
     def on_sample(self, topic: str, payload: bytes, recv: int) -> None:
         with self.lock:
             self.writer.append(topic, payload, recv_wall=recv)
-            self.records.append(LogRecord(recv, topic, payload))
+            self.window.add(LogRecord(recv, topic, payload))
         try:
             msg = decode(payload)
         except MessageError:
@@ -90,5 +93,6 @@ class Recorder:
         return {p for p in self.producers if p not in self.finished and p in alive}
 
     def snapshot(self) -> list[LogRecord]:
+        """The live window's samples (the run log holds them all)."""
         with self.lock:
-            return list(self.records)
+            return self.window.snapshot()

@@ -8,6 +8,7 @@ live scorer gave. Receive times are the scorer's clock (µs); the deadline rule
 from __future__ import annotations
 
 from collections import defaultdict
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 
 import msgpack
@@ -33,12 +34,16 @@ class RunData:
     alive: list[tuple[int, str, bool]] = field(default_factory=list)  # (recv, service, up)
 
 
-def parse_records(records: list[LogRecord]) -> RunData:
-    """Decode every logged payload; malformed ones are counted per topic, duplicates dropped."""
-    run = RunData(meta=meta_of(records))
+def parse_records(records: Iterable[LogRecord]) -> RunData:
+    """Decode every logged payload; malformed ones are counted per topic, duplicates dropped.
+
+    One pass (meta records merge as they come), so `records` may stream from the log file.
+    """
+    run = RunData(meta={})
     seen: set[tuple] = set()
     for rec in records:
         if rec.topic == META_TOPIC:
+            run.meta |= meta_of((rec,))
             continue
         if rec.topic == ALIVE_TOPIC:
             _alive_event(run, rec)

@@ -13,18 +13,25 @@ from ..data.reader import Dataset
 from .records import RunData, parse_records
 from .report import write_report
 from .run_report import LogSummary, RunReport
-from .runlog import read_log
+from .runlog import LogHealth, iter_log
 from .score import score_run
 
 
 def score_and_report(log_path: Path, ds: Dataset, grace_ms: float, out: Path) -> RunReport:
-    """Score the log at `log_path`; write report.json/.md and the plots into `out`."""
-    records, torn = read_log(log_path)
-    run = parse_records(records)
+    """Score the log at `log_path`; write report.json/.md and the plots into `out`.
+
+    The log is decoded as it is read (no list of every raw payload); damaged records
+    are skipped and listed in the report's `log` entry.
+    """
+    health = LogHealth()
+    run = parse_records(iter_log(log_path, health))
     source = LogSummary(
         path=str(log_path),
-        records=len(records),
-        torn_tail_bytes=torn,
+        records=health.records,
+        torn_tail_bytes=health.torn_tail_bytes,
+        skipped=health.skipped,
+        skipped_bytes=health.skipped_bytes,
+        skipped_offsets=list(health.offsets),
         controls=[{"op": c.op, "sender": c.sender, "counts": c.counts} for _, c in run.controls],
         finished=run.meta.get("finished"),
         alive_at_end=run.meta.get("alive_at_end"),

@@ -21,6 +21,9 @@ class LogSummary:
     controls: list[dict]  # every Control message: {"op", "sender", "counts"}
     finished: list[str] | None  # services that sent their end of stream
     alive_at_end: list[str] | None  # services alive when the scorer stopped waiting
+    skipped: int = 0  # damaged stretches of the log skipped (each up to the next valid record)
+    skipped_bytes: int = 0
+    skipped_offsets: list[int] = field(default_factory=list)  # byte offsets, the first 20
 
     def to_dict(self) -> dict:
         return {
@@ -28,6 +31,9 @@ class LogSummary:
                 "path": self.path,
                 "records": self.records,
                 "torn_tail_bytes": self.torn_tail_bytes,
+                "skipped": self.skipped,
+                "skipped_bytes": self.skipped_bytes,
+                "skipped_offsets": self.skipped_offsets,
             },
             "controls": self.controls,
             "finished": self.finished,

@@ -3,34 +3,35 @@
 Every message the scorer receives is appended as it arrives — its local receive
 wall time, its topic and the raw payload — so a crash of the scorer loses
 nothing that had reached it, and `lasp score --log FILE` re-scores a run from
-the log alone. Each record is a 4-byte little-endian length and a msgpack
-array; a torn last record (a crash mid-write) is detected and skipped.
+the log alone. Each record carries a marker and a checksum (framing.py), so a
+damaged record costs only itself: the reader skips it, counts it with its byte
+offset and carries on at the next valid record; a torn last record (a crash
+mid-write) is told apart, and a restarted scorer can append after it.
 """
 
 from __future__ import annotations
 
+import mmap
 import os
-import struct
 import time
-from dataclasses import dataclass
+from collections.abc import Iterable, Iterator
 from pathlib import Path
 
 import msgpack
 
+from .framing import LogHealth, LogRecord, frame, scan
+
 META_TOPIC = "_meta"  # a dict describing the run (dataroot, scenes, grace, epoch, offsets)
-_HEADER = struct.Struct("<I")
-MAX_RECORD = 256 * 1024 * 1024
-
-
-@dataclass(frozen=True)
-class LogRecord:
-    recv_wall: int  # us, the scorer's clock
-    topic: str
-    payload: bytes
+__all__ = ["META_TOPIC", "LogHealth", "LogRecord", "RunLogError", "RunLogWriter", "iter_log",
+           "meta_of", "read_log"]
 
 
 class RunLogWriter:
-    """Appends records with one write() each (in the kernel at once) and fsyncs periodically."""
+    """Appends records with one write() each (in the kernel at once) and fsyncs periodically.
+
+    Opening an existing log appends to it (a restarted scorer): whatever torn record the
+    crash left is skipped by the reader, which finds the new records by their marker.
+    """
 
     def __init__(self, path: str | Path, fsync_every_s: float = 0.5) -> None:
         self.path = Path(path)
@@ -42,8 +43,7 @@ class RunLogWriter:
 
     def append(self, topic: str, payload: bytes | memoryview, recv_wall: int | None = None) -> None:
         wall = time.time_ns() // 1000 if recv_wall is None else recv_wall
-        body = msgpack.packb([wall, topic, bytes(payload)], use_bin_type=True)
-        os.write(self._fd, _HEADER.pack(len(body)) + body)
+        os.write(self._fd, frame(wall, topic, bytes(payload)))
         self.records += 1
         if time.monotonic() - self._last_sync > self._fsync_every:
             self.sync()
@@ -72,32 +72,38 @@ class RunLogError(ValueError):
     """A run log that cannot be read at all (missing, or not a run log)."""
 
 
-def read_log(path: str | Path) -> tuple[list[LogRecord], int]:
-    """All complete records, and how many trailing bytes were a torn record."""
+def iter_log(path: str | Path, health: LogHealth | None = None) -> Iterator[LogRecord]:
+    """Every valid record of the log in order, read from the file as it goes (nothing is
+    held); `health` counts them and what was skipped.
+
+    Raises RunLogError if the file cannot be read, or holds no valid record and is not
+    just one torn record (then it is not a run log).
+    """
     p = Path(path)
+    health = LogHealth() if health is None else health
     try:
-        data = p.read_bytes()
+        f = p.open("rb")
     except OSError as exc:
         raise RunLogError(f"{p}: cannot read run log: {exc.strerror}") from None
-    records: list[LogRecord] = []
-    pos, n = 0, len(data)
-    while pos + _HEADER.size <= n:
-        (size,) = _HEADER.unpack_from(data, pos)
-        if size > MAX_RECORD:
-            raise RunLogError(f"{p}: record at byte {pos} claims {size} bytes: not a run log")
-        end = pos + _HEADER.size + size
-        if end > n:
-            break  # torn tail: the writer died mid-record
-        try:
-            wall, topic, payload = msgpack.unpackb(data[pos + _HEADER.size : end], raw=False)
-        except (ValueError, msgpack.UnpackException, TypeError) as exc:
-            raise RunLogError(f"{p}: corrupt record at byte {pos}: {exc}") from None
-        records.append(LogRecord(int(wall), str(topic), bytes(payload)))
-        pos = end
-    return records, n - pos
+    with f:
+        if os.fstat(f.fileno()).st_size == 0:
+            return
+        with mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as buf:
+            before = health.records
+            yield from scan(buf, health)
+            if health.records == before and health.skipped:
+                raise RunLogError(f"{p}: no valid record (damage at byte {health.offsets[0]}): "
+                                  "not a run log")
 
 
-def meta_of(records: list[LogRecord]) -> dict:
+def read_log(path: str | Path) -> tuple[list[LogRecord], LogHealth]:
+    """All valid records of the log, and what was skipped to get them (for small logs and
+    tests: scoring iterates with :func:`iter_log`)."""
+    health = LogHealth()
+    return list(iter_log(path, health)), health
+
+
+def meta_of(records: Iterable[LogRecord]) -> dict:
     """The merged meta records of a log (later ones add to or override earlier ones)."""
     meta: dict = {}
     for r in records:

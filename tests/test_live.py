@@ -1,0 +1,64 @@
+"""The live gauges score a bounded window: the scorer's memory does not grow with the run."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from lasp.shared.boxes import Boxes
+from lasp.shared.data.reader import Dataset
+from lasp.shared.messages import Stream, Tick, encode
+from lasp.shared.scoring.framing import LogRecord
+from lasp.shared.scoring.live import LiveGauges, LiveWindow
+from lasp.shared.scoring.recorder import Recorder
+from lasp.shared.scoring.runlog import RunLogWriter, read_log
+from lasp.shared.telemetry import Telemetry
+
+W0 = 1_800_000_000_000_000
+STEP_US = 50_000  # 20 Hz
+
+
+def _feed(rec: Recorder, ds: Dataset, n: int) -> list[tuple[int, int]]:
+    """n ticks (and an answer each) cycling through the world's frames; the window's
+    (length, bytes) after each."""
+    frames = [(s, f) for s in ds.scenes for f in s.frames]
+    sizes = []
+    for i in range(n):
+        scene, f = frames[i % len(frames)]
+        wall = W0 + i * STEP_US
+        tick = Tick(scene=scene.token, index=f.index, t=f.timestamp + i // len(frames), wall=wall)
+        answer = Stream(method="m", scene=tick.scene, index=tick.index, t=tick.t, wall=wall,
+                        boxes=Boxes.empty(), t0=tick.t, seq=i, worker="w")
+        rec.on_sample("lasp/r/ticks", encode(tick), wall)
+        rec.on_sample("lasp/r/stream/m", encode(answer), wall + 1_000)
+        sizes.append((len(rec.window), rec.window.nbytes))
+    return sizes
+
+
+def test_the_live_window_stays_the_same_size_past_its_span(
+    synth_root: Path, tmp_path: Path
+) -> None:
+    ds = Dataset(synth_root)
+    span_s = 1.0
+    with RunLogWriter(tmp_path / "run.log") as writer:
+        rec = Recorder(writer, Telemetry("scorer"), window=LiveWindow(span_s=span_s))
+        sizes = _feed(rec, ds, 400)  # 20 s of samples through a 1 s window
+    per_span = int(span_s * 1e6 / STEP_US)
+    steady = sizes[2 * per_span :]
+    held = {n for n, _ in steady}  # a tick and an answer per step of the span, constant
+    assert len(held) == 1 and held.pop() <= 2 * (per_span + 1)
+    largest = max(len(r.payload) for r in rec.snapshot())
+    assert max(b for _, b in steady) <= 2 * (per_span + 1) * largest
+    assert rec.window.nbytes == sum(len(r.payload) for r in rec.snapshot())
+    assert len(read_log(tmp_path / "run.log")[0]) == 800  # the log keeps everything
+    # the gauges score the window: its queries, not the run's
+    tm = Telemetry("scorer")
+    LiveGauges(tm).update(rec.snapshot(), ds, grace_ms=50.0)
+    assert tm.value("lasp_scorer_queries") in (per_span, per_span + 1)
+
+
+def test_the_byte_cap_bounds_a_burst() -> None:
+    window = LiveWindow(span_s=1000.0, max_bytes=1_000)
+    for i in range(100):
+        window.add(LogRecord(W0 + i, "x", bytes(100)))
+    assert len(window) == 10 and window.nbytes == 1_000
+    assert [r.recv_wall for r in window.snapshot()] == [W0 + i for i in range(90, 100)]
