@@ -8,10 +8,13 @@ as LASP_CPUS (the detector worker applies it as a CFS quota, as compose does).
 
 `lasp experiment` rewrites the topology before that (`derive_compose`): only the
 compensators a grid reports are started, which frees CPU for the rest.
+`lasp bench --external-detector NAME` leaves the detector out (`without_detector`):
+a detector run by someone else (lasp.client) joins the run as worker NAME.
 """
 
 from __future__ import annotations
 
+import copy
 import os
 import re
 import sys
@@ -21,6 +24,8 @@ from pathlib import Path
 import yaml
 
 from .ports import free_port
+from .settings import WORKER
+from .topics import NAME
 
 REPO = Path(__file__).resolve().parents[1]  # shared/ and services/ sit side by side in it
 DEFAULT_COMPOSE = REPO / "docker-compose.yml"
@@ -243,3 +248,63 @@ def derive_compose(methods: list[str], compose: Path = DEFAULT_COMPOSE) -> tuple
             svc["depends_on"] = [d for d in deps if d not in dropped]
     detectors = [n for n, s in services.items() if _serves(s, "detector")]
     return doc, detectors
+
+
+def _worker_of(svc: dict) -> str:
+    """A detector service's worker name (its --name, else the worker's default)."""
+    c = _command(svc)
+    return c[c.index("--name") + 1] if "--name" in c and c.index("--name") + 1 < len(c) else WORKER
+
+
+def without_detector(doc: dict, worker: str) -> dict:
+    """The topology with its detector service(s) left out, and the replayer waiting for
+    `worker` in their place: a detector that runs outside the launcher (lasp.client)
+    joins the run under that name, and playing starts once it holds its liveliness token.
+
+    One-shot services that only the detectors needed (the stand-in's `inputs`) go too:
+    nothing would wait for them, and the launcher would take their exit for a failure.
+    `doc` is a loaded compose document (load_compose); a changed copy is returned.
+    """
+    if not NAME.fullmatch(worker):
+        raise ComposeError(f"external detector name {worker!r} is not a name "
+                           "([A-Za-z0-9_.-], 1-64 chars)")
+    doc = copy.deepcopy(doc)
+    services = doc["services"]
+    detectors = [n for n, s in services.items() if _serves(s, "detector")]
+    if not detectors:
+        raise ComposeError("the topology has no detector service to replace")
+    if worker in services:
+        raise ComposeError(f"external detector name {worker!r} is a service of the topology")
+    replaced = {_worker_of(services[n]) for n in detectors}
+    needed_by_them = {dep for n in detectors for dep, cond in _depends(services[n]).items()
+                      if cond == "service_completed_successfully"}
+    for n in detectors:
+        del services[n]
+    still_needed = {dep for s in services.values() for dep in _depends(s)}
+    dropped = set(detectors) | (needed_by_them - still_needed)
+    for n in needed_by_them - still_needed:
+        del services[n]
+    replayers = [s for s in services.values() if _serves(s, "replayer")]
+    if not replayers:
+        raise ComposeError("the topology has no replayer to wait for the external detector")
+    for svc in services.values():
+        deps = svc.get("depends_on")
+        if isinstance(deps, dict):
+            for n in dropped:
+                deps.pop(n, None)
+        elif isinstance(deps, list):
+            svc["depends_on"] = [d for d in deps if d not in dropped]
+    def waits(names: str) -> str:
+        return ",".join([*(x for x in names.split(",") if x and x not in replaced), worker])
+
+    for svc in replayers:
+        cmd = svc["command"] = _command(svc)
+        env = _environment(svc)
+        if "--wait-for" in cmd and cmd.index("--wait-for") + 1 < len(cmd):
+            i = cmd.index("--wait-for") + 1
+            cmd[i] = waits(cmd[i])
+        elif env.get("LASP_WAIT_FOR"):
+            svc["environment"] = {**env, "LASP_WAIT_FOR": waits(env["LASP_WAIT_FOR"])}
+        else:
+            cmd += ["--wait-for", worker]
+    return doc

@@ -38,6 +38,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="LASP checkpoint (LASP_CHECKPOINT; a host path is fine)")
     p.add_argument("--precision", default=None, choices=("fp32", "bf16"),
                    help="LASP inference precision (LASP_PRECISION; bf16: the accelerated setting)")
+    p.add_argument("--external-detector", default=None, metavar="NAME",
+                   help="leave the detector out: a program of your own (lasp.client) joins as "
+                   "worker NAME and the replayer waits for it; the router listens on "
+                   "LASP_ROUTER_PORT (default 7447 then)")
     p.add_argument(
         "--env", action="append", default=[], metavar="KEY=VALUE", help="any other compose variable"
     )
@@ -82,6 +86,8 @@ def _bench(args: argparse.Namespace) -> int:
             return 2
         k, v = item.split("=", 1)
         env[k] = v
+    if args.external_detector:  # the client needs a known endpoint (lasp.client's default)
+        env.setdefault("LASP_ROUTER_PORT", "7447")
     cfg = BenchConfig(
         data=data,
         runs=Path(args.runs),
@@ -89,7 +95,12 @@ def _bench(args: argparse.Namespace) -> int:
         compose=Path(args.compose) if args.compose else DEFAULT_COMPOSE,
         env=env,
         timeout_s=args.timeout,
+        external_detector=args.external_detector,
     )
+    if cfg.external_detector:
+        print(f"external detector {cfg.external_detector}: connect it to "
+              f"tcp/127.0.0.1:{env['LASP_ROUTER_PORT']} with run {cfg.run!r}; the replayer "
+              "waits for it before playing (up to 120 s)", file=sys.stderr)
     with owned_signals():
         try:
             result = run_bench(cfg)

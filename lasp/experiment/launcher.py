@@ -36,6 +36,7 @@ from lasp.shared.compose import (
     LocalService,
     load_compose,
     local_plan,
+    without_detector,
 )
 from lasp.shared.ports import free_port
 
@@ -59,6 +60,9 @@ class BenchConfig:
     keep_ports: bool = False
     project_dir: Path | None = None  # relative volume paths (default: the compose file's folder)
     placement: Placement | None = None  # services on separate test hosts (network namespaces)
+    # a detector run outside the launcher (lasp.client) under this worker name: the topology's
+    # detector is left out and the replayer waits for this name instead
+    external_detector: str | None = None
 
 
 SCORER_EXIT = {"partial": 3, "failed": 4}  # services/scorer.py exits with the run's outcome
@@ -139,6 +143,8 @@ def run_bench(cfg: BenchConfig) -> BenchResult:
         **cfg.env,
     }
     doc = load_compose(cfg.compose, variables)
+    if cfg.external_detector:
+        doc = without_detector(doc, cfg.external_detector)
     plan = local_plan(doc, cfg.project_dir or cfg.compose.parent, cfg.keep_ports)
     if cfg.placement is not None:
         plan = [cfg.placement.place(svc) for svc in plan]

@@ -15,6 +15,7 @@ from tqdm import tqdm
 
 from ..boxes import Boxes
 from ..classes import DETECTION_CLASSES
+from ..data.frames import Frame
 from ..data.reader import Dataset
 from ..geometry import wrap_angle
 from ..metrics.results_io import write_results
@@ -91,6 +92,48 @@ def _concat(a: Boxes, b: Boxes) -> Boxes:
     )
 
 
+SOURCE = "noisy ground truth (not a detector)"  # how results of this stand-in are labelled
+
+
+class NoisyGroundTruth:
+    """Noisy detections of a dataroot's frames, one frame at a time, in any order of frames.
+
+    The per-instance AR(1) centre errors live here between calls, so a results file
+    (every frame in turn) and a live client (only the frames it took, with gaps) draw
+    from the one noise model. Over a gap of k frames the error decorrelates as it would
+    have over k single steps (rho**k), so dropping frames does not make the noise jumpier.
+    """
+
+    def __init__(self, ds: Dataset, seed: int = 0, noise: NoiseModel | None = None) -> None:
+        self.ds, self.noise = ds, noise or NoiseModel()
+        self.rng = np.random.default_rng(seed)
+        # AR(1) state per instance (stationary: standard normal)
+        self.error = self.rng.normal(0, 1, (len(ds.tracks.instance_tokens), 3))
+        self._last: tuple[str, int] | None = None  # (scene token, index) of the previous call
+
+    def detect(self, frame: Frame) -> Boxes:
+        """The noisy detections of one frame of the dataset (`Dataset.frames` / `frame_at`)."""
+        gt = self.ds.ground_truth(frame)
+        visible = gt.num_pts != 0
+        inst = gt.instance[visible]
+        steps = 1
+        if self._last is not None and self._last[0] == frame.scene_token:
+            steps = max(1, frame.index - self._last[1])
+        self._last = (frame.scene_token, frame.index)
+        rho = self.noise.frame_correlation**steps
+        self.error[inst] = rho * self.error[inst] + np.sqrt(1 - rho**2) * self.rng.normal(
+            0, 1, (len(inst), 3)
+        )
+        return noisy_detections(
+            gt.boxes.select(visible),
+            gt.visibility[visible],
+            frame.ego_to_global[:2, 3],
+            self.rng,
+            self.noise,
+            unit_error=self.error[inst],
+        )
+
+
 def write_noisy_results(
     dataroot: str,
     out: str,
@@ -103,27 +146,13 @@ def write_noisy_results(
     sample_data token for sweeps); returns the meta written."""
     noise = noise or NoiseModel()
     ds = Dataset(dataroot, scenes=scenes)
-    rng = np.random.default_rng(seed)
+    source = NoisyGroundTruth(ds, seed, noise)
     tokens, boxes = [], []
-    rho = noise.frame_correlation
-    error = rng.normal(0, 1, (len(ds.tracks.instance_tokens), 3))  # AR(1) state per instance
     for frame in tqdm(ds.frames, desc="noisy-gt", unit="frame", disable=not progress):
-        gt = ds.ground_truth(frame)
-        visible = gt.num_pts != 0
-        inst = gt.instance[visible]
-        error[inst] = rho * error[inst] + np.sqrt(1 - rho**2) * rng.normal(0, 1, (len(inst), 3))
-        det = noisy_detections(
-            gt.boxes.select(visible),
-            gt.visibility[visible],
-            frame.ego_to_global[:2, 3],
-            rng,
-            noise,
-            unit_error=error[inst],
-        )
         key = frame.sample_token if frame.is_key_frame else frame.cameras[0].sample_data_token
         tokens.append(key)
-        boxes.append(det)
-    meta = {"source": "noisy ground truth (not a detector)", "seed": seed, "noise": asdict(noise)}
+        boxes.append(source.detect(frame))
+    meta = {"source": SOURCE, "seed": seed, "noise": asdict(noise)}
     Path(out).parent.mkdir(parents=True, exist_ok=True)
     write_results(out, tokens, boxes, meta)
     return meta
