@@ -17,6 +17,7 @@ from lasp.shared.contract import NodeSpec
 from lasp.shared.detectors.worker import DetectionWorker, profile_of
 from lasp.shared.metrics.results_io import ResultsFormatError
 from lasp.shared.node import Node, add_node_arguments
+from lasp.shared.options import cpu_share, latency_profile
 from lasp.shared.profiles import ProfileError
 from lasp.shared.settings import WORKER, default
 from lasp.shared.throttle import DEFAULT_PERIOD_US, check_period
@@ -35,9 +36,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--results", default=default("LASP_RESULTS"),
                    help="results file for the replay plugin (env LASP_RESULTS)")
     p.add_argument("--checkpoint", default=default("LASP_CHECKPOINT"), help="model checkpoint")
-    p.add_argument("--cpus", type=float, default=float(default("LASP_CPUS")),
-                   help="CPU share (e.g. 0.5); 0 = unlimited (env LASP_CPUS)")
-    p.add_argument("--profile", default=default("LASP_PROFILE"),
+    p.add_argument("--cpus", type=cpu_share, default=default("LASP_CPUS"),
+                   help="CPU share (e.g. 0.5); 0 or unlimited = no limit (env LASP_CPUS)")
+    p.add_argument("--profile", type=latency_profile, default=default("LASP_PROFILE"),
                    help="latency profile name or file, e.g. orin; none = no padding "
                    "(env LASP_PROFILE)")
     p.add_argument("--threads", type=_positive_int, default=default("LASP_THREADS"),

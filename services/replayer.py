@@ -25,6 +25,7 @@ from lasp.shared.data.playback import (
 )
 from lasp.shared.data.reader import Dataset
 from lasp.shared.node import Node, add_node_arguments, wait_for_services
+from lasp.shared.options import playback_rate
 from lasp.shared.settings import default
 
 log = logging.getLogger("lasp.services.replayer")
@@ -40,7 +41,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--split", default=default("LASP_SPLIT"),
                    help="scenes of this split in splits.json (env LASP_SPLIT)")
     p.add_argument("--scenes", default=None, help="comma-separated scene names")
-    p.add_argument("--rate", type=float, default=float(default("LASP_RATE")),
+    p.add_argument("--rate", type=playback_rate, default=default("LASP_RATE"),
                    help="playback speed: 2 plays twice as fast as real time (env LASP_RATE)")
     p.add_argument("--start-offset", type=float, default=0.0, help="seconds skipped per scene")
     p.add_argument("--max-frames", type=int, default=0, help="frames per scene, 0 = all")

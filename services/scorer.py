@@ -21,6 +21,7 @@ from lasp.shared.contract import SCORER, NodeSpec
 from lasp.shared.data.errors import DatasetError
 from lasp.shared.data.reader import Dataset
 from lasp.shared.node import Node, add_node_arguments
+from lasp.shared.options import grace_ms
 from lasp.shared.scoring.live import LiveGauges
 from lasp.shared.scoring.outcome import COMPLETE, FAILED, PARTIAL
 from lasp.shared.scoring.recorder import Recorder
@@ -43,7 +44,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--version", default=None)
     p.add_argument("--out", default=default("LASP_OUT"),
                    help="run folder: run.log and the report (env LASP_OUT)")
-    p.add_argument("--grace-ms", type=float, default=float(default("LASP_GRACE_MS")),
+    p.add_argument("--grace-ms", type=grace_ms, default=default("LASP_GRACE_MS"),
                    help="an answer counts for its query if it arrived by w(t_q) + grace "
                    "(env LASP_GRACE_MS)")
     p.add_argument("--finish-timeout", type=float, default=30.0,

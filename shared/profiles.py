@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 
 PROFILE_DIR = Path(__file__).resolve().parents[1] / "deploy" / "profiles"
+NO_PROFILE = ("", "none")  # profile values that turn latency padding off
 
 
 class ProfileError(ValueError):

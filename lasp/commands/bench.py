@@ -15,6 +15,15 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from lasp.shared.options import (
+    MAX_RATE,
+    cpu_share,
+    grace_ms,
+    latency_profile,
+    playback_rate,
+    seconds,
+)
+
 if TYPE_CHECKING:
     from lasp.experiment.launcher import BenchResult
 
@@ -27,11 +36,17 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--runs", default="runs", help="folder of run folders")
     p.add_argument("--run", default=None, help="run id (default bench-<time>)")
     p.add_argument("--compose", default=None, help="compose file (default: the repo's)")
-    p.add_argument("--cpus", default=None, help="detector CPU share (LASP_CPUS)")
-    p.add_argument("--profile", default=None, help="latency profile (LASP_PROFILE), e.g. orin")
-    p.add_argument("--rate", default=None, help="playback rate (LASP_RATE)")
+    p.add_argument("--cpus", type=cpu_share, default=None,
+                   help="detector CPU share in cores, > 0; unlimited (or 0) = no limit "
+                   "(LASP_CPUS, default 1)")
+    p.add_argument("--profile", type=latency_profile, default=None,
+                   help="latency profile (LASP_PROFILE): a name in deploy/profiles, e.g. orin, "
+                   "a file, or none")
+    p.add_argument("--rate", type=playback_rate, default=None,
+                   help=f"playback rate, > 0 and <= {MAX_RATE:g} (LASP_RATE, default 1)")
     p.add_argument("--split", default=None, help="scenes to play (LASP_SPLIT, default val)")
-    p.add_argument("--grace-ms", default=None, help="scoring grace (LASP_GRACE_MS)")
+    p.add_argument("--grace-ms", type=grace_ms, default=None,
+                   help="scoring grace in ms, >= 0 (LASP_GRACE_MS)")
     p.add_argument("--detector", default=None,
                    help="detector plugin (LASP_DETECTOR): lasp (default) or replay")
     p.add_argument("--checkpoint", default=None,
@@ -45,7 +60,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--env", action="append", default=[], metavar="KEY=VALUE", help="any other compose variable"
     )
-    p.add_argument("--timeout", type=float, default=900.0, help="seconds before giving up")
+    p.add_argument("--timeout", type=seconds, default=900.0, help="seconds before giving up")
     p.set_defaults(func=_bench)
 
 
@@ -79,7 +94,7 @@ def _bench(args: argparse.Namespace) -> int:
         ("LASP_PRECISION", args.precision),
     ):
         if val is not None:
-            env[key] = str(val)
+            env[key] = f"{val:g}" if isinstance(val, float) else str(val)
     for item in args.env:
         if "=" not in item:
             print(f"error: --env wants KEY=VALUE, got {item!r}", file=sys.stderr)

@@ -40,7 +40,8 @@ from lasp.shared.compose import (
 )
 from lasp.shared.ports import free_port
 
-from .processes import ProcessGroup
+from .preflight import preflight
+from .processes import ProcessGroup, last_line
 from .signals import Interrupted
 
 if TYPE_CHECKING:
@@ -92,7 +93,8 @@ class BenchResult:
             if name == "scorer" and SCORER_EXIT.get(self.outcome) == code:
                 continue  # the scorer's code is the outcome, said below
             if name not in self.stopped:
-                out.append(f"{name} exited with code {code}")
+                last = last_line(self.run_dir / "logs" / f"{name}.log")
+                out.append(f"{name} exited with code {code}" + (f": {last}" if last else ""))
             elif not self.error:  # stopped at the end of a run, it should have exited cleanly
                 out.append(f"{name} did not stop cleanly (code {code})")
         if self.report is None:
@@ -152,6 +154,7 @@ def run_bench(cfg: BenchConfig) -> BenchResult:
     for needed in ("router", "scorer", "replayer"):
         if needed not in names:
             raise ComposeError(f"{cfg.compose}: the topology needs a '{needed}' service")
+    notes = preflight(plan, run_dir)  # PreflightError (a ComposeError): nothing has started
     _write_targets(run_dir, cfg, plan)
     group = ProcessGroup(run_dir)
     error = interrupted = None
@@ -167,7 +170,7 @@ def run_bench(cfg: BenchConfig) -> BenchResult:
         interrupted = interrupted or late
     report_path = run_dir / "report.json"
     report = json.loads(report_path.read_text()) if report_path.is_file() else None
-    return BenchResult(run_dir, report, group.exit_codes(), error, interrupted,
+    return BenchResult(run_dir, report, group.exit_codes(), error, interrupted, notes,
                        stopped=group.stopped)
 
 
@@ -239,7 +242,8 @@ def _watch(group: ProcessGroup, one_shots: set[str], timeout_s: float) -> str | 
             if not playing:
                 log.error("%s: the run cannot start; stopping it", why)
                 return why
-            log.warning("%s", why)
+            if name != "scorer":  # the scorer's code is the run's outcome, reported after
+                log.warning("%s", why)
         if scorer.poll() is not None:
             return None
         if time.monotonic() > deadline:

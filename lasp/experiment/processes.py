@@ -93,11 +93,16 @@ class ProcessGroup:
 
     def last_line(self, name: str) -> str:
         """The last line of a service's log (its error, when it failed)."""
-        try:
-            lines = (self.logs / f"{name}.log").read_text(errors="replace").strip().splitlines()
-        except OSError:
-            return ""
-        return lines[-1][:300] if lines else ""
+        return last_line(self.logs / f"{name}.log")
+
+
+def last_line(log: Path) -> str:
+    """The last line of a log, cut to 300 characters ("" if there is none)."""
+    try:
+        lines = log.read_text(errors="replace").strip().splitlines()
+    except OSError:
+        return ""
+    return lines[-1][:300] if lines else ""
 
 
 def _signal_group(p: subprocess.Popen, sig: int) -> None:

@@ -14,7 +14,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..messages import Camera, Frame, Tick, encode
+from ..messages import Camera, Frame, MessageError, Tick, encode
+from .errors import DatasetError
 from .frames import Frame as Sweep
 from .reader import SceneInfo as Scene
 
@@ -40,17 +41,42 @@ def scene_sweeps(scene: Scene, start_offset_s: float, max_frames: int) -> list[S
     return frames[:max_frames] if max_frames > 0 else frames
 
 
+def result_key(frame: Sweep) -> str:
+    """The token a sweep's results are filed under: its sample's for a key frame, else its
+    CAM_FRONT sample_data token (what the replayer sends as the frame's sample_token)."""
+    return frame.sample_token if frame.is_key_frame else frame.cameras[0].sample_data_token
+
+
 def encode_sweep(run: str, scene: Scene, frame: Sweep, due: int, last: bool
                  ) -> tuple[bytes, bytes]:
-    """The frame and tick payloads of one sweep, stamped with its scheduled wall time."""
+    """The frame and tick payloads of one sweep, stamped with its scheduled wall time.
+
+    A camera image the frame message refuses (empty, not a JPEG) is a DatasetError
+    naming the file and the frame's data time, not a bare message error."""
     cams = [Camera(c.channel, c.timestamp, c.jpeg_bytes(), c.intrinsic, c.sensor_to_ego,
                    c.ego_to_global) for c in frame.cameras]
-    # Results of sweeps that are not key frames are filed under the CAM_FRONT sample_data token.
-    key = frame.sample_token if frame.is_key_frame else frame.cameras[0].sample_data_token
-    msg = Frame.from_cameras(cams, run=run, scene=scene.token, index=frame.index,
-                             t=frame.timestamp, wall=due, last=last, sample_token=key)
+    kw = {"run": run, "scene": scene.token, "index": frame.index, "t": frame.timestamp,
+          "wall": due, "last": last, "sample_token": result_key(frame)}
+    try:
+        msg = Frame.from_cameras(cams, **kw)
+    except MessageError as exc:
+        raise DatasetError(_bad_image(scene, frame, cams, kw, exc)) from None
     tick = Tick(scene=scene.token, index=frame.index, t=frame.timestamp, wall=due, last=last)
     return encode(msg), encode(tick)
+
+
+def _bad_image(scene: Scene, frame: Sweep, cams: list[Camera], kw: dict,
+               exc: MessageError) -> str:
+    """Which camera's image the frame refused: each is tried alone, by the message's own
+    check (if every one fails alone, the fault is not an image's)."""
+    where = f"frame {frame.index} of {scene.name} at t={frame.timestamp} us"
+    bad = []
+    for view, cam in zip(frame.cameras, cams, strict=True):
+        try:
+            Frame.from_cameras([cam], **kw)
+        except MessageError as one:
+            bad.append(f"{view.path}: bad image ({len(cam.jpeg)} bytes: {one}), {where}")
+    return bad[0] if 0 < len(bad) < len(cams) else f"{where}: {exc}"
 
 
 def publish_stats(lateness_us: list[int], put_wall_us: list[int], data_t_us: list[int],

@@ -22,14 +22,13 @@ import numpy as np
 from ..boxes import Boxes
 from ..clock import now_us
 from ..messages import Detections, Frame
-from ..profiles import LatencyProfile, load_profile
+from ..profiles import NO_PROFILE, LatencyProfile, load_profile
 from ..throttle import ComputeThread, ShareMeter, Throttle, default_threads, limit_cpu
 from .base import CameraInput, FrameInput
 from .registry import detector_accepts, make_detector
 
 log = logging.getLogger("lasp.services.detector")
 
-NO_PROFILE = ("", "none")  # profile values that turn latency padding off
 
 
 def plugin_options(args: argparse.Namespace) -> dict:
