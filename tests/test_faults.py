@@ -65,9 +65,12 @@ def test_a_router_restart_is_ridden_out_and_recorded(world: Path, tmp_path: Path
         router.wait(10)
     report = result.report
     assert report is not None, result.error
-    assert report["queries"] > 0.8 * RUN_S * 12  # the run went on to its end
-    gone = {o["service"] for o in report["outages"] if o["kind"] == "gone"}
-    assert "replayer" in gone and "detector-0" in gone, report["outages"]
+    played = report["replayer"]["ticks"]  # the run went on to its end ...
+    assert played == int(RUN_S * 12), report["replayer"]
+    link = [o for o in report["outages"] if o["service"] == "router link"]
+    assert len(link) == 1 and link[0]["end_s"] is not None, report["outages"]
+    # ... and every tick is either scored or counted as missed during the outage
+    assert report["queries"] + link[0]["ticks_missed"] >= played - 2, report["outages"]
     assert all(o["end_s"] is not None for o in report["outages"]), "everyone came back"
     assert report["outcome"]["status"] == "partial"
     assert any("gone" in r for r in report["outcome"]["reasons"])

@@ -94,3 +94,13 @@ def test_a_missing_end_of_stream_is_named() -> None:
     out = run_outcome(run, [], None, ["zero-hold"])
     assert out["status"] == "partial"
     assert "no end of stream from compensator-zero-hold" in out["reasons"]
+
+
+def test_everyone_vanishing_with_the_scorer_is_one_outage_of_the_router_link() -> None:
+    run = _run()
+    a, b = W0 + 20 * DT, W0 + 30 * DT
+    for s in ("scorer", "replayer", "detector-0", "router"):
+        run.alive += [(a + 1000, s, False), (b + 2000, s, True)]
+    run.alive += [(W0 + 40 * DT, "compensator-zero-hold", False)]  # on its own, later
+    services = [o.service for o in find_outages(run)]
+    assert services == ["router link", "compensator-zero-hold"]

@@ -3,7 +3,9 @@
 Two sources, both in the run log so re-scoring finds the same outages:
 - liveliness: the scorer logs every token coming and going (`ALIVE_TOPIC` records);
   a service gone between the first tick and the replayer's end of stream is an
-  outage until its token is back (or to the end: it never came back);
+  outage until its token is back (or to the end: it never came back); when the
+  scorer's own token goes too, it lost its router, and the services that went with
+  it are one outage of the "router link";
 - progress: a worker whose results stop arriving while ticks still flow is stalled
   (a hung process can keep its token for up to a link lease).
 Missed messages are found from gaps in the sequence numbers (tick indices per
@@ -17,11 +19,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..contract import REPLAYER
+from ..contract import REPLAYER, SCORER
 from .records import RunData
 
 STALL_MIN_S = 2.0  # a result gap shorter than this is never a stall
 STALL_FACTOR = 8.0  # ... nor one shorter than this many median gaps
+LINK_SLACK_US = 500_000  # tokens that vanish and return this close together went with one link
 
 
 @dataclass(frozen=True)
@@ -68,6 +71,31 @@ def gone_intervals(run: RunData, span: tuple[int, int]) -> list[tuple[str, int, 
             out.append((service, down.pop(service), wall))
     out += [(s, w, None) for s, w in down.items()]
     return sorted(out, key=lambda o: (o[1], o[0]))
+
+
+LINK = "router link"  # the scorer's own token went: everyone vanished with its link
+
+
+def merge_link_losses(gone: list[tuple[str, int, int | None]]
+                      ) -> list[tuple[str, int, int | None]]:
+    """When the scorer saw its own token go, it lost the router (a restart, a network cut):
+    the services that vanished with it are one outage of the link, not one each."""
+    own = [(a, b) for s, a, b in gone if s == SCORER]
+    if not own:
+        return gone
+    out = [(LINK, a, b) for a, b in own]
+    for service, a, b in gone:
+        if service == SCORER:
+            continue
+        if not any(abs(a - la) <= LINK_SLACK_US and _ends_near(b, lb) for la, lb in own):
+            out.append((service, a, b))
+    return sorted(out, key=lambda o: (o[1], o[0]))
+
+
+def _ends_near(b: int | None, lb: int | None) -> bool:
+    if b is None or lb is None:
+        return b is None and lb is None
+    return abs(b - lb) <= LINK_SLACK_US
 
 
 def stalled_intervals(run: RunData, span: tuple[int, int]) -> list[tuple[str, int, int]]:
@@ -133,7 +161,7 @@ def find_outages(run: RunData) -> list[Outage]:
     end = span[1]
     out = []
     for service, kind, a, b in (
-        *((s, "gone", a, b) for s, a, b in gone_intervals(run, span)),
+        *((s, "gone", a, b) for s, a, b in merge_link_losses(gone_intervals(run, span))),
         *((s, "stalled", a, b) for s, a, b in stalled_intervals(run, span)),
     ):
         hi = end if b is None else b
