@@ -27,6 +27,10 @@ x-lasp-service: &lasp-service
     LASP_ZENOH_MULTICAST: "false"
     LASP_ZENOH_LEASE_MS: "1000"
     LASP_ZENOH_SHM: ${LASP_ZENOH_SHM:-true}
+    # Zenoh's own authentication (empty = off): every session presents this user/password;
+    # the router admits only the credentials listed in LASP_ZENOH_AUTH_FILE (README, Deploy).
+    LASP_ZENOH_USER: ${LASP_ZENOH_USER:-}
+    LASP_ZENOH_PASSWORD: ${LASP_ZENOH_PASSWORD:-}
   volumes:
     - ${LASP_DATA_HOST:-./data/synth}:/data:ro
     - ${LASP_RUNS_HOST:-./runs}:/runs
@@ -43,6 +47,7 @@ services:
     environment:
       <<: *lasp-env
       LASP_ZENOH_MODE: router
+      LASP_ZENOH_AUTH_FILE: ${LASP_ZENOH_AUTH_FILE:-}  # lines user:password, e.g. under /runs
     depends_on: {}
     healthcheck:
       test: ["CMD", "python", "-c", "import socket; socket.create_connection(('127.0.0.1', ${LASP_ROUTER_PORT:-7447}), 2)"]

@@ -2,7 +2,9 @@
 
 `lasp bench` runs what compose would run, from the same file: each service's
 command and environment, with `${VAR:-default}` interpolated, volume targets
-mapped back to their host paths, service host names mapped to 127.0.0.1,
+mapped back to their host paths, service host names mapped to 127.0.0.1, every
+listening endpoint and metrics port bound to loopback (inside compose's own
+network `tcp/0.0.0.0:...` is right; on a host it would open the run to the LAN),
 `--metrics-port` values moved to free ports, and `cpus:` handed to the service
 as LASP_CPUS (the detector worker applies it as a CFS quota, as compose does).
 
@@ -29,6 +31,7 @@ from .topics import NAME
 
 REPO = Path(__file__).resolve().parents[1]  # shared/ and services/ sit side by side in it
 DEFAULT_COMPOSE = REPO / "docker-compose.yml"
+LOOPBACK = "127.0.0.1"  # where a local run binds and dials
 _VAR = re.compile(
     r"\$(?:\$|\{([A-Za-z_][A-Za-z0-9_]*)(?:(:?[-?])([^}]*))?\}|([A-Za-z_][A-Za-z0-9_]*))"
 )
@@ -121,6 +124,7 @@ def local_plan(doc: dict, project_dir: Path, keep_ports: bool = False) -> list[L
             i = argv.index("--metrics-port") + 1
             port = int(argv[i]) if keep_ports else free_port()
             argv[i] = str(port)
+        env["LASP_METRICS_ADDR"] = LOOPBACK
         if "cpus" in svc and "--cpus" not in argv:
             env["LASP_CPUS"] = str(svc["cpus"])
         if argv[0] == "lasp":
@@ -192,8 +196,8 @@ def _localise(value: str, mounts: list[tuple[str, str]], hosts: set[str]) -> str
         if value == dst or value.startswith(dst + "/"):
             value = src + value[len(dst) :]
             break
-    for host in hosts:  # tcp/router:7447 -> tcp/127.0.0.1:7447
-        value = value.replace(f"/{host}:", "/127.0.0.1:")
+    for host in (*hosts, "0.0.0.0"):  # tcp/router:7447 -> tcp/127.0.0.1:7447, and listen there
+        value = value.replace(f"/{host}:", f"/{LOOPBACK}:")
     return value
 
 

@@ -258,13 +258,17 @@ class Placement:
         return self.hosts.address(self.host_of(service))
 
     def place(self, svc: LocalService) -> LocalService:
-        """The service as started on its host: `ip netns exec`, the router's address, no SHM."""
-        router = self.address_of("router")
+        """The service as started on its host: `ip netns exec`, the router's address, no SHM;
+        what the local plan bound to loopback (a listen endpoint, metrics) is bound to the
+        host's own address instead, where the other host and the scraper reach it."""
+        router, mine = self.address_of("router"), self.address_of(svc.name)
         env = dict(svc.env)
         if "LASP_ZENOH_CONNECT" in env:
             env["LASP_ZENOH_CONNECT"] = env["LASP_ZENOH_CONNECT"].replace("127.0.0.1", router)
         env["LASP_ZENOH_SHM"] = "false"
-        return replace(svc, argv=[*self.hosts.prefix(self.host_of(svc.name)), *svc.argv], env=env)
+        env["LASP_METRICS_ADDR"] = mine
+        argv = [a.replace("/127.0.0.1:", f"/{mine}:") for a in svc.argv]
+        return replace(svc, argv=[*self.hosts.prefix(self.host_of(svc.name)), *argv], env=env)
 
     def can_connect(self, service: str, port: int) -> bool:
         """Whether `service`'s port answers, tried from its own host."""

@@ -32,6 +32,8 @@ SETTINGS: dict[str, Setting] = {
     for s in (
         Setting("LASP_RUN", "bench", "run id: the key space lasp/<run>/..."),
         Setting("LASP_METRICS_PORT", "0", "Prometheus /metrics port, 0 = off"),
+        Setting("LASP_METRICS_ADDR", "0.0.0.0", "address the /metrics port binds (lasp bench: "
+                "127.0.0.1; compose: every interface of the container, for Prometheus)"),
         Setting("LASP_LOG_LEVEL", "INFO", "log level"),
         Setting("LASP_UPSTREAM_TIMEOUT", "5", "seconds the replayer may be gone before a "
                 "service ends its run"),

@@ -28,6 +28,7 @@ from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram, star
 from prometheus_client.exposition import generate_latest
 from prometheus_client.metrics_core import Metric
 
+from .settings import default
 from .topics import check_name
 
 log = logging.getLogger(__name__)
@@ -66,11 +67,15 @@ class Telemetry:
 
     ``port`` None or 0 disables the exporter (metrics are still counted and can
     be read with :meth:`text` / :meth:`value`). :attr:`port` is the bound port or
-    None. Metric getters are idempotent: asking twice for a name returns the
-    same metric (and fails if the kind or labels differ).
+    None. ``addr`` defaults to the LASP_METRICS_ADDR setting (every interface, as a
+    container needs; `lasp bench` runs bind 127.0.0.1). Metric getters are idempotent:
+    asking twice for a name returns the same metric (and fails if the kind or labels
+    differ).
     """
 
-    def __init__(self, service: str, port: int | None = None, *, addr: str = "0.0.0.0") -> None:
+    def __init__(self, service: str, port: int | None = None, *, addr: str | None = None
+                 ) -> None:
+        addr = addr or default("LASP_METRICS_ADDR") or "0.0.0.0"
         self.service = check_name(service, "service")
         self.registry = CollectorRegistry()
         self._view = _WithService(self.registry, self.service)

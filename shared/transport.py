@@ -47,7 +47,7 @@ import time
 import weakref
 from collections import deque
 from collections.abc import Callable, Iterator, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, Generic, TypeVar
 
 import zenoh
@@ -94,8 +94,10 @@ def _endpoints(v: str | None) -> tuple[str, ...] | None:
 ENV_VARS: dict[str, str] = {
     "mode": "LASP_ZENOH_MODE", "listen": "LASP_ZENOH_LISTEN", "connect": "LASP_ZENOH_CONNECT",
     "multicast_scouting": "LASP_ZENOH_MULTICAST", "shared_memory": "LASP_ZENOH_SHM",
-    "lease_ms": "LASP_ZENOH_LEASE_MS",
+    "lease_ms": "LASP_ZENOH_LEASE_MS", "user": "LASP_ZENOH_USER",
+    "password": "LASP_ZENOH_PASSWORD", "auth_file": "LASP_ZENOH_AUTH_FILE",
 }
+AUTH = ("user", "password", "auth_file")  # Zenoh's transport/auth/usrpwd, empty = off
 
 
 @dataclass(frozen=True)
@@ -106,6 +108,11 @@ class BusConfig:
     TCP port, a router on 7447, nobody connects). Tests use
     ``listen=("tcp/127.0.0.1:<free port>",)`` and ``multicast_scouting=False``.
     ``extra`` holds raw ``(key, json5 value)`` overrides applied last.
+
+    Authentication (Zenoh's user-password, ``transport/auth/usrpwd``): a session with
+    ``user``/``password`` presents them on every link; one with ``auth_file`` (lines
+    ``user:password``, the router's) refuses any link whose credentials are not in it.
+    The password is kept out of the repr, which services log.
     """
 
     mode: str = "peer"  # peer | client | router
@@ -116,12 +123,17 @@ class BusConfig:
     lease_ms: int = 1000  # how long peers wait on a silent (hung) process
     keep_alive: int = 4  # keep-alives per lease
     extra: tuple[tuple[str, str], ...] = ()
+    user: str | None = None
+    password: str | None = field(default=None, repr=False)
+    auth_file: str | None = None  # the credentials this session accepts from others
 
     def __post_init__(self) -> None:
         if self.mode not in ("peer", "client", "router"):
             raise ValueError(f"mode {self.mode!r} is not peer, client or router")
         if self.lease_ms < 100 or self.keep_alive < 1:
             raise ValueError("lease_ms must be >= 100 and keep_alive >= 1")
+        if bool(self.user) != bool(self.password):
+            raise ValueError("user and password go together (LASP_ZENOH_USER/_PASSWORD)")
         for eps in (self.listen or (), self.connect or ()):
             if isinstance(eps, str) or any("/" not in e for e in eps):
                 raise ValueError(f"endpoints must be '<proto>/<address>' strings, got {eps!r}")
@@ -142,6 +154,9 @@ class BusConfig:
                 kw[k] = _flag(env[names[k]])
         if names["lease_ms"] in env:
             kw["lease_ms"] = int(env[names["lease_ms"]])
+        for k in AUTH:
+            if env.get(names[k]):
+                kw[k] = env[names[k]]
         kw.update(overrides)
         return cls(**kw)
 
@@ -187,6 +202,14 @@ class BusConfig:
             out.append(("listen/endpoints", json.dumps(list(self.listen))))
         if self.connect is not None:
             out.append(("connect/endpoints", json.dumps(list(self.connect))))
+            # Redial a lost router within ~1 s (Zenoh's default backs off to 4 s), well
+            # inside a node's upstream timeout: a router restart is ridden out.
+            out.append(("connect/retry", json.dumps(RECONNECT)))
+        for k in AUTH:
+            value = getattr(self, k)
+            if value:
+                key = "dictionary_file" if k == "auth_file" else k
+                out.append((f"transport/auth/usrpwd/{key}", json.dumps(value)))
         return out + list(self.extra)
 
     def to_zenoh(self) -> zenoh.Config:
@@ -195,8 +218,12 @@ class BusConfig:
             try:
                 cfg.insert_json5(key, value)
             except Exception as exc:  # zenoh raises ZError or ValueError here
-                raise BusError(f"zenoh config {key}={value}: {exc}") from None
+                shown = "***" if key.endswith("password") else value
+                raise BusError(f"zenoh config {key}={shown}: {exc}") from None
         return cfg
+
+
+RECONNECT = {"period_init_ms": 100, "period_max_ms": 1000, "period_increase_factor": 1.5}
 
 
 # -- QoS -------------------------------------------------------------------------------------

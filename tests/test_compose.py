@@ -45,7 +45,10 @@ def test_the_repo_topology_as_local_processes(tmp_path: Path) -> None:
     assert str((tmp_path / "runs").resolve() / "r1") in scorer.argv
     ports = [s.metrics_port for s in plan.values() if s.metrics_port]
     assert len(ports) == len(set(ports)) >= 7  # every service exports metrics, on its own port
-    assert "tcp/0.0.0.0:7999" in plan["router"].argv
+    # a local run binds loopback only: the router's endpoint and every metrics port
+    assert "tcp/127.0.0.1:7999" in plan["router"].argv
+    assert not any("0.0.0.0" in a for s in plan.values() for a in s.argv)
+    assert {s.env["LASP_METRICS_ADDR"] for s in plan.values()} == {"127.0.0.1"}
 
 
 def test_broken_compose_files_are_named(tmp_path: Path) -> None:

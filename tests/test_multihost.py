@@ -12,12 +12,14 @@ from __future__ import annotations
 
 import re
 import subprocess
+import sys
 import threading
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
 from synth_world import make_world
-from zenoh_helpers import wait_for
+from zenoh_helpers import free_port, wait_for
 
 from lasp.experiment.launcher import BenchConfig, BenchResult, run_bench
 from lasp.shared.compose import REPO, derive_compose
@@ -76,8 +78,10 @@ def _netns_pids(ns: str) -> set[int]:
     return {int(x) for x in out.split()}
 
 
-def _run(hosts: TwoHosts, world: Path, compose: Path, runs: Path, run: str) -> tuple:
-    """One run, detector on host a; checks from outside that each service ran where placed."""
+def _run(hosts: TwoHosts, world: Path, compose: Path, runs: Path, run: str,
+         env: dict[str, str] | None = None, during: Callable[[], None] | None = None) -> tuple:
+    """One run, detector on host a; checks from outside that each service ran where placed
+    (`during` runs once they are all placed)."""
     cfg = BenchConfig(
         data=world,
         runs=runs,
@@ -85,7 +89,8 @@ def _run(hosts: TwoHosts, world: Path, compose: Path, runs: Path, run: str) -> t
         compose=compose,
         project_dir=REPO,
         timeout_s=150,
-        env={"LASP_PROFILE": "rtx3090", "LASP_SPLIT": "val", "LASP_DETECTOR": "replay"},
+        env={"LASP_PROFILE": "rtx3090", "LASP_SPLIT": "val", "LASP_DETECTOR": "replay",
+             **(env or {})},
         placement=Placement(hosts, {"detector": "a"}, default="b"),
     )
     box: dict = {}
@@ -111,6 +116,8 @@ def _run(hosts: TwoHosts, world: Path, compose: Path, runs: Path, run: str) -> t
     pids = seen["pids"]
     assert pids["router"] in seen["b"] and pids["scorer"] in seen["b"]
     assert pids["detector"] not in seen["b"]
+    if during is not None:
+        during()
     qdiscs_during = hosts.qdiscs()
     th.join(200)
     assert not th.is_alive(), "the run did not end"
@@ -193,3 +200,50 @@ def test_netem_delay_between_hosts(
     # path, so the offset stays small
     assert w["frame_transport_ms"]["p50"] > 30.0
     assert abs(w["clock_offset_us"]) < 10_000
+
+
+_STRANGER = """
+import sys
+from lasp.shared.transport import Bus, BusConfig, BusError
+user, password = sys.argv[2] or None, sys.argv[3] or None
+cfg = BusConfig(mode="client", connect=(sys.argv[1],), multicast_scouting=False,
+                shared_memory=False, user=user, password=password)
+try:
+    Bus(cfg, "auth").close()
+    print("joined")
+except BusError:
+    print("refused")
+"""
+
+
+def test_an_authenticated_run_across_hosts_refuses_strangers(
+    hosts: TwoHosts, world: Path, compose: Path, tmp_path: Path
+) -> None:
+    """Zenoh's user-password authentication on (README, Deploy): every service of the run
+    presents the run's credentials and the router admits only those; a session from the
+    detector's host with a wrong password, or with none, is refused while the run goes on."""
+    users = tmp_path / "zenoh_users.txt"
+    users.write_text("lasp:multi-host-secret\n")
+    port = free_port()
+    env = {"LASP_ZENOH_USER": "lasp", "LASP_ZENOH_PASSWORD": "multi-host-secret",
+           "LASP_ZENOH_AUTH_FILE": str(users), "LASP_ROUTER_PORT": str(port)}
+    endpoint = f"tcp/{hosts.address('b')}:{port}"
+    tried: dict[str, str] = {}
+
+    def strangers() -> None:
+        for label, user, password in (("wrong password", "lasp", "guess"),
+                                      ("no credentials", "", ""),
+                                      ("the run's own", "lasp", "multi-host-secret")):
+            res = subprocess.run([*hosts.prefix("a"), sys.executable, "-c", _STRANGER,
+                                  endpoint, user, password],
+                                 capture_output=True, text=True, timeout=60)
+            tried[label] = res.stdout.strip() or res.stderr.strip()[-200:]
+
+    hosts.unshape()
+    result, _, _ = _run(hosts, world, compose, tmp_path / "runs", "auth", env, strangers)
+    assert tried == {"wrong password": "refused", "no credentials": "refused",
+                     "the run's own": "joined"}
+    r = result.report
+    assert r["queries"] == FRAMES
+    assert all(e["answered"] == FRAMES for e in r["methods"].values())
+    assert "multi-host-secret" not in (result.run_dir / "logs" / "router.log").read_text()

@@ -20,12 +20,14 @@ would otherwise pass frames through /dev/shm, which namespaces share, around the
 
 from __future__ import annotations
 
+import itertools
 import json
 import logging
 import os
 import socket
 import subprocess
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -42,6 +44,7 @@ from lasp.shared.ports import free_port
 
 from .preflight import preflight
 from .processes import ProcessGroup, last_line
+from .shm import Segments
 from .signals import Interrupted
 
 if TYPE_CHECKING:
@@ -78,6 +81,8 @@ class BenchResult:
     interrupted: int | None = None  # the signal the launcher was stopped by
     notes: list[str] = field(default_factory=list)  # what the pre-flight found (coverage)
     stopped: set[str] = field(default_factory=set)  # services the launcher had to stop
+    shm_seen: list[str] = field(default_factory=list)  # Zenoh segments the services mapped
+    shm_released: list[str] = field(default_factory=list)  # ...that the launcher unlinked
 
     @property
     def outcome(self) -> str | None:
@@ -157,21 +162,28 @@ def run_bench(cfg: BenchConfig) -> BenchResult:
     notes = preflight(plan, run_dir)  # PreflightError (a ComposeError): nothing has started
     _write_targets(run_dir, cfg, plan)
     group = ProcessGroup(run_dir)
+    segments = Segments()
+
+    def sample() -> None:
+        segments.sample(p.pid for p in group.procs.values() if p.poll() is None)
+
     error = interrupted = None
     try:
         _start(cfg, plan, group, router_port)
-        error = _watch(group, {s.name for s in plan if s.one_shot}, cfg.timeout_s)
+        error = _watch(group, {s.name for s in plan if s.one_shot}, cfg.timeout_s, sample)
     except StartError as exc:
         error = str(exc)
     except Interrupted as exc:
         error, interrupted = f"stopped by {exc.name}", exc.signum
     finally:
-        late = _stop(group)
+        late = _stop(group, sample)  # the router, stopped last, maps everyone's segments
         interrupted = interrupted or late
+    released = segments.release()
     report_path = run_dir / "report.json"
     report = json.loads(report_path.read_text()) if report_path.is_file() else None
     return BenchResult(run_dir, report, group.exit_codes(), error, interrupted, notes,
-                       stopped=group.stopped)
+                       stopped=group.stopped, shm_seen=sorted(map(str, segments.seen)),
+                       shm_released=[str(p) for p in released])
 
 
 def _write_targets(run_dir: Path, cfg: BenchConfig, plan: list[LocalService]) -> None:
@@ -216,7 +228,8 @@ def _start(cfg: BenchConfig, plan: list[LocalService], group: ProcessGroup, port
 PLAYING = "INFO playing "  # the replayer's log line as a scene starts (services/replayer.py)
 
 
-def _watch(group: ProcessGroup, one_shots: set[str], timeout_s: float) -> str | None:
+def _watch(group: ProcessGroup, one_shots: set[str], timeout_s: float,
+           every_second: Callable[[], None]) -> str | None:
     """Wait for the scorer to end; the reason to stop early, if any.
 
     Until the replayer plays, any service that exits has failed the run's start-up
@@ -228,7 +241,9 @@ def _watch(group: ProcessGroup, one_shots: set[str], timeout_s: float) -> str | 
     deadline = time.monotonic() + timeout_s
     reported: set[str] = set(one_shots)
     playing = False
-    while True:
+    for tick in itertools.count():
+        if tick % 5 == 0:
+            every_second()
         playing = playing or PLAYING in _read(group.logs / "replayer.log")
         for name, p in group.procs.items():
             code = p.poll()
@@ -259,11 +274,11 @@ def _read(path: Path) -> str:
         return ""
 
 
-def _stop(group: ProcessGroup) -> int | None:
+def _stop(group: ProcessGroup, before_last: Callable[[], None]) -> int | None:
     """Stop everything; a stop signal that arrives meanwhile cannot break it off."""
     try:
-        group.stop()
+        group.stop(before_last)
         return None
     except Interrupted as exc:
-        group.stop()  # later signals are ignored (signals.owned_signals): this one completes
+        group.stop(before_last)  # later signals are ignored (owned_signals): this completes
         return exc.signum
