@@ -21,9 +21,9 @@ import yaml
 from synth_world import fixed_profile, make_world
 from zenoh_helpers import free_port, wait_for
 
+from lasp.experiment.launcher import BenchResult
+from lasp.experiment.report import summarise, table
 from lasp.shared.compose import REPO
-
-pytestmark = pytest.mark.slow
 
 
 @pytest.fixture(scope="module")
@@ -80,6 +80,7 @@ def _sigterm_when_playing(proc: subprocess.Popen, run_dir: Path) -> dict[str, in
     return pids
 
 
+@pytest.mark.slow
 def test_sigterm_to_lasp_bench_stops_every_service(world: Path, tmp_path: Path) -> None:
     runs = tmp_path / "runs"
     proc = _bench(world, runs, "term")
@@ -93,6 +94,7 @@ def test_sigterm_to_lasp_bench_stops_every_service(world: Path, tmp_path: Path) 
     assert (runs / "term" / "report.json").is_file(), out
 
 
+@pytest.mark.slow
 def test_sigterm_to_lasp_experiment_stops_the_point_and_keeps_the_record(
     world: Path, tmp_path: Path
 ) -> None:
@@ -116,6 +118,7 @@ def test_sigterm_to_lasp_experiment_stops_the_point_and_keeps_the_record(
     assert point["status"] != "ok" and "stopped by SIGTERM" in point["error"]
 
 
+@pytest.mark.slow
 def test_a_detector_failing_at_start_fails_the_run_within_seconds(
     world: Path, tmp_path: Path
 ) -> None:
@@ -140,6 +143,7 @@ def test_a_detector_failing_at_start_fails_the_run_within_seconds(
     assert "replayer" in pids  # everyone had been started, and was stopped
 
 
+@pytest.mark.slow
 def test_a_complete_run_exits_0_with_its_table(world: Path, tmp_path: Path) -> None:
     runs = tmp_path / "runs"
     proc = _bench(world, runs, "ok")
@@ -152,3 +156,28 @@ def test_a_complete_run_exits_0_with_its_table(world: Path, tmp_path: Path) -> N
     assert proc.returncode == 0, out
     assert "online mAP" in out or "mAP" in out
     assert os.path.isfile(runs / "ok" / "report.md")
+
+
+def test_what_makes_a_run_not_complete(tmp_path: Path) -> None:
+    partial = {"outcome": {"status": "partial", "reasons": ["compensator-kalman gone at 3.1 s"]}}
+    r = BenchResult(tmp_path, partial, {"router": 0, "scorer": 3, "detector": -9})
+    assert r.problems() == ["detector exited with code -9",
+                            "the run is partial: compensator-kalman gone at 3.1 s"]
+    # stopped early: the services the launcher stopped are its doing, not more reasons
+    r = BenchResult(tmp_path, None, {"detector": 2, "replayer": -15}, error="detector exited "
+                    "with code 2: bad option", stopped={"replayer"})
+    assert r.problems() == ["detector exited with code 2: bad option", "no report was written"]
+    # at the end of a run, a service that had to be killed did not stop cleanly
+    r = BenchResult(tmp_path, {}, {"router": -9, "scorer": 0}, stopped={"router"})
+    assert r.problems() == ["router did not stop cleanly (code -9)"]
+    assert BenchResult(tmp_path, {"outcome": {"status": "complete"}}, {"a": 0}).problems() == []
+    assert BenchResult(tmp_path, {}, {"a": 0}).problems() == []  # no outcome: unknown, not bad
+
+
+def test_a_partial_point_keeps_its_numbers_and_is_marked(tmp_path: Path) -> None:
+    point = {"id": "p01", "status": "partial", "error": "the run is partial: kalman gone",
+             "logs": "x", "summary": summarise({}, ["zero-hold"]),
+             "axes": {"cpus": 1.0, "profile": "orin", "net": "local", "net_detail": ""}}
+    out = table({"methods": ["zero-hold"], "points": [point]})
+    row = out.splitlines()[-1]
+    assert row.startswith("| p01 (partial: the run is partial: kalman gone) | 1 | orin |")
