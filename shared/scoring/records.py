@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 
 import msgpack
 
+from ..contract import REPLAYER
 from ..messages import Control, Detections, MessageError, Stream, Tick, decode
 from ..topics import family
 from .runlog import META_TOPIC, LogRecord, meta_of
@@ -100,7 +101,7 @@ def _identity(msg: object) -> tuple | None:
 def replayer_counts(run: RunData) -> dict | None:
     """The replayer's own end-of-stream figures (frames, jitter, achieved period)."""
     for _, c in run.controls:
-        if c.op == "end_of_stream" and c.sender == "replayer":
+        if c.op == "end_of_stream" and c.sender == REPLAYER:
             return dict(c.counts)
     return None
 
