@@ -22,6 +22,7 @@ def _run(n: int = 60, lost_ticks: tuple[int, ...] = (), lost_dets: tuple[int, ..
         if i not in lost_ticks:
             tick = m.Tick(scene="s1", index=i, t=T + i * DT, wall=W0 + i * DT)
             run.ticks.append((W0 + i * DT + 500, tick))
+    run.tick_records = len(run.ticks)
     for k in range(n // 3):
         if k in lost_dets:
             continue
@@ -104,3 +105,12 @@ def test_everyone_vanishing_with_the_scorer_is_one_outage_of_the_router_link() -
     run.alive += [(W0 + 40 * DT, "compensator-zero-hold", False)]  # on its own, later
     services = [o.service for o in find_outages(run)]
     assert services == ["router link", "compensator-zero-hold"]
+
+
+def test_a_looped_playback_is_not_counted_as_lost_ticks() -> None:
+    run = _run()
+    run.tick_records = 2 * len(run.ticks)  # the same 60 ticks arrived twice
+    end = run.controls[0][0]
+    run.controls[0] = (end, m.Control(op="end_of_stream", sender="replayer", wall=end,
+                                      counts={"ticks": 120}))
+    assert run_outcome(run, [], None, ["zero-hold"])["status"] == "complete"

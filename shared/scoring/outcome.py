@@ -38,8 +38,8 @@ def run_outcome(run: RunData, outages: list[Outage], error: str | None,
     if unfinished and REPLAYER in eos:
         reasons.append(f"no end of stream from {', '.join(unfinished)}")
     counts = replayer_counts(run) or {}
-    received = len({(t.scene, t.index) for _, t in run.ticks})
-    lost_ticks = max(int(counts.get("ticks", 0)) - received, len(missed_ticks(run)))
+    # repeats count as received: a looped playback plays the same ticks again
+    lost_ticks = max(int(counts.get("ticks", 0)) - run.tick_records, len(missed_ticks(run)))
     if lost_ticks > 0:
         reasons.append(f"{lost_ticks} ticks never reached the scorer")
     lost_dets = max(_unreceived_detections(run), len(missed_detections(run)))

@@ -32,6 +32,7 @@ class RunData:
     controls: list[tuple[int, Control]] = field(default_factory=list)
     malformed: dict[str, int] = field(default_factory=lambda: defaultdict(int))
     duplicates: int = 0
+    tick_records: int = 0  # every tick that arrived, repeats included (a looped playback)
     alive: list[tuple[int, str, bool]] = field(default_factory=list)  # (recv, service, up)
 
 
@@ -54,6 +55,8 @@ def parse_records(records: Iterable[LogRecord]) -> RunData:
         except MessageError:
             run.malformed[_malformed_key(rec.topic)] += 1
             continue
+        if isinstance(msg, Tick):
+            run.tick_records += 1
         key = _identity(msg)
         if key is not None:
             if key in seen:
