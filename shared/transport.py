@@ -572,12 +572,25 @@ class Sender:
 # -- the bus ----------------------------------------------------------------------------------
 
 
-def _close_session(session: zenoh.Session) -> None:
+PUMP_JOIN_S = 0.5  # per pump thread, once its session is closed
+
+
+def _close_session(session: zenoh.Session, pumps: list[threading.Thread]) -> None:
+    """Close the session, then let its pump threads return.
+
+    At interpreter exit a daemon pump still waking up from Zenoh when finalisation
+    starts is ended by pthread_exit, whose unwinding through Zenoh's native frames
+    aborts the process ("FATAL: exception not rethrown"); joining them first avoids it.
+    """
     try:
         if not session.is_closed():
             session.close()
     except zenoh.ZError:
         pass
+    me = threading.current_thread()
+    for t in list(pumps):
+        if t is not me:
+            t.join(PUMP_JOIN_S)
 
 
 class Bus:
@@ -611,7 +624,8 @@ class Bus:
         except zenoh.ZError as exc:
             raise BusError(f"cannot open a zenoh session ({config}): {exc}") from None
         # Close the session at interpreter exit even if the owner forgot to.
-        self._finalizer = weakref.finalize(self, _close_session, self.session)
+        self._pumps: list[threading.Thread] = []  # every subscription's pump thread
+        self._finalizer = weakref.finalize(self, _close_session, self.session, self._pumps)
         self._token = None
         if self.service is not None:
             try:
@@ -625,6 +639,8 @@ class Bus:
     def _register(self, sub: Subscription) -> None:
         with self._lock:
             self._subs.append(sub)
+            self._pumps[:] = [t for t in self._pumps if t.is_alive()]
+            self._pumps.append(sub._thread)
 
     def _unregister(self, sub: Subscription) -> None:
         with self._lock:
