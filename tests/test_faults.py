@@ -8,6 +8,7 @@ stopped for 5 s, the replayer killed.
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import subprocess
@@ -138,3 +139,26 @@ def _running(pid: int) -> bool:
             return f.read().split(") ", 1)[1][0] != "Z"
     except (OSError, IndexError):
         return False
+
+
+def test_a_killed_scorers_log_with_garbage_appended_still_scores(world: Path,
+                                                                 tmp_path: Path) -> None:
+    th, box, _ = _start(world, tmp_path, "scorer")
+    pids = _playing(tmp_path, "scorer")
+    time.sleep(2.0)
+    os.kill(pids["scorer"], signal.SIGKILL)
+    result = _finish(th, box)
+    assert result.report is None  # the scorer never wrote one ...
+    log = result.run_dir / "run.log"
+    valid = log.stat().st_size
+    with open(log, "ab") as f:  # ... and something else wrote garbage after its last record
+        f.write(os.urandom(3000))
+    res = subprocess.run([sys.executable, "-m", "lasp.cli", "score", "--log", str(log)],
+                         capture_output=True, text=True, timeout=300)
+    report = json.loads((result.run_dir / "report.json").read_text())
+    assert report["queries"] > 24, res.stderr  # ~4 s of 12 Hz ticks were recorded
+    assert report["log"]["torn_tail_bytes"] + report["log"]["skipped_bytes"] >= 3000
+    assert report["methods"] and report["workers"]
+    assert "skipped" in res.stderr or report["log"]["torn_tail_bytes"] >= 3000
+    assert report["outcome"]["status"] == "partial"  # no end of stream reached the log
+    assert valid > 0
