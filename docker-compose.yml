@@ -2,8 +2,8 @@
 # `lasp bench` reads this same file and runs every service as a local process (volumes are
 # mapped to host paths, service host names to 127.0.0.1, ports to free ones), so the two
 # cannot drift. Configure a run in .env (see .env.example): one variable changes the CPU
-# share (LASP_CPUS) or the latency profile (LASP_PROFILE).
-name: lasp-stream
+# share (LASP_CPUS) or the latency profile (LASP_PROFILE). No top-level `name:` (compose v1
+# rejects it): the project name is the folder's, or `-p NAME` / COMPOSE_PROJECT_NAME.
 
 x-lasp-service: &lasp-service
   image: lasp-stream:latest

@@ -1,0 +1,148 @@
+"""docker-compose.yml for real: `docker-compose up` of the topology in containers.
+
+The images come from deploy/container/build.sh (the project image, lasp-stream:latest, and the
+compose file's Prometheus image, both made without a registry). A small generated world is
+played through router, inputs, scorer, the detector (with its `cpus:`), the four compensators
+and the replayer, with Prometheus scraping them; Grafana is left out (no package source has
+it). Skipped, with the reason, only when no Docker engine answers (`docker info` fails).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import socket
+import subprocess
+import time
+import urllib.parse
+import urllib.request
+import uuid
+from pathlib import Path
+
+import pytest
+from synth_world import make_world
+
+from lasp.shared.compose import REPO
+
+COMPOSE = REPO / "docker-compose.yml"
+METHODS = {"zero-hold", "constant-velocity", "kalman", "trajectory"}
+SERVICES = ["router", "inputs", "scorer", "detector", "compensator-zero-hold",
+            "compensator-constant-velocity", "compensator-kalman", "compensator-trajectory",
+            "replayer", "prometheus"]
+SCRAPED = [s for s in SERVICES if s not in ("inputs", "prometheus")]  # a /metrics each
+DEADLINE_S = 600.0  # for the whole run to be scored; it takes about a minute here
+
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(int(DEADLINE_S) + 300)]
+
+
+def _engine_error() -> str | None:
+    """Why no Docker engine is usable (None: `docker info` works)."""
+    if shutil.which("docker") is None:
+        return "no docker command"
+    try:
+        res = subprocess.run(["docker", "info", "--format", "{{.ServerVersion}}"],
+                             capture_output=True, text=True, timeout=30)
+    except subprocess.TimeoutExpired:
+        return "docker info did not answer within 30 s"
+    if res.returncode != 0:
+        lines = (res.stderr or res.stdout).strip().splitlines()
+        return lines[-1] if lines else f"docker info exited with code {res.returncode}"
+    return None
+
+
+def _compose_cmd() -> list[str]:
+    """Compose v1 (docker-compose) or v2 (docker compose): the file works with both."""
+    if shutil.which("docker-compose"):
+        return ["docker-compose"]
+    return ["docker", "compose"]
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _prom_query(port: int, query: str) -> list[dict]:
+    url = f"http://127.0.0.1:{port}/api/v1/query?" + urllib.parse.urlencode({"query": query})
+    with urllib.request.urlopen(url, timeout=10) as resp:
+        body = json.load(resp)
+    assert body["status"] == "success", body
+    return body["data"]["result"]
+
+
+def test_docker_compose_up_runs_the_topology_in_containers(tmp_path: Path) -> None:
+    why = _engine_error()
+    if why is not None:
+        pytest.skip(f"no Docker engine: {why}")
+    world = make_world(tmp_path / "world", scenes=2, duration=6.0, width=160, height=90,
+                       split_val=0.5)
+    runs = tmp_path / "runs"
+    models = tmp_path / "models"  # the replay detector loads no checkpoint
+    runs.mkdir()
+    models.mkdir()
+    project = f"lasp-test-{uuid.uuid4().hex[:8]}"
+    run = "container"
+    prom_port = _free_port()
+    env = os.environ | {
+        "LASP_RUN": run,
+        "LASP_DETECTOR": "replay",  # the noisy-GT results the one-shot inputs service writes
+        "LASP_CPUS": "1.0",
+        "LASP_DATA_HOST": str(world),
+        "LASP_RUNS_HOST": str(runs),
+        "LASP_MODELS_HOST": str(models),
+        "LASP_UID": str(os.getuid()),
+        "LASP_GID": str(os.getgid()),
+        "LASP_ROUTER_PORT": str(_free_port()),
+        "LASP_PROMETHEUS_PORT": str(prom_port),
+        "COMPOSE_PROJECT_NAME": project,
+    }
+    compose = [*_compose_cmd(), "-p", project, "-f", str(COMPOSE)]
+
+    def run_compose(*args: str, timeout: float = 300.0) -> subprocess.CompletedProcess:
+        return subprocess.run([*compose, *args], env=env, cwd=REPO, capture_output=True,
+                              text=True, timeout=timeout)
+
+    def logs() -> str:
+        res = run_compose("logs", "--no-color", "--tail", "15", timeout=120)
+        return res.stdout[-6000:] + res.stderr[-2000:]
+
+    try:
+        up = run_compose("up", "-d", "--no-build", *SERVICES, timeout=DEADLINE_S)
+        assert up.returncode == 0, f"compose up failed:\n{up.stderr[-3000:]}\n{logs()}"
+        scorer = run_compose("ps", "-q", "scorer").stdout.strip()
+        assert scorer, f"no scorer container:\n{logs()}"
+        # `docker wait` returns the scorer's exit code once it has written the report
+        waited = subprocess.run(["docker", "wait", scorer], capture_output=True, text=True,
+                                timeout=DEADLINE_S)
+        assert waited.returncode == 0, waited.stderr
+        assert waited.stdout.strip() == "0", f"scorer exited {waited.stdout.strip()}:\n{logs()}"
+
+        report_path = runs / run / "report.json"
+        assert report_path.is_file(), f"no report:\n{logs()}"
+        report = json.loads(report_path.read_text())
+        assert (report.get("outcome") or {}).get("status") == "complete", report.get("outcome")
+        assert set(report["methods"]) == METHODS
+        for method, entry in report["methods"].items():
+            assert entry["answered"] > 0, method
+        worker = report["workers"]["detector-0"]
+        assert worker["frames_processed"] > 0, worker
+        assert worker["detector"] == "replay", worker
+
+        # Prometheus scraped every service (target label service=<name>) while it ran.
+        seen: dict[str, float] = {}
+        for _ in range(30):  # the last scrapes are at most one 2 s interval old
+            seen = {r["metric"].get("service"): float(r["value"][1])
+                    for r in _prom_query(prom_port, 'max_over_time(up{job="lasp"}[15m])')}
+            if all(seen.get(s) == 1.0 for s in SCRAPED):
+                break
+            time.sleep(1.0)
+        assert {s: seen.get(s) for s in SCRAPED} == {s: 1.0 for s in SCRAPED}
+        series = _prom_query(prom_port, 'count by (service) '
+                                        '(last_over_time({__name__=~"lasp_.+"}[15m]))')
+        exporting = {r["metric"].get("service") for r in series}
+        assert {"scorer", "detector-0", "replayer"} <= exporting, exporting
+    finally:
+        down = run_compose("down", "-v", "--remove-orphans", timeout=300)
+        assert down.returncode == 0, down.stderr[-2000:]
