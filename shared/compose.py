@@ -244,12 +244,7 @@ def derive_compose(methods: list[str], compose: Path = DEFAULT_COMPOSE) -> tuple
         if isinstance(cmd, list) and "--wait-for" in cmd:
             i = cmd.index("--wait-for") + 1
             cmd[i] = ",".join(x for x in str(cmd[i]).split(",") if x not in dropped)
-        deps = svc.get("depends_on")
-        if isinstance(deps, dict):
-            for n in dropped:
-                deps.pop(n, None)
-        elif isinstance(deps, list):
-            svc["depends_on"] = [d for d in deps if d not in dropped]
+        _drop_dependencies(svc, dropped)
     detectors = [n for n, s in services.items() if _serves(s, "detector")]
     return doc, detectors
 
@@ -292,12 +287,7 @@ def without_detector(doc: dict, worker: str) -> dict:
     if not replayers:
         raise ComposeError("the topology has no replayer to wait for the external detector")
     for svc in services.values():
-        deps = svc.get("depends_on")
-        if isinstance(deps, dict):
-            for n in dropped:
-                deps.pop(n, None)
-        elif isinstance(deps, list):
-            svc["depends_on"] = [d for d in deps if d not in dropped]
+        _drop_dependencies(svc, dropped)
     def waits(names: str) -> str:
         return ",".join([*(x for x in names.split(",") if x and x not in replaced), worker])
 
@@ -312,3 +302,13 @@ def without_detector(doc: dict, worker: str) -> dict:
         else:
             cmd += ["--wait-for", worker]
     return doc
+
+
+def _drop_dependencies(svc: dict, dropped: set[str]) -> None:
+    """Remove the services in `dropped` from `svc`'s depends_on (map or list form)."""
+    deps = svc.get("depends_on")
+    if isinstance(deps, dict):
+        for n in dropped:
+            deps.pop(n, None)
+    elif isinstance(deps, list):
+        svc["depends_on"] = [d for d in deps if d not in dropped]

@@ -81,6 +81,10 @@ def test_results_that_stop_while_ticks_flow_are_a_stall() -> None:
     (o,) = find_outages(run)
     assert o.service == "detector-0" and o.kind == "stalled"
     assert (o.end_us - o.start_us) / 1e6 > 3.5
+    # shown, but a long gap alone (one slow frame looks the same) does not make it partial
+    out = run_outcome(run, [o], None, ["zero-hold"])
+    assert "stalled" in out["notes"][0]
+    assert not any("stalled" in r for r in out["reasons"])  # (the removed results are)
 
 
 def test_no_detections_or_no_queries_is_a_failed_run() -> None:

@@ -132,24 +132,25 @@ def missing_times(seq: np.ndarray, recv: np.ndarray) -> np.ndarray:
     return np.interp(missing, seq, recv).astype(np.int64)
 
 
-def missed_ticks(run: RunData) -> np.ndarray:
-    """Estimated receive times of the ticks missing inside each scene's received range."""
+def _gaps(items: list[tuple[str, int, int]]) -> np.ndarray:
+    """Interpolated receive times of the sequence numbers missing per stream, from
+    (stream, sequence number, receive time) triples (the first receipt of each counts)."""
     per: dict[str, dict[int, int]] = {}
-    for r, t in run.ticks:
-        per.setdefault(t.scene, {}).setdefault(t.index, r)
+    for stream, seq, recv in items:
+        per.setdefault(stream, {}).setdefault(seq, recv)
     parts = [missing_times(np.array(sorted(d)), np.array([d[k] for k in sorted(d)]))
              for d in per.values()]
     return np.concatenate(parts) if parts else np.zeros(0, np.int64)
+
+
+def missed_ticks(run: RunData) -> np.ndarray:
+    """Estimated receive times of the ticks missing inside each scene's received range."""
+    return _gaps([(t.scene, t.index, r) for r, t in run.ticks])
 
 
 def missed_detections(run: RunData) -> np.ndarray:
     """Estimated receive times of the detections missing between received ones (per worker)."""
-    per: dict[str, dict[int, int]] = {}
-    for r, d in run.detections:
-        per.setdefault(d.worker, {}).setdefault(d.seq, r)
-    parts = [missing_times(np.array(sorted(d)), np.array([d[k] for k in sorted(d)]))
-             for d in per.values()]
-    return np.concatenate(parts) if parts else np.zeros(0, np.int64)
+    return _gaps([(d.worker, d.seq, r) for r, d in run.detections])
 
 
 def find_outages(run: RunData) -> list[Outage]:

@@ -28,11 +28,15 @@ def run_outcome(run: RunData, outages: list[Outage], error: str | None,
     if REPLAYER not in eos:
         reasons.append("the replayer ended without its end of stream"
                        + (" (it vanished)" if run.meta.get("replayer_vanished") else ""))
+    notes: list[str] = []
     for o in outages:
         back = "never came back" if o.end_us is None else \
             f"{(o.end_us - o.start_us) / 1e6:.1f} s"
-        reasons.append(f"{o.service} {o.kind} ({back}; {o.ticks_missed} ticks, "
-                       f"{o.detections_missed} detections missed)")
+        line = (f"{o.service} {o.kind} ({back}; {o.ticks_missed} ticks, "
+                f"{o.detections_missed} detections missed)")
+        # A stall is a long gap between results: a hung worker, or one slow frame. It is
+        # shown, but only a lost token (or what went missing) makes the run partial.
+        (notes if o.kind == "stalled" else reasons).append(line)
     producers = {d.worker for _, d in run.detections} | {compensator_name(m) for m in methods}
     unfinished = sorted(p for p in producers if p not in eos)
     if unfinished and REPLAYER in eos:
@@ -45,7 +49,10 @@ def run_outcome(run: RunData, outages: list[Outage], error: str | None,
     lost_dets = max(_unreceived_detections(run), len(missed_detections(run)))
     if lost_dets > 0:
         reasons.append(f"{lost_dets} detections never reached the scorer")
-    return {"status": PARTIAL if reasons else COMPLETE, "reasons": reasons}
+    out: dict = {"status": PARTIAL if reasons else COMPLETE, "reasons": reasons}
+    if notes:
+        out["notes"] = notes
+    return out
 
 
 def _unreceived_detections(run: RunData) -> int:

@@ -61,6 +61,7 @@ def outcome_lines(report: Report) -> list[str]:
     status = out.get("status", "unknown")
     lines = [f"**Outcome: {status}**"]
     lines += [f"- {r}" for r in out.get("reasons", [])]
+    lines += [f"- note: {n}" for n in out.get("notes", [])]
     return lines
 
 
