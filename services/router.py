@@ -34,8 +34,7 @@ def run(args: argparse.Namespace) -> int:
     cfg = dataclasses.replace(cfg, mode="router", listen=listen)
     with Node(args, ROUTER, SPEC, bus_config=cfg) as node:
         log.info("router listening on %s (%s)", ", ".join(listen), cfg)
-        alive = node.watch_alive(lambda svc, up: log.info("%s %s", svc, "up" if up else "gone"))
+        node.on_alive(lambda svc, up: log.info("%s %s", svc, "up" if up else "gone"))
         while not node.wait(0.5):
             pass
-        alive.close()
     return 0

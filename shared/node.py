@@ -321,7 +321,8 @@ def wait_for_services(node: Node, names: list[str], timeout: float) -> bool:
     timed out, the missing ones logged)."""
     if not names:
         return True
-    watcher = node.watch_alive()
+    own = node.alive is None  # the node's own watcher serves when it has one
+    watcher = node.watch_alive() if own else node.alive
     deadline = time.monotonic() + timeout
     try:
         for name in names:
@@ -335,4 +336,5 @@ def wait_for_services(node: Node, names: list[str], timeout: float) -> bool:
         log.info("all up: %s", ", ".join(names))
         return True
     finally:
-        watcher.close()
+        if own:
+            watcher.close()

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from ..contract import REPLAYER, compensator_name
 from .outages import Outage, missed_detections, missed_ticks
-from .records import RunData, replayer_counts
+from .records import RunData, finished_senders, replayer_counts
 
 COMPLETE, PARTIAL, FAILED = "complete", "partial", "failed"
 
@@ -24,7 +24,7 @@ def run_outcome(run: RunData, outages: list[Outage], error: str | None,
     if not run.detections:
         return {"status": FAILED, "reasons": ["no detections reached the scorer"]}
     reasons: list[str] = []
-    eos = {c.sender for _, c in run.controls if c.op == "end_of_stream"}
+    eos = finished_senders(run)
     if REPLAYER not in eos:
         reasons.append("the replayer ended without its end of stream"
                        + (" (it vanished)" if run.meta.get("replayer_vanished") else ""))

@@ -101,6 +101,11 @@ def _identity(msg: object) -> tuple | None:
     return None
 
 
+def finished_senders(run: RunData) -> set[str]:
+    """The services whose end of stream reached the scorer."""
+    return {c.sender for _, c in run.controls if c.op == "end_of_stream"}
+
+
 def replayer_counts(run: RunData) -> dict | None:
     """The replayer's own end-of-stream figures (frames, jitter, achieved period)."""
     for _, c in run.controls:

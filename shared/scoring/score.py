@@ -25,7 +25,7 @@ from .ground_truth import GroundTruthCache, scored_classes
 from .latency import by_age, played_s, stats_ms, worker_stats
 from .outages import Outage, find_outages
 from .outcome import run_outcome
-from .records import RunData, described_detectors, replayer_counts
+from .records import RunData, described_detectors, finished_senders, replayer_counts
 from .run_report import RunReport
 
 
@@ -141,7 +141,7 @@ def _mark_gone_compensators(methods: dict[str, dict], outages: list[Outage], run
                             origin: int) -> None:
     """A method whose compensator was gone or never finished says so in its entry (`marked`),
     so its row is not read as if it had run."""
-    finished = {c.sender for _, c in run.controls if c.op == "end_of_stream"}
+    finished = finished_senders(run)
     for method, entry in methods.items():
         name = compensator_name(method)
         gone = [o for o in outages if o.service == name]
