@@ -2,9 +2,9 @@
 
 Streams a LASP checkpoint over scenes of a dataroot at a fixed frame stride; for
 every confident box (score > 0.3) within 1 m of a GT box with a known velocity, it
-associates the box with the nearest memory entry (the velocity cue's rule,
-`heads.associate`) whose age is in [min, max] seconds, and compares the observed
-displacement rate with the GT velocity. Reported per age window, for moving
+associates the box with a memory entry whose age is in [min, max] seconds by the
+velocity cue's rule (`heads.associate`: the nearest, or the oldest in reach), and
+compares the observed displacement rate with the GT velocity. Reported per age window, for moving
 (> 1 m/s) and static objects: median GT speed, observed speed, observed-velocity
 error and the model's predicted speed. If the observed error of static objects is
 as large as typical speeds, per-frame localisation jitter (not the cue) limits
@@ -25,11 +25,11 @@ import lasp.shared.model.heads as heads
 from lasp.shared.data.reader import Dataset
 from lasp.shared.model import frame_targets, load_checkpoint, make_batch
 
-WINDOWS = ((0.04, 0.7), (0.3, 0.7), (0.45, 1.0))
+WINDOWS = ((0.04, 0.7), (0.04, 1.0), (0.45, 1.0))
 
 
 def collect(model, ds: Dataset, scenes: int, stride: int, frames: int,
-            window: tuple[float, float]) -> np.ndarray:
+            window: tuple[float, float], prefer_longest: bool = False) -> np.ndarray:
     cfg = model.cfg
     captured: dict = {}
     hook = model.heads[-1].motion.register_forward_hook(
@@ -45,7 +45,8 @@ def collect(model, ds: Dataset, scenes: int, stride: int, frames: int,
                 if len(t) == 0:
                     continue
                 c = captured["centre"][0, :, :2].float()
-                pc, _, dt, found = heads.associate(c[None], captured["cue"])
+                pc, _, dt, found = heads.associate(c[None], captured["cue"], window[1],
+                                                   prefer_longest)
                 obs = (c - pc[0]) / dt[0].clamp(min=heads.MOTION_CUE_MIN_DT_S)[:, None]
                 dmin, gi = torch.cdist(c, t.center[:, :2]).min(1)
                 gv = t.velocity[gi]
@@ -74,16 +75,19 @@ def main() -> None:
     if model.heads[-1].motion is None:
         raise SystemExit(f"{args.checkpoint}: the model has no velocity cue (velocity_cue off)")
     ds = Dataset(args.data)
-    print(f"{'entry age (s)':<14} {'objects':<8} {'pairs':>6} {'GT speed':>9} {'observed':>9} "
-          f"{'obs. error':>10} {'predicted':>10}   (medians, m/s)")
+    print(f"{'entry age (s)':<14} {'rule':<8} {'objects':<8} {'pairs':>6} {'GT speed':>9} "
+          f"{'observed':>9} {'obs. error':>10} {'predicted':>10}   (medians, m/s)")
     for window in WINDOWS:
-        r = collect(model, ds, args.scenes, args.stride, args.frames, window)
-        for name, m in (("moving", r[:, 0] > 1.0), ("static", r[:, 0] <= 0.5)):
-            if not m.any():
-                continue
-            med = np.median(r[m], axis=0)
-            print(f"{window[0]:.2f}-{window[1]:.2f}      {name:<8} {int(m.sum()):>6} "
-                  f"{med[0]:>9.2f} {med[1]:>9.2f} {med[2]:>10.2f} {med[3]:>10.2f}")
+        for rule in ("nearest", "longest"):
+            r = collect(model, ds, args.scenes, args.stride, args.frames, window,
+                        rule == "longest")
+            for name, m in (("moving", r[:, 0] > 1.0), ("static", r[:, 0] <= 0.5)):
+                if not m.any():
+                    continue
+                med = np.median(r[m], axis=0)
+                print(f"{window[0]:.2f}-{window[1]:.2f}      {rule:<8} {name:<8} "
+                      f"{int(m.sum()):>6} {med[0]:>9.2f} {med[1]:>9.2f} {med[2]:>10.2f} "
+                      f"{med[3]:>10.2f}")
 
 
 if __name__ == "__main__":

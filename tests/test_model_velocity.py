@@ -140,3 +140,60 @@ def test_the_model_gives_every_query_the_memory_of_the_last_frames(world: Datase
     out, mem = model.step(make_batch([clip[0]], cfg))
     out, _ = model.step(make_batch([clip[1]], cfg), mem)
     assert torch.isfinite(out.code).all()
+
+
+def test_the_longest_baseline_rule_takes_the_oldest_entry_of_a_standing_object() -> None:
+    # one standing object seen 0.25 s and 0.9 s ago (jittered 0.3 / 0.4 m), and a
+    # neighbour 6 m away whose old entry is out of reach
+    prev = torch.tensor([[[10.3, 0.0, 0.8], [10.0, 0.4, 0.8], [10.0, 6.0, 0.8]]])
+    cue = MotionCue(prev, torch.zeros(1, 3, 2), torch.tensor([[0.25, 0.9, 0.9]]),
+                    torch.ones(1, 3, dtype=torch.bool))
+    here = torch.tensor([[[10.0, 0.0]]])
+    assert associate(here, cue, 1.0)[2].item() == pytest.approx(0.25)  # nearest
+    _, _, dt, found = associate(here, cue, 1.0, prefer_longest=True)
+    assert found.item() and dt.item() == pytest.approx(0.9)
+    # the longer baseline divides the same jitter by 3.6x the time
+    head = VelocityFromMotion(16, max_dt_s=1.0, prefer_longest=True)
+    torch.nn.init.constant_(head.gate[-1].bias, 30.0)
+    v = head(torch.zeros(1, 1, 16), torch.tensor([[[10.0, 0.0, 0.8]]]), torch.zeros(1, 1, 2),
+             cue)
+    assert v.norm().item() == pytest.approx(0.4 / 0.9, abs=1e-4)
+
+
+def test_a_moving_object_keeps_its_own_entries_under_the_longest_baseline_rule() -> None:
+    # 5 m/s along x: entries 0.25 s and 0.75 s old at 1.25 m and 3.75 m behind
+    prev = torch.tensor([[[8.75, 0.0, 0.8], [6.25, 0.0, 0.8]]])
+    cue = MotionCue(prev, torch.zeros(1, 2, 2), torch.tensor([[0.25, 0.75]]),
+                    torch.ones(1, 2, dtype=torch.bool))
+    head = VelocityFromMotion(16, max_dt_s=1.0, prefer_longest=True)
+    torch.nn.init.constant_(head.gate[-1].bias, 30.0)
+    v = head(torch.zeros(1, 1, 16), torch.tensor([[[10.0, 0.0, 0.8]]]), torch.zeros(1, 1, 2),
+             cue)
+    assert torch.allclose(v[0, 0], torch.tensor([5.0, 0.0]), atol=1e-4)
+
+
+def test_a_bounded_residual_cannot_exceed_its_bound() -> None:
+    cue, now = two_frame_cue()
+    none = MotionCue(cue.prev_center, cue.prev_velocity, cue.dt, torch.zeros_like(cue.valid))
+    head = VelocityFromMotion(16, residual_max=3.0)
+    residual = torch.tensor([[[0.01, -0.02], [40.0, -25.0]]])
+    v = head(torch.zeros(1, 2, 16), now.expand(1, 2, 3), residual, none)
+    assert torch.allclose(v[0, 0], residual[0, 0], atol=1e-5)  # small: unchanged
+    assert v[0, 1].abs().max() <= 3.0 and torch.all(torch.sign(v[0, 1]) == torch.tensor([1, -1]))
+
+
+def test_moving_objects_weigh_more_in_the_velocity_loss() -> None:
+    gt_code = torch.zeros(2, 10)
+    gt_vel = torch.tensor([[0.0, 0.0], [5.0, 0.0]])
+    gt_code[1, 8] = 5.0
+    pred = gt_code.clone()
+    pred[:, 9] = 1.0  # the same 1 m/s error on both boxes
+    plain = LASPCriterion(tiny_config(code_weights=(1.0,) * 10))
+    weighted = LASPCriterion(tiny_config(code_weights=(1.0,) * 10, loss_vel_moving=1.5))
+    per_box = [weighted._box_l1(pred[i:i + 1], gt_code[i:i + 1], gt_vel[i:i + 1]).item()
+               for i in range(2)]
+    assert plain._box_l1(pred, gt_code, gt_vel).item() == pytest.approx(2.0)
+    assert per_box == pytest.approx([1.0, 2.5])  # 1 + 1.5 x min(5, 5) / 5
+    # a box with an unknown velocity still adds nothing
+    unknown = torch.full((1, 2), float("nan"))
+    assert weighted._box_l1(pred[:1], gt_code[:1], unknown).item() == 0.0

@@ -62,6 +62,10 @@ class ModelConfig:
     # velocity from each box's observed displacement against the nearest memory entry of
     # the last frames (heads.VelocityFromMotion); off in checkpoints trained before it existed
     velocity_cue: bool = False
+    velocity_cue_max_dt_s: float = 0.7  # oldest memory entry the cue may associate with
+    # associate with the oldest entry in reach (longest baseline) instead of the nearest
+    velocity_cue_prefer_longest: bool = False
+    velocity_residual_max: float = 0.0  # > 0: the cue's residual is bounded by tanh (m/s)
 
     # -- intention-guided predictive head
     num_modes: int = 6  # K intention points per class
@@ -91,6 +95,9 @@ class ModelConfig:
     loss_dense: float = 1.0
     # per box-code weights: x, y, z, log w, log l, log h, sin, cos, vx, vy
     code_weights: tuple[float, ...] = (1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 0.2, 0.2)
+    # velocity L1 of a GT box weighted 1 + loss_vel_moving * min(speed, 5 m/s) / 5 m/s: in a
+    # world where most objects stand, the unweighted L1 optimum is ~0 m/s for any doubt
+    loss_vel_moving: float = 0.0
     match_cls: float = 2.0
     match_box: float = 0.25
 

@@ -87,19 +87,29 @@ ASSOCIATION_RADIUS_M = (1.0, 4.0)  # ... within these bounds (m)
 MOTION_CUE_DIMS = 7  # observed v (2), previous v (2), |difference| (1), dt (1), associated (1)
 
 
-def associate(centre_xy: torch.Tensor, cue: MotionCue
+def associate(centre_xy: torch.Tensor, cue: MotionCue, max_dt_s: float | None = None,
+              prefer_longest: bool = False
               ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Nearest usable memory entry (BEV) of each query centre (B, Q, 2) within its radius.
+    """The memory entry (BEV) of each query centre (B, Q, 2) within its radius.
+
+    By default the nearest one. With `prefer_longest` the cost is the distance as a
+    fraction of the entry's radius minus its age as a fraction of `max_dt_s`: among
+    entries of one object the oldest wins, because per-frame jitter (~0.5 m) divided
+    by a longer baseline is a smaller velocity error; the distance term still keeps a
+    moving object from taking a neighbour's older entry. `max_dt_s` defaults to
+    MOTION_CUE_MAX_DT_S (read at call time, so a bench can widen the window).
 
     Returns the entry's centre (B, Q, 2), velocity (B, Q, 2), Δt (B, Q) and whether one
     was found (B, Q).
     """
+    max_dt = MOTION_CUE_MAX_DT_S if max_dt_s is None else max_dt_s
     dist = torch.cdist(centre_xy.float(), cue.prev_center[..., :2].float())  # (B, Q, M)
     dt = cue.dt.float()
     radius = (ASSOCIATION_SPEED_MPS * dt).clamp(*ASSOCIATION_RADIUS_M)
-    ok = (cue.valid & (dt >= MOTION_CUE_MIN_DT_S) & (dt <= MOTION_CUE_MAX_DT_S))[:, None, :]
+    ok = (cue.valid & (dt >= MOTION_CUE_MIN_DT_S) & (dt <= max_dt))[:, None, :]
     ok = ok & (dist <= radius[:, None, :])
-    best = dist.masked_fill(~ok, float("inf")).argmin(-1)  # (B, Q)
+    cost = dist / radius[:, None, :] - dt[:, None, :] / max_dt if prefer_longest else dist
+    best = cost.masked_fill(~ok, float("inf")).argmin(-1)  # (B, Q)
     found = ok.any(-1)
 
     def take(x: torch.Tensor) -> torch.Tensor:
@@ -123,16 +133,22 @@ class VelocityFromMotion(nn.Module):
     reach get only the residual.
     """
 
-    def __init__(self, dims: int) -> None:
+    def __init__(self, dims: int, max_dt_s: float = MOTION_CUE_MAX_DT_S,
+                 prefer_longest: bool = False, residual_max: float = 0.0) -> None:
         super().__init__()
         self.gate = mlp(dims + MOTION_CUE_DIMS, dims // 2, 1)
         nn.init.zeros_(self.gate[-1].weight)
         nn.init.zeros_(self.gate[-1].bias)  # start at an even blend
+        self.max_dt_s = max_dt_s
+        self.prefer_longest = prefer_longest
+        self.residual_max = residual_max
 
     def forward(self, x: torch.Tensor, centre: torch.Tensor, residual: torch.Tensor,
                 cue: MotionCue) -> torch.Tensor:
         c = centre.detach()[..., :2].float()
-        prev_c, prev_v, dt, found = associate(c, cue)
+        prev_c, prev_v, dt, found = associate(c, cue, self.max_dt_s, self.prefer_longest)
+        if self.residual_max > 0:  # a bounded correction: it cannot invent 26 m/s outliers
+            residual = self.residual_max * torch.tanh(residual / self.residual_max)
         has = found[..., None].float()
         observed = (c - prev_c) / dt.clamp(min=MOTION_CUE_MIN_DT_S)[..., None] * has
         prev = prev_v * has
@@ -153,7 +169,10 @@ class DetectionHead(nn.Module):
         self.cls = mlp(c, c, cfg.num_classes)
         self.reg = mlp(c, c, 10, layers=3)
         self.attr = mlp(c, c, cfg.num_attributes)
-        self.motion = VelocityFromMotion(c) if cfg.velocity_cue else None
+        self.motion = (VelocityFromMotion(c, cfg.velocity_cue_max_dt_s,
+                                          cfg.velocity_cue_prefer_longest,
+                                          cfg.velocity_residual_max)
+                       if cfg.velocity_cue else None)
         nn.init.constant_(self.cls[-1].bias, PRIOR_BIAS)
 
     def forward(

@@ -99,6 +99,9 @@ def dense_targets(
     return heat.view(b, n, num_classes, h, w), depth.view(b, n, h, w), offset
 
 
+MOVING_SPEED_CAP_MPS = 5.0  # speeds above this get the full moving-object weight
+
+
 class LASPCriterion:
     """The loss of one frame (`__call__`) or a clip (`clip`); training builds and holds it.
 
@@ -121,7 +124,11 @@ class LASPCriterion:
         w = self.code_weights.to(pred.device)
         diff = (pred - gt_code).abs() * w
         known = torch.isfinite(gt_vel).all(-1)
-        diff[..., 8:] = diff[..., 8:] * known[..., None]
+        weight = known.to(diff.dtype)
+        if self.cfg.loss_vel_moving > 0:
+            speed = torch.nan_to_num(gt_vel).norm(dim=-1).clamp(max=MOVING_SPEED_CAP_MPS)
+            weight = weight * (1 + self.cfg.loss_vel_moving * speed / MOVING_SPEED_CAP_MPS)
+        diff[..., 8:] = diff[..., 8:] * weight[..., None]
         return diff.sum()
 
     def _set_losses(self, logits: torch.Tensor, code: torch.Tensor, attr: torch.Tensor | None,
