@@ -3,7 +3,7 @@
 Frames arrive latest-wins, so while a frame is being processed newer ones replace
 each other and only the newest is taken next (the others are counted as dropped).
 The worker may be limited to a CPU share (`--cpus`, the kernel's CFS quota, per
-compute thread where the kernel allows it, with a `--cfs-period-us` period) and/or
+compute process by default, with a `--cfs-period-us` period) and/or
 padded to a latency drawn from a platform profile (`--profile orin`); the logic is
 in shared/detectors/worker.py. Achieved latencies are sent with every result.
 """
@@ -14,7 +14,8 @@ import argparse
 import logging
 
 from lasp.shared.contract import NodeSpec
-from lasp.shared.detectors.worker import DetectionWorker, profile_of
+from lasp.shared.compute_process import ComputeProcessDied
+from lasp.shared.detectors.worker import ISOLATIONS, DetectionWorker, profile_of
 from lasp.shared.metrics.results_io import ResultsFormatError
 from lasp.shared.node import Node, add_node_arguments
 from lasp.shared.options import cpu_share, latency_profile
@@ -50,6 +51,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--precision", default=default("LASP_PRECISION"), choices=("fp32", "bf16"),
                    help="inference precision of plugins that take one (lasp); bf16 is the "
                    "accelerated setting (env LASP_PRECISION)")
+    p.add_argument("--isolation", default=default("LASP_ISOLATION"), choices=ISOLATIONS,
+                   help="where the plugin runs under the quota: process (a child with its own "
+                   "GIL: the receiver never waits for it) or thread (env LASP_ISOLATION)")
     p.add_argument("--seed", type=int, default=0, help="seed of the latency profile draws")
 
 
@@ -73,7 +77,8 @@ def _positive_int(v: str | int) -> int:
 def run(args: argparse.Namespace) -> int:
     try:
         worker = DetectionWorker(args, profile_of(args.profile))
-    except (ValueError, ProfileError, ResultsFormatError, OSError) as exc:
+    except (ValueError, ProfileError, ResultsFormatError, OSError, ComputeProcessDied,
+            TimeoutError) as exc:
         log.error("%s", exc)
         return 2
     try:
@@ -97,7 +102,11 @@ def run(args: argparse.Namespace) -> int:
                     node.measure_clock_offset(
                         lambda c: setattr(worker, "clock_offset_us", c.offset_us))
                     measuring = True
-                got = worker.process(ev.message, ev.arrival_us)
+                try:
+                    got = worker.process(ev.message, ev.arrival_us)
+                except ComputeProcessDied as exc:  # no plugin left to run frames on
+                    log.error("%s: the detector stops", exc)
+                    return 1
                 dropped.inc(worker.frames.skipped_now)
                 if got is None:
                     continue
@@ -111,7 +120,7 @@ def run(args: argparse.Namespace) -> int:
             node.finish(worker.counts())
             log.info("done: %d frames processed, %d dropped, CPU share %.2f (%s)",
                      worker.frames.processed, worker.frames.dropped, worker.meter.share or 0.0,
-                     worker.throttle.describe())
+                     worker.runner.throttle_description)
     finally:
         worker.close()
     return 0

@@ -480,23 +480,25 @@ class ShareMeter:
     """CPU time over wall time during the measured sections.
 
     `cpu_time` is the clock of what is throttled (default the whole process;
-    :meth:`Throttle.cpu_time` for per-thread quotas); the whole process is
-    measured beside it (`process_share`: the threads under the quota plus the
-    harness's).
+    :meth:`Throttle.cpu_time` for per-thread quotas, the child's for a compute
+    process); `process_time` the clock of everything (`process_share`: the
+    throttled threads plus the harness's).
     """
 
-    def __init__(self, cpu_time: Callable[[], float] = time.process_time) -> None:
+    def __init__(self, cpu_time: Callable[[], float] = time.process_time,
+                 process_time: Callable[[], float] = time.process_time) -> None:
         self._clock = cpu_time
+        self._process_clock = process_time
         self.cpu = 0.0
         self.process_cpu = 0.0
         self.wall = 0.0
 
     @contextlib.contextmanager
     def measure(self):
-        c0, p0, w0 = self._clock(), time.process_time(), time.perf_counter()
+        c0, p0, w0 = self._clock(), self._process_clock(), time.perf_counter()
         yield
         self.cpu += self._clock() - c0
-        self.process_cpu += time.process_time() - p0
+        self.process_cpu += self._process_clock() - p0
         self.wall += time.perf_counter() - w0
 
     @property

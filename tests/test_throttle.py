@@ -425,51 +425,72 @@ def test_the_cgroup_weighs_ceil_share_tasks(tmp_path, monkeypatch: pytest.Monkey
 
 
 _WORKER_CHILD = textwrap.dedent("""
-    import argparse, json, sys
+    import argparse, json, sys, time
     import cv2
     import numpy as np
     from lasp.services import detector
     from lasp.shared.detectors.base import CameraInput, FrameInput
-    from lasp.shared.detectors.worker import detect_timed, start_plugin
+    from lasp.shared.detectors.worker import start_plugin
     p = argparse.ArgumentParser()
     detector.add_arguments(p)
     args = p.parse_args(sys.argv[1:])
-    assert "torch" not in sys.modules  # torch is first imported on the compute thread
-    throttle, worker, det, threads = start_plugin(args)
+    runner = start_plugin(args)
     rng = np.random.default_rng(0)
     img = rng.integers(0, 255, (90, 160, 3), dtype=np.uint8)
     jpeg = cv2.imencode(".jpg", img)[1].tobytes()
     k = np.array([[128.0, 0, 80], [0, 128.0, 45], [0, 0, 1]])
-    cams = tuple(CameraInput(f"CAM_{i}", jpeg, k, np.eye(4), np.eye(4))
-                 for i in range(det.model.cfg.num_cameras))
+    cams = tuple(CameraInput(f"CAM_{i}", jpeg, k, np.eye(4), np.eye(4)) for i in range(6))
     for i in range(2):
-        boxes, compute_s = worker.call(detect_timed, det, FrameInput("s", i, i * 100_000, "",
-                                                                         cams))
-    placed = throttle.placement()
-    out = {"mechanism": throttle.mechanism, "threads": threads, "compute": worker.tid,
-           "inside": sorted(t for t, v in placed.items() if v),
-           "outside": sorted(t for t, v in placed.items() if not v),
-           "compute_s": compute_s, "boxes": len(boxes)}
-    worker.close()
-    throttle.release()
+        boxes, compute_s = runner.detect(FrameInput("s", i, i * 100_000, "", cams))
+    out = {"threads": runner.threads, "compute_s": compute_s, "boxes": len(boxes),
+           "throttle": runner.throttle_description, "cpu_s": runner.cpu_time(),
+           "torch_here": "torch" in sys.modules}
+    if args.isolation == "thread":
+        placed = runner.throttle.placement()
+        out |= {"mechanism": runner.throttle.mechanism, "compute": runner.thread.tid,
+                "inside": sorted(t for t, v in placed.items() if v),
+                "outside": sorted(t for t, v in placed.items() if not v)}
+    else:
+        pid = runner.child.pid
+        out |= {"mechanism": runner.child.info.mechanism, "child": pid,
+                "child_cgroup": open(f"/proc/{pid}/cgroup").read(),
+                "own_cgroup": open("/proc/self/cgroup").read()}
+    runner.close()
     print(json.dumps(out))
 """)
 
 
-def test_the_worker_runs_the_lasp_plugin_inside_the_quota() -> None:
-    """`lasp serve detector --cpus 1.5`: the plugin built and run on the compute thread."""
+def _run_worker_child(isolation: str) -> dict:
     from pathlib import Path
 
     ck = Path(__file__).resolve().parents[1] / "deploy" / "models" / "lasp_small.pt"
     res = subprocess.run(
         [sys.executable, "-c", _WORKER_CHILD, "--detector", "lasp", "--checkpoint", str(ck),
-         "--cpus", "1.5"],
-        capture_output=True, text=True, timeout=180,
+         "--cpus", "1.5", "--isolation", isolation],
+        capture_output=True, text=True, timeout=240,
     )
     assert res.returncode == 0, res.stderr
-    out = json.loads(res.stdout.strip().splitlines()[-1])
+    return json.loads(res.stdout.strip().splitlines()[-1])
+
+
+def test_the_worker_runs_the_lasp_plugin_inside_the_quota() -> None:
+    """`lasp serve detector --cpus 1.5 --isolation thread`: built and run on the compute thread."""
+    out = _run_worker_child("thread")
     if not out["mechanism"].endswith("-thread"):
         pytest.skip(f"no per-thread CPU quota here ({out['mechanism']})")
     assert out["threads"] == 2 and out["compute_s"] > 0
     assert out["compute"] in out["inside"] and len(out["inside"]) >= 2, out  # + torch's pool
     assert out["outside"], out  # the main thread at least
+
+
+def test_the_default_worker_runs_the_plugin_in_a_child_under_the_quota() -> None:
+    """`--isolation process` (the default): the child, whole, is in the quota; we are not."""
+    out = _run_worker_child("process")
+    assert out["threads"] == 2 and out["compute_s"] > 0 and out["cpu_s"] > 0
+    assert not out["torch_here"]  # the model lives in the child only
+    assert out["throttle"].endswith("(child process)")
+    if out["mechanism"] in ("none", "duty-cycle"):
+        pytest.skip(f"no CFS quota here ({out['mechanism']})")
+    assert out["mechanism"] in ("cfs-v1", "cfs-v2"), out
+    assert f"lasp-detector-0-{out['child']}" in out["child_cgroup"], out
+    assert "lasp-detector-0-" not in out["own_cgroup"], out

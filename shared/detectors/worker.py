@@ -2,10 +2,13 @@
 
 No bus here: the detector service feeds :meth:`DetectionWorker.process` the frames
 its node loop yields and publishes what it returns. The plugin is built and run
-on one :class:`ComputeThread` that enters the CPU quota first (so torch's pool,
-created there, is inside too), while receiving and publishing stay outside: a
-spent quota slows the detector, not the receiver. Under a share s the plugin
-runs ceil(s) compute threads unless told otherwise. Frames the worker never took
+where the CPU quota is, while receiving and publishing stay outside: a spent
+quota slows the detector, not the receiver. By default (`--isolation process`)
+that is a child process, whole under the quota, with a GIL of its own
+(shared/compute_process.py); `--isolation thread` runs it on a
+:class:`ComputeThread` of this process under a per-thread quota, which shares the
+GIL with the receiver. Under a share s the plugin runs ceil(s) compute threads
+unless told otherwise. Frames the worker never took
 (replaced by newer ones while it was busy) are counted from the index gaps.
 """
 
@@ -23,7 +26,8 @@ from ..boxes import Boxes
 from ..clock import now_us
 from ..messages import Detections, Frame
 from ..profiles import NO_PROFILE, LatencyProfile, load_profile
-from ..throttle import ComputeThread, ShareMeter, Throttle, default_threads, limit_cpu
+from ..compute_process import ComputeProcess, ComputeProcessDied
+from ..throttle import ComputeThread, ShareMeter, default_threads, limit_cpu
 from .base import CameraInput, FrameInput
 from .registry import detector_accepts, make_detector
 
@@ -70,23 +74,105 @@ def _compute_threads(detector: object, wanted: int | None) -> int:
     return int(getattr(detector, "threads", None) or 1)
 
 
-def start_plugin(args: argparse.Namespace) -> tuple[Throttle, ComputeThread, object, int]:
-    """(throttle, compute thread, plugin, its compute threads): the plugin built on the thread.
+ISOLATIONS = ("process", "thread")
 
-    The quota comes first, then the thread that enters it builds the plugin with the
-    quota lifted meanwhile (start-up is not what is measured). On an error everything
-    is released and raised.
+
+class ThreadRunner:
+    """The plugin on a :class:`ComputeThread` of this process under a per-thread quota.
+
+    The receiving threads stay outside the cgroup, but not outside the GIL (see
+    shared/compute_process.py): kept for hosts that cannot spawn a child.
     """
-    throttle = limit_cpu(args.cpus or None, args.name, args.cfs_period_us, per_thread=True)
-    worker = ComputeThread(throttle)
-    try:
-        with throttle.lifted():
-            detector, threads = worker.call(build_detector, args)
-    except BaseException:
-        worker.close()
-        throttle.release()
-        raise
-    return throttle, worker, detector, threads
+
+    def __init__(self, args: argparse.Namespace) -> None:
+        self.throttle = limit_cpu(args.cpus or None, args.name, args.cfs_period_us,
+                                  per_thread=True)
+        self.thread = ComputeThread(self.throttle)
+        try:
+            with self.throttle.lifted():
+                self.detector, self.threads = self.thread.call(build_detector, args)
+        except BaseException:
+            self.close()
+            raise
+        self.name = self.detector.name
+        self.description = str(getattr(self.detector, "description", self.detector.name))
+        self.throttle_description = self.throttle.describe()
+
+    def reset(self) -> None:
+        self.thread.call(self.detector.reset)
+
+    def detect(self, frame: FrameInput) -> tuple[Boxes, float]:
+        boxes, compute_s = self.thread.call(detect_timed, self.detector, frame)
+        self.throttle.after_compute(compute_s)  # the duty-cycle fallback idles here
+        return boxes, compute_s
+
+    def cpu_time(self) -> float:
+        return self.throttle.cpu_time()
+
+    def process_cpu_time(self) -> float:
+        return time.process_time()
+
+    def close(self) -> None:
+        self.thread.close()
+        self.throttle.release()
+
+
+def _plugin_state(args: argparse.Namespace) -> tuple[object, int]:
+    """In the compute child: the plugin and its compute threads."""
+    return build_detector(args)
+
+
+def _describe_plugin(state: tuple[object, int]) -> tuple[str, str, int]:
+    detector, threads = state
+    return detector.name, str(getattr(detector, "description", detector.name)), threads
+
+
+def _reset_plugin(state: tuple[object, int]) -> None:
+    state[0].reset()
+
+
+def _detect_in_child(state: tuple[object, int], frame: FrameInput) -> tuple[Boxes, float]:
+    return detect_timed(state[0], frame)
+
+
+class ProcessRunner:
+    """The plugin in a child process under a whole-process quota (the default isolation).
+
+    The detector process keeps its GIL to itself: receiving and publishing never
+    wait for a throttled plugin (shared/compute_process.py).
+    """
+
+    def __init__(self, args: argparse.Namespace) -> None:
+        self.child = ComputeProcess(_plugin_state, (args,), share=args.cpus or None,
+                                    name=args.name, period_us=args.cfs_period_us,
+                                    describe=_describe_plugin)
+        self.name, self.description, self.threads = self.child.info.info
+        self.throttle_description = f"{self.child.info.throttle} (child process)"
+
+    def reset(self) -> None:
+        self.child.call(_reset_plugin)
+
+    def detect(self, frame: FrameInput) -> tuple[Boxes, float]:
+        return self.child.call(_detect_in_child, frame)
+
+    def cpu_time(self) -> float:
+        return self.child.cpu_time()
+
+    def process_cpu_time(self) -> float:
+        """The child's and this process's (receiving, encoding) CPU seconds."""
+        return self.child.cpu_time() + time.process_time()
+
+    def close(self) -> None:
+        self.child.close()
+
+
+def start_plugin(args: argparse.Namespace) -> ThreadRunner | ProcessRunner:
+    """The plugin built where it will run, with the quota lifted meanwhile (start-up is not
+    what is measured); on an error everything is released and raised."""
+    isolation = getattr(args, "isolation", "process") or "process"
+    if isolation not in ISOLATIONS:
+        raise ValueError(f"isolation must be one of {ISOLATIONS}, not {isolation!r}")
+    return ProcessRunner(args) if isolation == "process" else ThreadRunner(args)
 
 
 def detect_timed(detector, frame: FrameInput) -> tuple[Boxes, float]:
@@ -134,39 +220,40 @@ class DetectionWorker:
 
     def __init__(self, args: argparse.Namespace, profile: LatencyProfile | None) -> None:
         self.name, self.profile = args.name, profile
-        self.throttle, self.compute, self.detector, self.threads = start_plugin(args)
-        self.description = str(getattr(self.detector, "description", self.detector.name))
+        self.runner = start_plugin(args)
+        self.threads = self.runner.threads
+        self.description = self.runner.description
         self.rng = np.random.default_rng(args.seed)
-        self.meter = ShareMeter(self.throttle.cpu_time)  # the quota's threads
+        self.meter = ShareMeter(self.runner.cpu_time, self.runner.process_cpu_time)
         self.frames = FrameAccount()
         self.clock_offset_us = 0
 
     def describe(self) -> str:
-        return (f"plugin {self.detector.name}, {self.threads} compute threads, throttle "
-                f"{self.throttle.describe()}, profile "
+        return (f"plugin {self.runner.name}, {self.threads} compute threads, throttle "
+                f"{self.runner.throttle_description}, profile "
                 f"{self.profile.name if self.profile else 'none'}")
 
     def process(self, frame: Frame, arrival_us: int) -> tuple[Detections, float] | None:
         """The result for `frame` and the plugin's compute seconds, or None if it failed."""
         if self.frames.take(frame.scene, frame.index):
-            self.compute.call(self.detector.reset)
+            self.runner.reset()
         w_start = now_us()
         with self.meter.measure():
             try:
-                boxes, compute_s = self.compute.call(detect_timed, self.detector,
-                                                     frame_input(frame))
+                boxes, compute_s = self.runner.detect(frame_input(frame))
+            except ComputeProcessDied:
+                raise  # no plugin left: the service ends, and the run says so
             except Exception:
                 self.frames.failed += 1
                 log.exception("detector failed on %s/%d; frame skipped", frame.scene, frame.index)
                 return None
-            self.throttle.after_compute(compute_s)  # the duty-cycle fallback idles here
         if self.profile is not None:
             target = w_start + int(self.profile.sample_ms(self.rng) * 1e3)
             while now_us() < target:
                 time.sleep(max(0.0, (target - now_us()) / 1e6))
         share, process_share = self.meter.share, self.meter.process_share
         det = Detections(
-            worker=self.name, seq=self.frames.processed, detector=self.detector.name,
+            worker=self.name, seq=self.frames.processed, detector=self.runner.name,
             scene=frame.scene, index=frame.index, t0=frame.t, w_frame=frame.wall,
             w_recv=arrival_us, w_start=w_start, w_end=now_us(), boxes=boxes,
             info={
@@ -176,7 +263,7 @@ class DetectionWorker:
                 # the quota's threads plus the harness's (receiving, encoding)
                 "process_cpu_share": round(process_share or 0.0, 4),
                 "threads": self.threads,
-                "throttle": self.throttle.describe(),
+                "throttle": self.runner.throttle_description,
                 "clock_offset_us": self.clock_offset_us,
                 "profile": self.profile.name if self.profile else "",
                 "description": self.description,
@@ -190,5 +277,4 @@ class DetectionWorker:
         return {"processed": self.frames.processed, "dropped": self.frames.dropped}
 
     def close(self) -> None:
-        self.compute.close()
-        self.throttle.release()
+        self.runner.close()
