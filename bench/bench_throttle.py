@@ -15,7 +15,10 @@ project's ``Bus``, its pump thread decoding and validating) receives the ticks t
 parent publishes every --tick-ms on loopback, each stamped with its send wall
 time. Modes (column "mode"):
 
-* ``thread`` (the default, the detector worker's): per-thread placement — only
+* ``child`` (the detector worker's default, ``--isolation process``): the workload
+  in a ``lasp.shared.compute_process.ComputeProcess`` — a child process, whole under
+  the quota, with its own GIL — while this process (not in the quota) receives;
+* ``thread`` (``--isolation thread``): per-thread placement — only
   the compute thread and the threads it creates (torch's pool) are under the
   quota; the receiving threads are not (``cfs-v1-thread`` / ``cfs-v2-thread``);
 * ``proc`` (with --compare-process): the whole process under the quota, the
@@ -72,6 +75,7 @@ from pathlib import Path
 import numpy as np
 
 from lasp.shared.clock import now_us
+from lasp.shared.compute_process import ComputeProcess
 from lasp.shared.messages import Tick
 from lasp.shared.ports import free_port
 from lasp.shared.throttle import (
@@ -197,12 +201,82 @@ def _work(spec: dict, th) -> dict:
     }
 
 
+def _child_item(spec: dict):
+    """In the compute child (mode `child`): the workload item, built under the lifted quota."""
+    import torch
+
+    torch.set_num_threads(spec["threads"])
+    return _ops(spec["reps"], spec.get("workload", "mm"))
+
+
+def _child_work(item, spec: dict) -> dict:
+    """In the compute child: the item times; the whole child is under the quota."""
+    import torch
+
+    for _ in range(spec["warmup"]):
+        item()
+    meter = ShareMeter()
+    times = []
+    w0 = now_us()
+    for _ in range(spec["items"]):
+        t0 = time.perf_counter()
+        with meter.measure():
+            item()
+        times.append((time.perf_counter() - t0) * 1e3)
+    return {"times": times, "w0": w0, "w1": now_us(), "threads": torch.get_num_threads(),
+            "share": meter.share, "process_share": meter.process_share,
+            "in_quota": len(os.listdir("/proc/self/task"))}
+
+
+class _ChildRunner:
+    """Mode `child`: the workload in a ComputeProcess, as the detector worker runs its plugin."""
+
+    def __init__(self, spec: dict) -> None:
+        self.proc = ComputeProcess(_child_item, (spec,), share=spec["share"], name="bench",
+                                   period_us=spec["period_us"])
+        self.mechanism = self.proc.info.mechanism
+        self.describe = self.proc.info.throttle
+        self.period_us = spec["period_us"] if spec["share"] else None
+
+    def work(self, spec: dict) -> dict:
+        return self.proc.call(_child_work, spec)
+
+    def close(self) -> None:
+        self.proc.close()
+
+
 def child(spec: dict) -> dict:
     """One row: the throttle, the workload on the compute thread, the receive delays meanwhile."""
+    if spec.get("scope") == "child":
+        return _measure_receiving(spec, _ChildRunner(spec))
     th = limit_cpu(
         spec["share"], "bench", spec["period_us"], per_thread=spec.get("scope") == "thread"
     )
-    worker = ComputeThread(th)
+    return _measure_receiving(spec, _ThreadRunner(th))
+
+
+class _ThreadRunner:
+    """Modes `thread` and `process`: the workload on a ComputeThread of this process."""
+
+    def __init__(self, th) -> None:
+        self.th = th
+        self.worker = ComputeThread(th)
+        self.mechanism = th.mechanism
+        self.describe = th.describe()
+        self.period_us = th.period_us
+
+    def work(self, spec: dict) -> dict:
+        out = self.worker.call(_work, spec, self.th)
+        out["in_quota"] = sum(self.th.placement().values())
+        return out
+
+    def close(self) -> None:
+        self.worker.close()
+        self.th.release()
+
+
+def _measure_receiving(spec: dict, runner) -> dict:
+    """The workload through `runner` while this process's Bus subscriber receives ticks."""
     try:
         arrivals: list[tuple[int, int]] = []
         with Bus(_config(spec["port"], listen=False), RUN) as bus:
@@ -217,23 +291,21 @@ def child(spec: dict) -> dict:
                 time.sleep(0.01)
             if not arrivals:
                 raise RuntimeError("no tick from the parent within 10 s")
-            work = worker.call(_work, spec, th)
-            placed = th.placement()
+            work = runner.work(spec)
         recv = [d / 1e3 for a, d in list(arrivals) if work["w0"] <= a <= work["w1"]]
         return {
-            "mechanism": th.mechanism,
-            "throttle": th.describe(),
-            "period_us": th.period_us,
+            "mechanism": runner.mechanism,
+            "throttle": runner.describe,
+            "period_us": runner.period_us,
             "threads": work["threads"],
-            "in_quota": sum(placed.values()),
+            "in_quota": work["in_quota"],
             "times_ms": work["times"],
             "recv_ms": recv,
             "got_share": work["share"],
             "process_share": work["process_share"],
         }
     finally:
-        worker.close()
-        th.release()
+        runner.close()
 
 
 # ----------------------------------------------------------------------------------- parent
@@ -288,7 +360,7 @@ def _ticker(bus: Bus, every_s: float, stop: threading.Event) -> None:
 
 def measure(args: argparse.Namespace) -> dict:
     periods = [args.period_us, *args.compare_period]
-    scopes = ["thread", *(["process"] if args.compare_process else [])]
+    scopes = ["child", "thread", *(["process"] if args.compare_process else [])]
     port = free_port()
     load0 = os.getloadavg()
     stop = threading.Event()
@@ -377,7 +449,8 @@ def table(res: dict) -> str:
     for r in res["rows"]:
         s = r["share"]
         period = "-" if r["period_us"] is None else f"{r['period_us'] / 1000:g} ms"
-        mode = {"thread": "thread", "process": "proc"}.get(r.get("scope", "-"), "-")
+        mode = {"child": "child", "thread": "thread", "process": "proc"}.get(
+            r.get("scope", "-"), "-")
         lines.append(
             f"{'none' if s is None else f'{s:g}':>5} {mode:>6} {r['threads']:>3} "
             f"{r['in_quota']:>3} {period:>7} {r['got_share'] or 0:>5.2f} "
