@@ -13,8 +13,8 @@ from __future__ import annotations
 import argparse
 import logging
 
-from lasp.shared.contract import NodeSpec
 from lasp.shared.compute_process import ComputeProcessDied
+from lasp.shared.contract import NodeSpec
 from lasp.shared.detectors.worker import ISOLATIONS, DetectionWorker, profile_of
 from lasp.shared.metrics.results_io import ResultsFormatError
 from lasp.shared.node import Node, add_node_arguments

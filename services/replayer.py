@@ -21,6 +21,7 @@ from lasp.shared.data.playback import (
     PlaybackLog,
     encode_sweep,
     raise_priority,
+    realtime_scheduling,
     scene_sweeps,
 )
 from lasp.shared.data.reader import Dataset
@@ -53,6 +54,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="scheduling niceness of the replayer (a sensor's driver runs ahead of "
                    "the detector: a negative value needs root or CAP_SYS_NICE; refused values "
                    "are kept as they are and logged; env LASP_REPLAYER_NICE)")
+    p.add_argument("--realtime-priority", type=int,
+                   default=int(default("LASP_REPLAYER_RT_PRIORITY")),
+                   help="SCHED_FIFO priority of the replayer's timer thread, 1..99, 0 = off "
+                   "(needs root or CAP_SYS_NICE; refused = normal scheduling, logged and "
+                   "reported; env LASP_REPLAYER_RT_PRIORITY)")
     p.add_argument("--lead", type=float, default=1.0,
                    help="seconds between everyone being up and the first frame")
     p.add_argument("--scene-gap", type=float, default=0.5, help="seconds between scenes")
@@ -86,6 +92,7 @@ def run(args: argparse.Namespace) -> int:
         wanted = [n.strip() for n in args.wait_for.split(",") if n.strip()]
         if not wait_for_services(node, wanted, args.wait_timeout):
             return 3
+        realtime = realtime_scheduling(args.realtime_priority)  # the timer thread only
         played = PlaybackLog(args.rate)
         w_next = now_us() + int(args.lead * 1e6)
         try:
@@ -119,7 +126,7 @@ def run(args: argparse.Namespace) -> int:
         except DatasetError as exc:
             log.error("%s", exc)
             return 2
-        counts = played.counts(len(ds.scenes))
+        counts = played.counts(len(ds.scenes), realtime)
         node.finish(counts)
         log.info("end of stream: %s", counts)
         clock.close()

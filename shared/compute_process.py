@@ -21,6 +21,7 @@ it does not stop in time.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import multiprocessing
 import time
@@ -70,7 +71,7 @@ def _serve(conn: Connection, share: float | None, name: str, period_us: int,
         info = describe(state) if describe is not None else None
         conn.send(("ready", ChildInfo(multiprocessing.current_process().pid or 0,
                                       throttle.describe(), throttle.mechanism, info)))
-    except BaseException as exc:  # noqa: BLE001 - every start-up failure goes to the parent
+    except BaseException as exc:
         _send_error(conn, exc)
         if throttle is not None:
             throttle.release()
@@ -87,9 +88,9 @@ def _serve(conn: Connection, share: float | None, name: str, period_us: int,
             t0 = time.perf_counter()
             try:
                 result = fn(state, *call_args)
-                throttle.after_compute(time.perf_counter() - t0)  # the duty-cycle fallback idles here
+                throttle.after_compute(time.perf_counter() - t0)  # the duty-cycle fallback
                 conn.send(("ok", result, time.process_time()))
-            except Exception as exc:  # noqa: BLE001 - the parent decides what a failure means
+            except Exception as exc:
                 _send_error(conn, exc)
     finally:
         throttle.release()
@@ -99,11 +100,9 @@ def _send_error(conn: Connection, exc: BaseException) -> None:
     text = "".join(traceback.format_exception(exc))
     try:
         conn.send(("error", exc, text))
-    except Exception:  # noqa: BLE001 - unpicklable: send its text instead
-        try:
+    except Exception:
+        with contextlib.suppress(OSError):
             conn.send(("error", ComputeProcessError(f"{type(exc).__name__}: {exc}"), text))
-        except OSError:
-            pass
 
 
 class ComputeProcess:
@@ -177,10 +176,8 @@ class ComputeProcess:
         if self._closed:
             return
         self._closed = True
-        try:
+        with contextlib.suppress(OSError):
             self._conn.send(("stop",))
-        except OSError:
-            pass
         self._proc.join(STOP_TIMEOUT_S)
         if self._proc.is_alive():
             self._proc.terminate()

@@ -43,6 +43,8 @@ SETTINGS: dict[str, Setting] = {
         Setting("LASP_RATE", "1.0", "playback speed: 2 plays twice as fast as real time"),
         Setting("LASP_WAIT_FOR", "", "comma-separated services the replayer awaits"),
         Setting("LASP_REPLAYER_NICE", "-10", "scheduling niceness of the replayer"),
+        Setting("LASP_REPLAYER_RT_PRIORITY", "10", "SCHED_FIFO priority of the replayer's "
+                "timer thread (0 = off)"),
         Setting("LASP_OUT", "runs/latest", "the scorer's run folder"),
         Setting("LASP_GRACE_MS", f"{GRACE_MS:g}",
                 "grace after w(t_q) an answer may arrive by (ms)"),

@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 import signal
 import time
+from pathlib import Path
 
 import pytest
 
@@ -113,6 +114,7 @@ def test_a_call_may_time_out_and_close_stops_a_child_that_ignores_the_stop() -> 
         child.call(hang, timeout_s=1.0)
     pid = child.pid
     child.close()  # asks, terminates (ignored), kills
-    assert not os.path.exists(f"/proc/{pid}") or "zombie" in open(f"/proc/{pid}/status").read()
+    status = Path(f"/proc/{pid}/status")
+    assert not status.exists() or "zombie" in status.read_text()
     with pytest.raises(ComputeProcessDied, match="closed"):
         child.call(add, 1)

@@ -6,8 +6,9 @@ import os
 import threading
 
 import numpy as np
+import pytest
 
-from lasp.shared.data.playback import publish_stats, raise_priority
+from lasp.shared.data.playback import publish_stats, raise_priority, realtime_scheduling
 
 
 def test_the_period_is_measured_against_the_data_period_over_the_rate() -> None:
@@ -53,3 +54,27 @@ def test_niceness_is_raised_where_allowed_and_reported_either_way() -> None:
     t.join()
     assert seen["lowered"] == seen["before"] + 1
     assert seen["raised"] in (-20, seen["lowered"])  # root gets it; others keep what they had
+
+
+def test_the_timer_thread_gets_real_time_priority_where_allowed() -> None:
+    """On its own thread (the setting is per thread), so the test process keeps its own."""
+
+    got: dict = {}
+
+    def on_thread() -> None:
+        got["off"] = realtime_scheduling(0)
+        got["policy_off"] = os.sched_getscheduler(0)
+        got["bad"] = realtime_scheduling(100)  # out of 1..99: refused, normal kept
+        got["policy_bad"] = os.sched_getscheduler(0)
+        got["on"] = realtime_scheduling(5)
+        got["policy_on"] = os.sched_getscheduler(0)
+
+    t = threading.Thread(target=on_thread)
+    t.start()
+    t.join()
+    assert got["off"] == 0 and got["policy_off"] == os.SCHED_OTHER
+    assert got["bad"] == 0 and got["policy_bad"] == os.SCHED_OTHER
+    if got["on"] == 0:
+        pytest.skip("no permission for SCHED_FIFO here (needs root or CAP_SYS_NICE)")
+    assert got["on"] == 5 and got["policy_on"] == os.SCHED_FIFO
+    assert os.sched_getscheduler(0) == os.SCHED_OTHER  # this thread untouched

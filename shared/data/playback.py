@@ -32,6 +32,28 @@ def raise_priority(nice: int) -> int:
     return os.getpriority(os.PRIO_PROCESS, 0)
 
 
+def realtime_scheduling(priority: int) -> int:
+    """SCHED_FIFO at `priority` for the calling thread; returns the priority held (0: none).
+
+    A sensor's driver is woken by its timer whatever else the host runs; with eight
+    processes on two cores a niceness alone still leaves the replayer's wake-up
+    behind a running task's slice (p99 ~3.4 ms measured). A real-time thread
+    preempts them at once. Only the calling (timer) thread is changed, after the
+    bus session has made its own threads; it sleeps between frames and spins at
+    most 1 ms per frame, so it cannot starve the host. Refused (no root or
+    CAP_SYS_NICE) -> 0, logged, and the niceness stays the fallback.
+    """
+    if priority <= 0:
+        return 0
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (OSError, AttributeError) as exc:
+        log.info("real-time priority %d refused (%s); normal scheduling kept", priority,
+                 getattr(exc, "strerror", None) or exc)
+        return 0
+    return priority
+
+
 def scene_sweeps(scene: Scene, start_offset_s: float, max_frames: int) -> list[Sweep]:
     """The sweeps of `scene` to play: from `start_offset_s` on, at most `max_frames` (0 = all)."""
     frames = scene.frames
@@ -128,8 +150,9 @@ class PlaybackLog:
     def published(self) -> int:
         return len(self.lateness)
 
-    def counts(self, scenes: int) -> dict[str, int]:
-        """The end of stream's counts."""
+    def counts(self, scenes: int, realtime_priority: int = 0) -> dict[str, int]:
+        """The end of stream's counts (with the timer thread's real-time priority, 0: none)."""
         return {"frames": self.published, "ticks": self.published, "scenes": scenes,
+                "realtime_priority": realtime_priority,
                 **publish_stats(self.lateness, self.put_wall, self.data_t, self.rate,
                                 self.scene_of)}

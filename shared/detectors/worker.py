@@ -24,9 +24,9 @@ import numpy as np
 
 from ..boxes import Boxes
 from ..clock import now_us
+from ..compute_process import ComputeProcess, ComputeProcessDied
 from ..messages import Detections, Frame
 from ..profiles import NO_PROFILE, LatencyProfile, load_profile
-from ..compute_process import ComputeProcess, ComputeProcessDied
 from ..throttle import ComputeThread, ShareMeter, default_threads, limit_cpu
 from .base import CameraInput, FrameInput
 from .registry import detector_accepts, make_detector

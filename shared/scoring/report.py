@@ -147,7 +147,10 @@ def markdown(report: Report) -> str:
     if rp:
         lines += ["## Replayer", "",
                   f"- {rp.get('frames')} frames; put late by p50 {rp.get('jitter_p50_us')} µs, "
-                  f"p99 {rp.get('jitter_p99_us')} µs, max {rp.get('jitter_max_us')} µs"]
+                  f"p99 {rp.get('jitter_p99_us')} µs, max {rp.get('jitter_max_us')} µs; "
+                  + (f"timer thread SCHED_FIFO priority {rp['realtime_priority']}"
+                     if rp.get("realtime_priority") else "normal scheduling (no real-time "
+                     "priority)")]
         if "period_p50_us" in rp:
             lines.append(f"- frame period p50 {rp['period_p50_us'] / 1e3:.3f} ms for "
                          f"{rp['period_asked_p50_us'] / 1e3:.3f} ms asked (ratio "
