@@ -277,6 +277,8 @@ class _ThreadRunner:
 
 def _measure_receiving(spec: dict, runner) -> dict:
     """The workload through `runner` while this process's Bus subscriber receives ticks."""
+    if spec.get("receiver_nice"):  # before the Bus: its threads inherit it
+        os.setpriority(os.PRIO_PROCESS, 0, spec["receiver_nice"])
     try:
         arrivals: list[tuple[int, int]] = []
         with Bus(_config(spec["port"], listen=False), RUN) as bus:
@@ -382,6 +384,7 @@ def measure(args: argparse.Namespace) -> dict:
             "warmup": args.warmup,
             "port": port,
             "workload": args.workload,
+            "receiver_nice": args.receiver_nice,
         }
         rows = []
         threads_needed = sorted({max(1, math.ceil(s)) for s in args.shares} | {1})
@@ -504,6 +507,8 @@ def main() -> None:
         help="also run every share with the whole process under the quota (the fallback)",
     )
     p.add_argument("--workload", choices=("mm", "pyops", "model"), default="mm")
+    p.add_argument("--receiver-nice", type=int, default=0,
+                   help="niceness of the receiving process (the detector's --nice)")
     p.add_argument("--items", type=int, default=40)
     p.add_argument("--warmup", type=int, default=3)
     p.add_argument("--work-ms", type=float, default=40.0, help="unthrottled item time, 1 thread")

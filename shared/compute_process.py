@@ -24,6 +24,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import multiprocessing
+import os
 import time
 import traceback
 from collections.abc import Callable
@@ -58,12 +59,15 @@ class ChildInfo:
 
 
 def _serve(conn: Connection, share: float | None, name: str, period_us: int,
-           factory: Callable[..., Any], args: tuple, describe: Callable[[Any], Any] | None
-           ) -> None:
+           factory: Callable[..., Any], args: tuple, describe: Callable[[Any], Any] | None,
+           nice: int | None) -> None:
     """The child: quota, state, then calls until told to stop (or the parent is gone)."""
     from .throttle import limit_cpu
 
     throttle = None
+    if nice is not None:  # not the parent's: a receiver may run at a higher priority
+        with contextlib.suppress(OSError):
+            os.setpriority(os.PRIO_PROCESS, 0, nice)
     try:
         throttle = limit_cpu(share, name, period_us, per_thread=False)
         with throttle.lifted():
@@ -110,11 +114,12 @@ class ComputeProcess:
 
     def __init__(self, factory: Callable[..., Any], args: tuple = (), *, share: float | None,
                  name: str, period_us: int, describe: Callable[[Any], Any] | None = None,
-                 start_timeout_s: float = START_TIMEOUT_S) -> None:
+                 start_timeout_s: float = START_TIMEOUT_S, nice: int | None = 0) -> None:
         ctx = multiprocessing.get_context("spawn")  # no inherited threads or bus sessions
         self._conn, child = ctx.Pipe()
         self._proc = ctx.Process(target=_serve, name=f"{name}-compute", daemon=True,
-                                 args=(child, share, name, period_us, factory, args, describe))
+                                 args=(child, share, name, period_us, factory, args, describe,
+                                       nice))
         self._proc.start()
         child.close()
         self._cpu_s = 0.0
