@@ -17,7 +17,9 @@ time. Modes (column "mode"):
 
 * ``child`` (the detector worker's default, ``--isolation process``): the workload
   in a ``lasp.shared.compute_process.ComputeProcess`` — a child process, whole under
-  the quota, with its own GIL — while this process (not in the quota) receives;
+  the quota, with its own GIL, kept on the last ceil(s) CPUs (``compute_cpus``) —
+  while this process (not in the quota) receives on the other CPUs (``keep_off``);
+  ``free`` (``--no-pin-compute``): the same child, both free to run on any CPU;
 * ``thread`` (``--isolation thread``): per-thread placement — only
   the compute thread and the threads it creates (torch's pool) are under the
   quota; the receiving threads are not (``cfs-v1-thread`` / ``cfs-v2-thread``);
@@ -75,7 +77,7 @@ from pathlib import Path
 import numpy as np
 
 from lasp.shared.clock import now_us
-from lasp.shared.compute_process import ComputeProcess
+from lasp.shared.compute_process import ComputeProcess, compute_cpus, keep_off
 from lasp.shared.messages import Tick
 from lasp.shared.ports import free_port
 from lasp.shared.throttle import (
@@ -232,8 +234,10 @@ class _ChildRunner:
     """Mode `child`: the workload in a ComputeProcess, as the detector worker runs its plugin."""
 
     def __init__(self, spec: dict) -> None:
+        cpus = compute_cpus(spec["share"]) if spec.get("pin") else None
         self.proc = ComputeProcess(_child_item, (spec,), share=spec["share"], name="bench",
-                                   period_us=spec["period_us"])
+                                   period_us=spec["period_us"], cpus=cpus)
+        keep_off(cpus)  # before the Bus: the receiving threads stay off the child's CPUs
         self.mechanism = self.proc.info.mechanism
         self.describe = self.proc.info.throttle
         self.period_us = spec["period_us"] if spec["share"] else None
@@ -247,8 +251,8 @@ class _ChildRunner:
 
 def child(spec: dict) -> dict:
     """One row: the throttle, the workload on the compute thread, the receive delays meanwhile."""
-    if spec.get("scope") == "child":
-        return _measure_receiving(spec, _ChildRunner(spec))
+    if spec.get("scope") in ("child", "child-free"):
+        return _measure_receiving(spec, _ChildRunner({**spec, "pin": spec["scope"] == "child"}))
     th = limit_cpu(
         spec["share"], "bench", spec["period_us"], per_thread=spec.get("scope") == "thread"
     )
@@ -362,7 +366,7 @@ def _ticker(bus: Bus, every_s: float, stop: threading.Event) -> None:
 
 def measure(args: argparse.Namespace) -> dict:
     periods = [args.period_us, *args.compare_period]
-    scopes = ["child", "thread", *(["process"] if args.compare_process else [])]
+    scopes = ["child", "child-free", "thread", *(["process"] if args.compare_process else [])]
     port = free_port()
     load0 = os.getloadavg()
     stop = threading.Event()
@@ -452,8 +456,8 @@ def table(res: dict) -> str:
     for r in res["rows"]:
         s = r["share"]
         period = "-" if r["period_us"] is None else f"{r['period_us'] / 1000:g} ms"
-        mode = {"child": "child", "thread": "thread", "process": "proc"}.get(
-            r.get("scope", "-"), "-")
+        mode = {"child": "child", "child-free": "free", "thread": "thread",
+                "process": "proc"}.get(r.get("scope", "-"), "-")
         lines.append(
             f"{'none' if s is None else f'{s:g}':>5} {mode:>6} {r['threads']:>3} "
             f"{r['in_quota']:>3} {period:>7} {r['got_share'] or 0:>5.2f} "

@@ -54,6 +54,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--isolation", default=default("LASP_ISOLATION"), choices=ISOLATIONS,
                    help="where the plugin runs under the quota: process (a child with its own "
                    "GIL: the receiver never waits for it) or thread (env LASP_ISOLATION)")
+    p.add_argument("--pin-compute", action=argparse.BooleanOptionalAction,
+                   default=default("LASP_PIN_COMPUTE") != "0",
+                   help="keep the compute child on the last ceil(--cpus) CPUs, leaving the "
+                   "first to receiving (default on; env LASP_PIN_COMPUTE=0 turns it off)")
     p.add_argument("--seed", type=int, default=0, help="seed of the latency profile draws")
 
 

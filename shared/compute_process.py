@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import math
 import multiprocessing
 import os
 import time
@@ -56,11 +57,48 @@ class ChildInfo:
     throttle: str  # e.g. "cfs-v1:0.5 period 10 ms", "none"
     mechanism: str
     info: Any  # what the factory's `describe(state)` returned
+    cpus: tuple[int, ...] = ()  # the CPUs it runs on
+
+
+def compute_cpus(share: float | None, available: set[int] | None = None) -> set[int] | None:
+    """The CPUs a compute child of `share` CPUs is kept on: the last ceil(share) of ours.
+
+    The receiving process keeps the others (:func:`keep_off`). Measured
+    (bench/bench_throttle.py, ticks every 2 ms): a receiver free to run anywhere is
+    often woken on the CPU the throttled child has just left idle, and when the
+    child's quota refills the child takes that CPU back and the receiver waits out
+    its slice: receive p99 3.7-4 ms at a quarter or half CPU; with the two on CPUs
+    of their own, 0.6-0.7 ms. A share s can use at most ceil(s) CPUs at once, so
+    keeping it on ceil(s) of them costs it nothing. None (no pinning) when
+    unlimited or when the share needs every CPU we have.
+    """
+    cpus = sorted(available if available is not None else os.sched_getaffinity(0))
+    if share is None or share <= 0:
+        return None
+    need = max(1, math.ceil(round(share, 6)))
+    if need >= len(cpus):
+        return None
+    return set(cpus[-need:])
+
+
+def keep_off(cpus: set[int] | None) -> set[int] | None:
+    """Move the calling thread (and the threads it makes later) off `cpus`; returns
+    the CPUs it is left on (None: nothing to do, or refused)."""
+    if not cpus:
+        return None
+    rest = set(os.sched_getaffinity(0)) - set(cpus)
+    if not rest:
+        return None
+    try:
+        os.sched_setaffinity(0, rest)
+    except OSError:
+        return None
+    return rest
 
 
 def _serve(conn: Connection, share: float | None, name: str, period_us: int,
            factory: Callable[..., Any], args: tuple, describe: Callable[[Any], Any] | None,
-           nice: int | None) -> None:
+           nice: int | None, cpus: set[int] | None) -> None:
     """The child: quota, state, then calls until told to stop (or the parent is gone)."""
     from .throttle import limit_cpu
 
@@ -68,13 +106,17 @@ def _serve(conn: Connection, share: float | None, name: str, period_us: int,
     if nice is not None:  # not the parent's: a receiver may run at a higher priority
         with contextlib.suppress(OSError):
             os.setpriority(os.PRIO_PROCESS, 0, nice)
+    if cpus:  # before torch makes its pool: the threads inherit it
+        with contextlib.suppress(OSError):
+            os.sched_setaffinity(0, cpus)
     try:
         throttle = limit_cpu(share, name, period_us, per_thread=False)
         with throttle.lifted():
             state = factory(*args)
         info = describe(state) if describe is not None else None
         conn.send(("ready", ChildInfo(multiprocessing.current_process().pid or 0,
-                                      throttle.describe(), throttle.mechanism, info)))
+                                      throttle.describe(), throttle.mechanism, info,
+                                      tuple(sorted(os.sched_getaffinity(0))))))
     except BaseException as exc:
         _send_error(conn, exc)
         if throttle is not None:
@@ -114,12 +156,13 @@ class ComputeProcess:
 
     def __init__(self, factory: Callable[..., Any], args: tuple = (), *, share: float | None,
                  name: str, period_us: int, describe: Callable[[Any], Any] | None = None,
-                 start_timeout_s: float = START_TIMEOUT_S, nice: int | None = 0) -> None:
+                 start_timeout_s: float = START_TIMEOUT_S, nice: int | None = 0,
+                 cpus: set[int] | None = None) -> None:
         ctx = multiprocessing.get_context("spawn")  # no inherited threads or bus sessions
         self._conn, child = ctx.Pipe()
         self._proc = ctx.Process(target=_serve, name=f"{name}-compute", daemon=True,
                                  args=(child, share, name, period_us, factory, args, describe,
-                                       nice))
+                                       nice, cpus))
         self._proc.start()
         child.close()
         self._cpu_s = 0.0

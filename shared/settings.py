@@ -64,6 +64,8 @@ SETTINGS: dict[str, Setting] = {
         Setting("LASP_THREADS", "", "compute threads of the detector plugin"),
         Setting("LASP_CFS_PERIOD_US", "10000", "CFS period of the CPU quota (us)"),
         Setting("LASP_PRECISION", "fp32", "inference precision: fp32 or bf16"),
+        Setting("LASP_PIN_COMPUTE", "1", "1: the detector's compute child runs on the last "
+                "ceil(LASP_CPUS) CPUs only (0: anywhere)"),
         Setting("LASP_ISOLATION", "process", "where the detector plugin runs under its quota: "
                 "process (a child, its own GIL) or thread"),
     )

@@ -13,6 +13,7 @@ from lasp.shared.compute_process import (
     ComputeProcess,
     ComputeProcessDied,
     ComputeProcessError,
+    compute_cpus,
 )
 
 
@@ -59,6 +60,10 @@ def exit_hard(state: Counter) -> None:
 
 def broken_factory() -> Counter:
     raise RuntimeError("no model here")
+
+
+def affinity(state: Counter) -> list[int]:
+    return sorted(os.sched_getaffinity(0))
 
 
 def describe(state: Counter) -> str:
@@ -118,3 +123,22 @@ def test_a_call_may_time_out_and_close_stops_a_child_that_ignores_the_stop() -> 
     assert not status.exists() or "zombie" in status.read_text()
     with pytest.raises(ComputeProcessDied, match="closed"):
         child.call(add, 1)
+
+
+def test_a_share_is_kept_on_the_last_cpus_it_can_use() -> None:
+    assert compute_cpus(0.5, {0, 1}) == {1}
+    assert compute_cpus(1.0, {0, 1}) == {1}
+    assert compute_cpus(2.0, {0, 1, 2, 3}) == {2, 3}
+    assert compute_cpus(1.5, {0, 1}) is None  # it needs every CPU there is
+    assert compute_cpus(None, {0, 1}) is None and compute_cpus(0.0, {0, 1}) is None
+
+
+def test_the_child_runs_on_the_cpus_it_was_given() -> None:
+    mine = sorted(os.sched_getaffinity(0))
+    if len(mine) < 2:
+        pytest.skip("one CPU: nothing to keep apart")
+    with ComputeProcess(make_counter, (0,), share=None, name="t", period_us=10_000,
+                        cpus={mine[-1]}) as child:
+        assert child.info.cpus == (mine[-1],)
+        assert child.call(affinity) == [mine[-1]]
+    assert sorted(os.sched_getaffinity(0)) == mine  # ours untouched

@@ -488,7 +488,7 @@ def test_the_default_worker_runs_the_plugin_in_a_child_under_the_quota() -> None
     out = _run_worker_child("process")
     assert out["threads"] == 2 and out["compute_s"] > 0 and out["cpu_s"] > 0
     assert not out["torch_here"]  # the model lives in the child only
-    assert out["throttle"].endswith("(child process)")
+    assert "(child process, CPUs " in out["throttle"]
     if out["mechanism"] in ("none", "duty-cycle"):
         pytest.skip(f"no CFS quota here ({out['mechanism']})")
     assert out["mechanism"] in ("cfs-v1", "cfs-v2"), out

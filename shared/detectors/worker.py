@@ -24,7 +24,7 @@ import numpy as np
 
 from ..boxes import Boxes
 from ..clock import now_us
-from ..compute_process import ComputeProcess, ComputeProcessDied
+from ..compute_process import ComputeProcess, ComputeProcessDied, compute_cpus, keep_off
 from ..messages import Detections, Frame
 from ..profiles import NO_PROFILE, LatencyProfile, load_profile
 from ..throttle import ComputeThread, ShareMeter, default_threads, limit_cpu
@@ -143,11 +143,17 @@ class ProcessRunner:
     """
 
     def __init__(self, args: argparse.Namespace) -> None:
-        self.child = ComputeProcess(_plugin_state, (args,), share=args.cpus or None,
+        share = args.cpus or None
+        cpus = compute_cpus(share) if getattr(args, "pin_compute", True) else None
+        self.child = ComputeProcess(_plugin_state, (args,), share=share,
                                     name=args.name, period_us=args.cfs_period_us,
-                                    describe=_describe_plugin)
+                                    describe=_describe_plugin, cpus=cpus)
+        # this process (the bus session it opens next: receiving, publishing) stays off
+        # the child's CPUs, so the child's refilled quota never lands on the receiver
+        self.harness_cpus = keep_off(cpus)
         self.name, self.description, self.threads = self.child.info.info
-        self.throttle_description = f"{self.child.info.throttle} (child process)"
+        where = ",".join(map(str, self.child.info.cpus))
+        self.throttle_description = f"{self.child.info.throttle} (child process, CPUs {where})"
 
     def reset(self) -> None:
         self.child.call(_reset_plugin)
