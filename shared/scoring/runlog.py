@@ -11,8 +11,10 @@ mid-write) is told apart, and a restarted scorer can append after it.
 
 from __future__ import annotations
 
+import contextlib
 import mmap
 import os
+import threading
 import time
 from collections.abc import Iterable, Iterator
 from pathlib import Path
@@ -27,7 +29,13 @@ __all__ = ["META_TOPIC", "LogHealth", "LogRecord", "RunLogError", "RunLogWriter"
 
 
 class RunLogWriter:
-    """Appends records with one write() each (in the kernel at once) and fsyncs periodically.
+    """Appends records with one write() each (in the kernel at once); a background thread
+    fsyncs every `fsync_every_s`.
+
+    The fsync runs on its own thread, never inside an append: a disk flush can take
+    tens of milliseconds, and the scorer's receiving threads append and then take
+    their next sample's arrival time, so a flush inside an append showed up as
+    transport delay of whatever arrived meanwhile.
 
     Opening an existing log appends to it (a restarted scorer): whatever torn record the
     crash left is skipped by the reader, which finds the new records by their marker.
@@ -38,25 +46,34 @@ class RunLogWriter:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._fd = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644)
         self._fsync_every = fsync_every_s
-        self._last_sync = time.monotonic()
         self.records = 0
+        self.synced = 0  # background fsyncs done
+        self._closing = threading.Event()
+        self._syncer = threading.Thread(target=self._sync_loop, name="lasp-runlog-fsync",
+                                        daemon=True)
+        self._syncer.start()
+
+    def _sync_loop(self) -> None:
+        while not self._closing.wait(self._fsync_every):
+            with contextlib.suppress(OSError):  # closed meanwhile
+                os.fsync(self._fd)
+                self.synced += 1
 
     def append(self, topic: str, payload: bytes | memoryview, recv_wall: int | None = None) -> None:
         wall = time.time_ns() // 1000 if recv_wall is None else recv_wall
         os.write(self._fd, frame(wall, topic, bytes(payload)))
         self.records += 1
-        if time.monotonic() - self._last_sync > self._fsync_every:
-            self.sync()
 
     def append_meta(self, meta: dict) -> None:
         self.append(META_TOPIC, msgpack.packb(meta, use_bin_type=True))
 
     def sync(self) -> None:
         os.fsync(self._fd)
-        self._last_sync = time.monotonic()
 
     def close(self) -> None:
         if self._fd >= 0:
+            self._closing.set()
+            self._syncer.join(5.0)
             self.sync()
             os.close(self._fd)
             self._fd = -1
