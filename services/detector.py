@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import logging
 
+from lasp.shared.clock import now_us
 from lasp.shared.compute_process import ComputeProcessDied
 from lasp.shared.contract import NodeSpec
 from lasp.shared.detectors.worker import ISOLATIONS, DetectionWorker, profile_of
@@ -91,6 +92,8 @@ def run(args: argparse.Namespace) -> int:
             latency = tm.histogram("lasp_detector_latency_seconds",
                                    "Frame receipt to result sent (achieved)")
             compute = tm.histogram("lasp_detector_compute_seconds", "Time inside the plugin")
+            publish = tm.histogram("lasp_detector_publish_seconds",
+                                   "Result stamped (w_end) to its put returned: check + encode")
             processed = tm.counter("lasp_detector_frames_processed_total", "Frames processed")
             dropped = tm.counter("lasp_detector_frames_dropped_total",
                                  "Frames replaced by newer ones before they could be taken")
@@ -99,6 +102,7 @@ def run(args: argparse.Namespace) -> int:
             out = node.publisher("detections", args.name)
             log.info("%s ready: %s", args.name, worker.describe())
             measuring = False
+            publish_times: list[float] = []
             for ev in node.events():
                 if ev.family != "frames":
                     continue
@@ -116,12 +120,19 @@ def run(args: argparse.Namespace) -> int:
                     continue
                 det, compute_s = got
                 out.put(det)
+                publish_s = (now_us() - det.w_end) / 1e6
+                publish.observe(publish_s)
+                publish_times.append(publish_s)
                 processed.inc()
                 latency.observe((det.w_end - det.w_recv) / 1e6)
                 compute.observe(compute_s)
                 if worker.meter.share:
                     share.set(worker.meter.share)
             node.finish(worker.counts())
+            if publish_times:
+                log.info("publish (stamp to put returned) p50 %.2f ms, max %.2f ms",
+                         1e3 * sorted(publish_times)[len(publish_times) // 2],
+                         1e3 * max(publish_times))
             log.info("done: %d frames processed, %d dropped, CPU share %.2f (%s)",
                      worker.frames.processed, worker.frames.dropped, worker.meter.share or 0.0,
                      worker.runner.throttle_description)
