@@ -181,26 +181,29 @@ def _work(spec: dict, th) -> dict:
     torch.set_num_threads(spec["threads"])
     with th.lifted():  # building it (loading the checkpoint) is not measured
         item = _ops(spec["reps"], spec.get("workload", "mm"))
+    return _timed_items(item, spec, ShareMeter(th.cpu_time), th.after_compute)
+
+
+def _timed_items(item, spec: dict, meter: ShareMeter, after=None) -> dict:
+    """Warm-up, then the measured items: their times (ms), the span and the shares got.
+
+    `after(seconds)` runs inside each measured item (the duty-cycle fallback idles there).
+    """
+    import torch
+
     for _ in range(spec["warmup"]):
         item()
-    meter = ShareMeter(th.cpu_time)
     times = []
     w0 = now_us()
     for _ in range(spec["items"]):
         t0 = time.perf_counter()
         with meter.measure():
             item()
-            th.after_compute(time.perf_counter() - t0)  # the duty-cycle fallback
+            if after is not None:
+                after(time.perf_counter() - t0)
         times.append((time.perf_counter() - t0) * 1e3)
-    w1 = now_us()
-    return {
-        "times": times,
-        "w0": w0,
-        "w1": w1,
-        "threads": torch.get_num_threads(),
-        "share": meter.share,
-        "process_share": meter.process_share,
-    }
+    return {"times": times, "w0": w0, "w1": now_us(), "threads": torch.get_num_threads(),
+            "share": meter.share, "process_share": meter.process_share}
 
 
 def _child_item(spec: dict):
@@ -213,21 +216,8 @@ def _child_item(spec: dict):
 
 def _child_work(item, spec: dict) -> dict:
     """In the compute child: the item times; the whole child is under the quota."""
-    import torch
-
-    for _ in range(spec["warmup"]):
-        item()
-    meter = ShareMeter()
-    times = []
-    w0 = now_us()
-    for _ in range(spec["items"]):
-        t0 = time.perf_counter()
-        with meter.measure():
-            item()
-        times.append((time.perf_counter() - t0) * 1e3)
-    return {"times": times, "w0": w0, "w1": now_us(), "threads": torch.get_num_threads(),
-            "share": meter.share, "process_share": meter.process_share,
-            "in_quota": len(os.listdir("/proc/self/task"))}
+    return _timed_items(item, spec, ShareMeter()) | {
+        "in_quota": len(os.listdir("/proc/self/task"))}
 
 
 class _ChildRunner:
