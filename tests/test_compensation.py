@@ -281,3 +281,20 @@ def test_trajectory_rejects_unordered_step_times():
     with pytest.raises(ValueError, match="increasing"):
         comp.update(bad, T0 + US)
     assert comp.data_time_us == T0  # the previous result is still held
+
+
+def test_trajectory_ignores_waypoint_scatter_below_a_metre() -> None:
+    """A standing car whose predicted waypoints scatter by half a metre (the LASP model's
+    own jitter) keeps its detected yaw; it would take the scatter's direction under the
+    old 0.1 m threshold."""
+    rng = np.random.default_rng(1)
+    times = 0.5 * np.arange(1, 5)
+    scatter = rng.uniform(-0.4, 0.4, size=(1, 1, 4, 2))
+    boxes = make_boxes([[5.0, 5.0, 1.0]], yaw=1.234, traj=np.array([5.0, 5.0]) + scatter,
+                       traj_prob=np.ones((1, 1)), traj_times=times)
+    comp = TrajectoryCompensator()
+    comp.update(boxes, T0)
+    assert all(comp.predict(T0 + t).yaw[0] == 1.234 for t in (200_000, 900_000, 1_800_000))
+    loose = TrajectoryCompensator(min_displacement_m=0.1)
+    loose.update(boxes, T0)
+    assert any(loose.predict(T0 + t).yaw[0] != 1.234 for t in (200_000, 900_000, 1_800_000))

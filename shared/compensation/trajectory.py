@@ -19,6 +19,13 @@ from ..boxes import Boxes
 from .base import LatestResultCompensator, moved
 
 _MIN_STEP_S = 1e-6  # waypoints at τ <= this are dropped: the box centre is the τ = 0 point
+# A path heading needs a chord longer than the waypoints' own noise. The LASP model's
+# waypoints scatter by about half a metre around a standing object (minADE 1.35 m,
+# centre jitter ~0.5 m); with a 0.1 m threshold every parked car took the direction of
+# that scatter as its yaw, and the trajectory rows' mAOE was 1.2 rad against 0.57 for
+# the detector's own yaw (./dev bench). 1 m is two jitters: what a pedestrian walks in
+# 0.7 s, a car at 8 m/s in an eighth of a second.
+MIN_DISPLACEMENT_M = 1.0
 
 
 class TrajectoryCompensator(LatestResultCompensator):
@@ -44,7 +51,7 @@ class TrajectoryCompensator(LatestResultCompensator):
 
     name = "trajectory"
 
-    def __init__(self, min_displacement_m: float = 0.1) -> None:
+    def __init__(self, min_displacement_m: float = MIN_DISPLACEMENT_M) -> None:
         if min_displacement_m < 0:
             raise ValueError("min_displacement_m must be >= 0")
         self.min_displacement_m = float(min_displacement_m)
