@@ -34,7 +34,7 @@ def collect(model, ds: Dataset, scenes: int, stride: int, frames: int,
     captured: dict = {}
     hook = model.heads[-1].motion.register_forward_hook(
         lambda m, args, out: captured.update(cue=args[3], centre=args[1]))
-    heads.MOTION_CUE_MIN_DT_S, heads.MOTION_CUE_MAX_DT_S = window
+    heads.MOTION_CUE_MIN_DT_S = window[0]  # the model's own cue reads it too
     rows = []
     try:
         for scene in ds.scenes[:scenes]:
@@ -57,7 +57,7 @@ def collect(model, ds: Dataset, scenes: int, stride: int, frames: int,
                                          (obs - gv).norm(dim=-1), pred.norm(dim=-1)], -1)[ok])
     finally:
         hook.remove()
-        heads.MOTION_CUE_MIN_DT_S, heads.MOTION_CUE_MAX_DT_S = WINDOWS[0]
+        heads.MOTION_CUE_MIN_DT_S = WINDOWS[0][0]
     return torch.cat(rows).numpy() if rows else np.zeros((0, 4))
 
 

@@ -214,12 +214,17 @@ def test_trajectory_extrapolates_beyond_the_horizon():
     assert np.isclose(out.yaw[0], np.arctan2(last_vel[1], last_vel[0]))
 
 
+def standing_box(seed: int, scatter_m: float, steps: int) -> Boxes:
+    """A box at (5, 5) with yaw 1.234 whose one mode's waypoints (every 0.5 s) scatter
+    uniformly by up to `scatter_m` around it."""
+    rng = np.random.default_rng(seed)
+    scatter = rng.uniform(-scatter_m, scatter_m, size=(1, 1, steps, 2))
+    return make_boxes([[5.0, 5.0, 1.0]], yaw=1.234, traj=np.array([5.0, 5.0]) + scatter,
+                      traj_prob=np.ones((1, 1)), traj_times=0.5 * np.arange(1, steps + 1))
+
+
 def test_trajectory_holds_the_detected_yaw_for_static_objects():
-    rng = np.random.default_rng(0)
-    times = 0.5 * np.arange(1, 13)
-    jitter = rng.uniform(-0.03, 0.03, size=(1, 1, 12, 2))
-    boxes = make_boxes([[5.0, 5.0, 1.0]], yaw=1.234, traj=np.array([5.0, 5.0]) + jitter,
-                       traj_prob=np.ones((1, 1)), traj_times=times)
+    boxes = standing_box(seed=0, scatter_m=0.03, steps=12)
     comp = TrajectoryCompensator()
     comp.update(boxes, T0)
     for tau_us in (100_000, 1_700_000, 6_000_000, 9_000_000):
@@ -287,11 +292,7 @@ def test_trajectory_ignores_waypoint_scatter_below_a_metre() -> None:
     """A standing car whose predicted waypoints scatter by half a metre (the LASP model's
     own jitter) keeps its detected yaw; it would take the scatter's direction under the
     old 0.1 m threshold."""
-    rng = np.random.default_rng(1)
-    times = 0.5 * np.arange(1, 5)
-    scatter = rng.uniform(-0.4, 0.4, size=(1, 1, 4, 2))
-    boxes = make_boxes([[5.0, 5.0, 1.0]], yaw=1.234, traj=np.array([5.0, 5.0]) + scatter,
-                       traj_prob=np.ones((1, 1)), traj_times=times)
+    boxes = standing_box(seed=1, scatter_m=0.4, steps=4)
     comp = TrajectoryCompensator()
     comp.update(boxes, T0)
     assert all(comp.predict(T0 + t).yaw[0] == 1.234 for t in (200_000, 900_000, 1_800_000))

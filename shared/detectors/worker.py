@@ -94,8 +94,7 @@ class ThreadRunner:
         except BaseException:
             self.close()
             raise
-        self.name = self.detector.name
-        self.description = str(getattr(self.detector, "description", self.detector.name))
+        self.name, self.description = plugin_identity(self.detector)
         self.throttle_description = self.throttle.describe()
 
     def reset(self) -> None:
@@ -117,14 +116,15 @@ class ThreadRunner:
         self.throttle.release()
 
 
-def _plugin_state(args: argparse.Namespace) -> tuple[object, int]:
-    """In the compute child: the plugin and its compute threads."""
-    return build_detector(args)
+def plugin_identity(detector: object) -> tuple[str, str]:
+    """The plugin's name and its description for the report (the name if it has none)."""
+    return detector.name, str(getattr(detector, "description", detector.name))
 
 
 def _describe_plugin(state: tuple[object, int]) -> tuple[str, str, int]:
+    """In the compute child: what the parent reports (name, description, threads)."""
     detector, threads = state
-    return detector.name, str(getattr(detector, "description", detector.name)), threads
+    return (*plugin_identity(detector), threads)
 
 
 def _reset_plugin(state: tuple[object, int]) -> None:
@@ -145,12 +145,12 @@ class ProcessRunner:
     def __init__(self, args: argparse.Namespace) -> None:
         share = args.cpus or None
         cpus = compute_cpus(share) if getattr(args, "pin_compute", True) else None
-        self.child = ComputeProcess(_plugin_state, (args,), share=share,
+        self.child = ComputeProcess(build_detector, (args,), share=share,
                                     name=args.name, period_us=args.cfs_period_us,
                                     describe=_describe_plugin, cpus=cpus)
         # this process (the bus session it opens next: receiving, publishing) stays off
         # the child's CPUs, so the child's refilled quota never lands on the receiver
-        self.harness_cpus = keep_off(cpus)
+        keep_off(cpus)
         self.name, self.description, self.threads = self.child.info.info
         where = ",".join(map(str, self.child.info.cpus))
         self.throttle_description = f"{self.child.info.throttle} (child process, CPUs {where})"

@@ -47,7 +47,6 @@ class RunLogWriter:
         self._fd = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644)
         self._fsync_every = fsync_every_s
         self.records = 0
-        self.synced = 0  # background fsyncs done
         self._closing = threading.Event()
         self._syncer = threading.Thread(target=self._sync_loop, name="lasp-runlog-fsync",
                                         daemon=True)
@@ -57,7 +56,6 @@ class RunLogWriter:
         while not self._closing.wait(self._fsync_every):
             with contextlib.suppress(OSError):  # closed meanwhile
                 os.fsync(self._fd)
-                self.synced += 1
 
     def append(self, topic: str, payload: bytes | memoryview, recv_wall: int | None = None) -> None:
         wall = time.time_ns() // 1000 if recv_wall is None else recv_wall
