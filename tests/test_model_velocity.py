@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import pytest
 import torch
@@ -197,3 +198,26 @@ def test_moving_objects_weigh_more_in_the_velocity_loss() -> None:
     # a box with an unknown velocity still adds nothing
     unknown = torch.full((1, 2), float("nan"))
     assert weighted._box_l1(pred[:1], gt_code[:1], unknown).item() == 0.0
+
+
+def test_low_score_entries_are_never_associated(world: Dataset) -> None:
+    """A background query's entry beside a real object must not lend it a displacement."""
+    torch.manual_seed(0)
+    clip = [world.frames[0], world.frames[3]]
+    for min_score in (0.0, 0.5):
+        model = LASPDetector(tiny_config(velocity_cue=True, num_proposals=4,
+                                         velocity_cue_min_score=min_score)).eval()
+        cfg = model.cfg
+        _, mem = model.step(make_batch([clip[0]], cfg))
+        scores = torch.where(torch.arange(mem.length) % 2 == 0, 0.9, 0.1)[None]
+        mem = replace(mem, score=scores.to(mem.score.dtype))
+        seen: list[MotionCue] = []
+        hook = model.heads[0].register_forward_hook(lambda m, a, out, seen=seen: seen.append(a[2]))
+        model.step(make_batch([clip[1]], cfg), mem)
+        hook.remove()
+        candidates = seen[0].valid[0]
+        assert candidates.any()
+        if min_score:
+            assert not candidates[scores[0] < min_score].any()
+        else:
+            assert candidates[scores[0] < 0.5].any()

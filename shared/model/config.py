@@ -66,6 +66,9 @@ class ModelConfig:
     # associate with the oldest entry in reach (longest baseline) instead of the nearest
     velocity_cue_prefer_longest: bool = False
     velocity_residual_max: float = 0.0  # > 0: the cue's residual is bounded by tanh (m/s)
+    # entries scoring below this are never associated: a low-score background query
+    # beside a real object would otherwise lend it a neighbour's displacement
+    velocity_cue_min_score: float = 0.0
 
     # -- intention-guided predictive head
     num_modes: int = 6  # K intention points per class

@@ -93,7 +93,8 @@ class LASPDetector(nn.Module):
         cue = None
         if cfg.velocity_cue:  # where the memory's objects were, moved by ego motion only
             prev_c, prev_v = propagate_reference(memory.ref, memory.velocity, dt, rel, False)
-            cue = MotionCue(prev_c, prev_v, dt, usable)
+            cue = MotionCue(prev_c, prev_v, dt,
+                            usable & (memory.score >= cfg.velocity_cue_min_score))
 
         ref_new = self.reference_points.weight.clamp(0, 1)[None].expand(b, -1, -1)
         emb_new = feats.new_zeros(b, cfg.num_queries, cfg.embed_dims)
