@@ -85,7 +85,17 @@ services:
               "--precision", "${LASP_PRECISION:-fp32}",
               "--results", "${LASP_RESULTS:-/runs/inputs/noisy_gt.json}",
               "--profile", "${LASP_PROFILE:-orin}", "--metrics-port", "9102"]
-    cpus: ${LASP_CPUS:-1.0}
+    environment:
+      <<: *lasp-env
+      LASP_CPUS: ${LASP_CPUS:-1.0}  # the share it must find itself under (else it refuses)
+    # The CPU share as a CFS quota with a short period (DESIGN §7): `cpus:` would take the
+    # kernel's 100 ms period, and a spent quota would freeze the whole container (its
+    # receiving threads too) for up to half of it. Literal numbers, 1 CPU (compose v1 and v2
+    # read an interpolated quota differently); another share: `lasp compose cpus 0.5`
+    # writes docker-compose.override.yml, which docker compose reads by itself. The detector
+    # refuses to start under a quota other than its LASP_CPUS.
+    cpu_period: 10000
+    cpu_quota: 10000
     volumes:  # the data and runs mounts of every service, plus the shipped checkpoints
       - ${LASP_DATA_HOST:-./data/synth}:/data:ro
       - ${LASP_RUNS_HOST:-./runs}:/runs

@@ -5,17 +5,18 @@ command and environment, with `${VAR:-default}` interpolated, volume targets
 mapped back to their host paths, service host names mapped to 127.0.0.1, every
 listening endpoint and metrics port bound to loopback (inside compose's own
 network `tcp/0.0.0.0:...` is right; on a host it would open the run to the LAN),
-`--metrics-port` values moved to free ports, and `cpus:` handed to the service
-as LASP_CPUS (the detector worker applies it as a CFS quota, as compose does).
+`--metrics-port` values moved to free ports, and the detector's `cpu_quota`/`cpu_period`
+handed to it as LASP_CPUS / LASP_CFS_PERIOD_US (the worker applies them as a CFS quota
+on its compute child, as docker does on the container).
 
-`lasp experiment` rewrites the topology before that (`derive_compose`): only the
-compensators a grid reports are started, which frees CPU for the rest.
-`lasp bench --external-detector NAME` leaves the detector out (`without_detector`):
-a detector run by someone else (lasp.client) joins the run as worker NAME.
+The CPU share has one name, LASP_CPUS. compose's `cpus:` is not used: it fixes the
+kernel's 100 ms period, and a spent quota would freeze the whole container for up to half
+of it (DESIGN §7); the file gives `cpu_period`/`cpu_quota` instead (see `_apply_cpu_share`).
 """
 
 from __future__ import annotations
 
+import argparse
 import copy
 import os
 import re
@@ -25,8 +26,10 @@ from pathlib import Path
 
 import yaml
 
+from .options import cpu_share
 from .ports import free_port
 from .settings import WORKER
+from .throttle import DEFAULT_PERIOD_US, cfs_budget, check_period
 from .topics import NAME
 
 REPO = Path(__file__).resolve().parents[1]  # shared/ and services/ sit side by side in it
@@ -84,7 +87,55 @@ def load_compose(path: str | Path, env: dict[str, str]) -> dict:
         raise ComposeError(f"{p}: not valid YAML: {exc}") from None
     if not isinstance(doc, dict) or not isinstance(doc.get("services"), dict):
         raise ComposeError(f"{p}: no services")
-    return _walk(doc, env)
+    return _apply_cpu_share(_walk(doc, env))
+
+
+NO_QUOTA = -1  # docker's cpu_quota for no limit
+OVERRIDE = "docker-compose.override.yml"  # docker compose reads it beside the file by itself
+
+
+def _apply_cpu_share(doc: dict) -> dict:
+    """Give each service with a `cpu_quota` the quota of its LASP_CPUS (share x period).
+
+    docker-compose.yml states 1 CPU as literal numbers: compose v1 reads an interpolated
+    `cpu_quota` as a duration ("5000us") and v2 as an integer, so no variable can serve
+    both. The loaded document is what the containers get with `lasp compose cpus SHARE`'s
+    override file; a bad share is refused in the words the services use.
+    """
+    for name, svc in doc["services"].items():
+        raw = str((svc.get("environment") or {}).get("LASP_CPUS", "")).strip()
+        if "cpu_quota" not in svc or not raw:
+            continue
+        svc["cpu_period"], svc["cpu_quota"] = cpu_budget(raw, svc.get("cpu_period"), name)
+    return doc
+
+
+def cpu_budget(share: str, period: object = None, who: str = "detector") -> tuple[int, int]:
+    """(cpu_period, cpu_quota) for a LASP_CPUS value; quota -1 for no limit."""
+    try:
+        budget = cfs_budget(cpu_share(share), period or DEFAULT_PERIOD_US)
+        period_us = check_period(period or DEFAULT_PERIOD_US)
+    except (ValueError, argparse.ArgumentTypeError) as exc:
+        raise ComposeError(f"{who}: LASP_CPUS={share}: {exc}") from None
+    return (period_us, NO_QUOTA) if budget is None else budget
+
+
+def cpu_override(share: str, service: str = "detector") -> str:
+    """The override file that runs `service` at `share` CPUs in containers (10 ms period)."""
+    period, quota = cpu_budget(share, None, service)
+    return (f"# written by `lasp compose cpus {share}`: the {service} at {share} CPUs "
+            f"(CFS quota {quota} us per {period} us)\n"
+            f"services:\n  {service}:\n    cpu_period: {period}\n    cpu_quota: {quota}\n"
+            f"    environment:\n      LASP_CPUS: \"{share}\"\n")
+
+
+def _cpu_share_of(svc: dict) -> tuple[str, str] | None:
+    """(LASP_CPUS, LASP_CFS_PERIOD_US) for a service's `cpu_quota`/`cpu_period`, if it has them."""
+    if "cpu_quota" not in svc:
+        return None
+    quota = int(svc["cpu_quota"])
+    period = int(svc.get("cpu_period") or 100_000)  # the kernel's default period
+    return (f"{quota / period:g}" if quota > 0 else "0"), str(period)
 
 
 @dataclass
@@ -125,8 +176,9 @@ def local_plan(doc: dict, project_dir: Path, keep_ports: bool = False) -> list[L
             port = int(argv[i]) if keep_ports else free_port()
             argv[i] = str(port)
         env["LASP_METRICS_ADDR"] = LOOPBACK
-        if "cpus" in svc and "--cpus" not in argv:
-            env["LASP_CPUS"] = str(svc["cpus"])
+        share = _cpu_share_of(svc)
+        if share is not None and "--cpus" not in argv:
+            env["LASP_CPUS"], env["LASP_CFS_PERIOD_US"] = share
         if argv[0] == "lasp":
             argv = [sys.executable, "-m", "lasp.cli", *argv[1:]]
         out.append(

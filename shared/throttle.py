@@ -37,6 +37,12 @@ Where the quota goes:
   5 ms at 1 CPU on two busy threads with a 10 ms period, against 50 ms with
   100 ms. `describe()` says e.g. `cfs-v1:0.5 period 10 ms`.
 
+Where the process cannot make a cgroup but already sits under a quota set from
+outside (a container's `cpu_quota`/`cpu_period`: its cgroup is read-only inside), that
+quota is the throttle (`cgroup-inherited:1 period 10 ms`) if it is the share asked
+for; another share is refused (:class:`ShareMismatch`), since the run would otherwise
+report a share it did not get. It covers the whole container, the receiving threads too.
+
 Fallback, stated in every report: a duty cycle — after each frame the worker
 idles (compute time) x (1/share - 1), which gives the same average throughput
 but not the kernel's preemption inside a frame.
@@ -94,11 +100,62 @@ def default_threads(share: float | None) -> int | None:
     return max(1, math.ceil(round(share, 6)))
 
 
+def cfs_budget(share: float | None, period_us: object = DEFAULT_PERIOD_US
+               ) -> tuple[int, int] | None:
+    """(period, quota) in µs for `share` CPUs, None when unlimited (share None or <= 0).
+
+    The period is `period_us` (checked by :func:`check_period`) unless the share's
+    quota would be under the kernel's 1 ms minimum: then the shortest period that
+    allows it. The same numbers go into compose's `cpu_period`/`cpu_quota`
+    (shared/compose.py), so a container and a local run get the same throttle.
+    """
+    period = check_period(period_us)
+    if share is None or share <= 0:
+        return None
+    if share * period < MIN_QUOTA_US:
+        period = min(MAX_PERIOD_US, math.ceil(MIN_QUOTA_US / share))
+    return period, max(MIN_QUOTA_US, round(share * period))
+
+
+def inherited_budget(root: Path | None = None) -> tuple[int, int] | None:
+    """(period, quota) µs of the CFS quota this process already sits under (e.g. a
+    container's `cpu_quota`), or None. Read from its own cpu cgroup up to the mount."""
+    base = root or CGROUP_ROOT
+    mounts = [(True, base)] if (base / "cgroup.controllers").is_file() else []
+    mounts += [(False, m) for m in (base / "cpu", base / "cpu,cpuacct")
+               if (m / "cpu.cfs_quota_us").is_file()]
+    for v2, mount in mounts:
+        here = _own_cgroup(mount, v2)
+        for cg in (here, *here.parents):
+            if v2:
+                text = _read(cg / "cpu.max")
+            else:
+                text = f"{_read(cg / 'cpu.cfs_quota_us')} {_read(cg / 'cpu.cfs_period_us')}"
+            quota, period = [*text.split(), "max", "0"][:2]
+            if quota.isdigit() and period.isdigit() and int(quota) > 0 and int(period) > 0:
+                return int(period), int(quota)
+            if cg == mount:
+                break
+    return None
+
+
+class ShareMismatch(ValueError):
+    """The process sits under a quota other than the share it was asked to run at."""
+
+
+def _read(path: Path) -> str:
+    try:
+        return path.read_text().strip()
+    except OSError:
+        return ""
+
+
 @dataclass
 class Throttle:
     share: float | None  # CPUs (e.g. 0.5), None = unlimited
     # "none", "cfs-v2", "cfs-v1" (whole process), "cfs-v2-thread", "cfs-v1-thread"
-    # (the threads that `enter`) or "duty-cycle"
+    # (the threads that `enter`), "cgroup-inherited" (a quota set from outside, e.g. a
+    # container's, on everything in it) or "duty-cycle"
     mechanism: str
     path: Path | None = None  # the quota cgroup
     period_us: int | None = None  # the CFS period (kernel mechanisms only)
@@ -287,19 +344,13 @@ def limit_cpu(
     :meth:`Throttle.enter` (a :class:`ComputeThread` does); where the kernel refuses
     per-thread placement, the whole process goes under it (stated in `describe()`).
     """
-    period_us = check_period(period_us)
-    if share is None or share <= 0:
+    budget = cfs_budget(share, period_us)
+    if budget is None:
         return Throttle(None, "none")
-    if share * period_us < MIN_QUOTA_US:
-        longer = min(MAX_PERIOD_US, math.ceil(MIN_QUOTA_US / share))
-        log.info(
-            "CPU share %g needs a %d us period for a 1 ms quota (asked %d us)",
-            share,
-            longer,
-            period_us,
-        )
-        period_us = longer
-    quota = max(MIN_QUOTA_US, round(share * period_us))
+    asked, (period_us, quota) = period_us, budget
+    if period_us != asked:
+        log.info("CPU share %g needs a %d us period for a 1 ms quota (asked %d us)",
+                 share, period_us, asked)
     cg = f"lasp-{name}-{os.getpid()}"
     attempts: list[tuple[str, Callable[[], Throttle]]] = []
     v2 = CGROUP_ROOT / "cgroup.controllers"
@@ -333,6 +384,18 @@ def limit_cpu(
                 "per-thread CPU quota refused here: the whole process is under it (%s)",
                 th.describe(),
             )
+        return th
+    outer = inherited_budget()
+    if outer is not None:  # e.g. a container: docker applied the quota, read-only inside
+        period_us, quota = outer
+        if abs(quota / period_us - share) > 0.005:
+            raise ShareMismatch(
+                f"asked for {share:g} CPUs, but this process is under a CFS quota of "
+                f"{quota / period_us:g} CPUs ({quota}/{period_us} us) that it cannot change; "
+                f"for containers, `lasp compose cpus {share:g}` writes the override file "
+                f"that gives the detector that share")
+        th = Throttle(share, "cgroup-inherited", period_us=period_us, quota_us=quota)
+        log.info("CPU limited to %.2f by the quota it runs under (%s)", share, th.describe())
         return th
     log.warning("no CFS quota available: CPU share %.2f emulated by a duty cycle", share)
     return Throttle(share, "duty-cycle")

@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import subprocess
 import sys
 from pathlib import Path
 
 import pytest
+import yaml
 
 from lasp.shared.compose import REPO, ComposeError, interpolate, load_compose, local_plan
 
@@ -32,7 +34,8 @@ def test_the_repo_topology_as_local_processes(tmp_path: Path) -> None:
     assert order[0] == "router" and order[-1] == "replayer"
     assert order.index("inputs") < order.index("detector") and plan["inputs"].one_shot
     det = plan["detector"]
-    assert det.env["LASP_CPUS"] == "0.5"  # compose's cpus: becomes the worker's CFS quota
+    assert det.env["LASP_CPUS"] == "0.5"  # the container's quota becomes the worker's own
+    assert det.env["LASP_CFS_PERIOD_US"] == "10000"
     assert det.env["LASP_ZENOH_CONNECT"] == "tcp/127.0.0.1:7999"
     assert det.env["LASP_DATA"] == str((tmp_path / "world").resolve())
     assert det.argv[:3] == [sys.executable, "-m", "lasp.cli"]
@@ -75,3 +78,39 @@ def test_a_user_results_file_is_read_never_overwritten(tmp_path: Path) -> None:
     assert mine in plan["detector"].argv
     assert mine not in plan["inputs"].argv  # the stand-in writes only its own file
     assert str((tmp_path / "runs").resolve() / "inputs" / "noisy_gt.json") in plan["inputs"].argv
+
+
+@pytest.mark.parametrize(("share", "period", "quota", "local"), [
+    ("0.5", 10_000, 5_000, "0.5"),
+    ("2", 10_000, 20_000, "2"),
+    ("0.05", 20_000, 1_000, "0.05"),  # a 1 ms quota needs a longer period
+    ("unlimited", 10_000, -1, "0"),
+])
+def test_the_cpu_share_becomes_a_short_period_quota(
+    tmp_path: Path, share: str, period: int, quota: int, local: str
+) -> None:
+    env = {"LASP_DATA_HOST": str(tmp_path), "LASP_RUNS_HOST": str(tmp_path), "LASP_CPUS": share}
+    doc = load_compose(REPO / "docker-compose.yml", env)
+    det = doc["services"]["detector"]
+    assert (int(det["cpu_period"]), int(det["cpu_quota"])) == (period, quota)
+    plan = {s.name: s for s in local_plan(doc, REPO)}
+    assert plan["detector"].env["LASP_CPUS"] == local
+    assert plan["detector"].env["LASP_CFS_PERIOD_US"] == str(period)
+
+
+def test_the_override_file_gives_the_container_that_share(tmp_path: Path) -> None:
+    """`lasp compose cpus 0.5`: docker compose merges the override file by itself."""
+    res = subprocess.run([sys.executable, "-m", "lasp.cli", "compose", "cpus", "0.5",
+                          "--out", str(tmp_path / "override.yml")],
+                         capture_output=True, text=True, timeout=60)
+    assert res.returncode == 0, res.stderr
+    over = yaml.safe_load((tmp_path / "override.yml").read_text())["services"]["detector"]
+    assert (over["cpu_period"], over["cpu_quota"]) == (10_000, 5_000)
+    assert over["environment"]["LASP_CPUS"] == "0.5"
+    bad = subprocess.run([sys.executable, "-m", "lasp.cli", "compose", "cpus", "-2",
+                          "--out", str(tmp_path / "bad.yml")],
+                         capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2 and "the CPU share must be > 0" in bad.stderr
+    assert not (tmp_path / "bad.yml").exists()
+    with pytest.raises(ComposeError, match="detector: LASP_CPUS=-2"):
+        load_compose(REPO / "docker-compose.yml", {"LASP_CPUS": "-2"})

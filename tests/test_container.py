@@ -2,9 +2,10 @@
 
 The images come from deploy/container/build.sh (the project image, lasp-stream:latest, and the
 compose file's Prometheus image, both made without a registry). A small generated world is
-played through router, inputs, scorer, the detector (with its `cpus:`), the four compensators
-and the replayer, with Prometheus scraping them; Grafana is left out (no package source has
-it). Skipped, with the reason, only when no Docker engine answers (`docker info` fails).
+played through router, inputs, scorer, the detector (under its container's CFS quota), the
+four compensators and the replayer, with Prometheus scraping them; Grafana is left out (no
+package source has it). Skipped, with the reason, only when no Docker engine answers
+(`docker info` fails).
 """
 
 from __future__ import annotations
@@ -129,6 +130,8 @@ def test_docker_compose_up_runs_the_topology_in_containers(tmp_path: Path) -> No
         worker = report["workers"]["detector-0"]
         assert worker["frames_processed"] > 0, worker
         assert worker["detector"] == "replay", worker
+        # the container's own quota, 10 ms period, is the worker's throttle (not a duty cycle)
+        assert worker["throttle"].startswith("cgroup-inherited:1 period 10 ms"), worker
 
         # Prometheus scraped every service (target label service=<name>) while it ran.
         seen: dict[str, float] = {}

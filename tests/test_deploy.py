@@ -186,8 +186,12 @@ def test_compose_file_follows_the_compose_specification() -> None:
                                       "LASP_RUN": "r2", "LASP_ROUTER_PORT": "7500"}):
         doc = load_compose(COMPOSE, env)
         assert _errors(validator, doc) == [], f"with {env}"
-        cpus = float(doc["services"]["detector"]["cpus"])  # compose parses it as a number
-        assert cpus == float(env.get("LASP_CPUS", "1.0")) and cpus > 0
+        det = doc["services"]["detector"]
+        assert "cpus" not in det  # its 100 ms period would freeze the container (DESIGN §7)
+        share = float(env.get("LASP_CPUS", "1.0"))
+        assert int(det["cpu_period"]) == 10_000
+        assert int(det["cpu_quota"]) == round(share * 10_000)
+        assert float(det["environment"]["LASP_CPUS"]) == share
     # the validator is not vacuous: a misspelt key and a malformed duration are caught
     bad = copy.deepcopy(load_compose(COMPOSE, {}))
     bad["services"]["detector"]["cpu"] = 1

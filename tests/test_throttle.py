@@ -371,6 +371,52 @@ def test_no_cgroup_means_the_duty_cycle_and_the_compute_thread_still_runs(
     assert th.cpu_time() == pytest.approx(__import__("time").process_time(), abs=0.5)
 
 
+def _read_only_v1(tmp_path, monkeypatch: pytest.MonkeyPatch, quota: int, period: int):
+    """A container's view: a v1 cpu hierarchy with a quota set from outside that the
+    process may read but not change (every attempt to make a cgroup is refused)."""
+    from lasp.shared import throttle as T
+
+    cpu = tmp_path / "cpu"
+    cpu.mkdir()
+    (cpu / "cpu.cfs_quota_us").write_text(f"{quota}\n")
+    (cpu / "cpu.cfs_period_us").write_text(f"{period}\n")
+    monkeypatch.setattr(T, "CGROUP_ROOT", tmp_path)
+
+    def refused(*args: object) -> None:
+        raise OSError(30, "Read-only file system")
+
+    monkeypatch.setattr(T, "_v1", refused)
+    return T
+
+
+def test_a_quota_set_from_outside_is_read_from_the_own_cgroup_up(
+    tmp_path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    T = _read_only_v1(tmp_path, monkeypatch, 5_000, 10_000)
+    assert T.inherited_budget(tmp_path) == (10_000, 5_000)
+    (tmp_path / "cpu" / "cpu.cfs_quota_us").write_text("-1\n")  # no limit
+    assert T.inherited_budget(tmp_path) is None
+    v2 = tmp_path / "v2"
+    v2.mkdir()
+    (v2 / "cgroup.controllers").write_text("cpu\n")
+    (v2 / "cpu.max").write_text("max 100000\n")
+    assert T.inherited_budget(v2) is None
+    (v2 / "cpu.max").write_text("20000 10000\n")
+    assert T.inherited_budget(v2) == (10_000, 20_000)
+
+
+def test_a_container_quota_is_the_throttle_if_it_is_the_share_asked_for(
+    tmp_path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    T = _read_only_v1(tmp_path, monkeypatch, 5_000, 10_000)
+    th = T.limit_cpu(0.5, "x", per_thread=True)
+    assert th.mechanism == "cgroup-inherited" and th.path is None
+    assert th.describe() == "cgroup-inherited:0.5 period 10 ms"
+    assert th.after_compute(0.2) == 0.0  # the kernel throttles: no duty-cycle idling
+    with pytest.raises(T.ShareMismatch, match="lasp compose cpus 1"):
+        T.limit_cpu(1.0, "x", per_thread=True)  # a run must not report a share it lacks
+
+
 def test_a_refused_enter_fails_every_call(tmp_path, monkeypatch: pytest.MonkeyPatch) -> None:
     from lasp.shared import throttle as T
 
