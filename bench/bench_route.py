@@ -1,6 +1,7 @@
 """What the router hop and a 12 Hz cadence cost: tick latency, sender to receiver process.
 
-    .venv/bin/python bench/bench_route.py [--seconds 8] [--hz 12]
+    .venv/bin/python bench/bench_route.py [--seconds 8] [--hz 12] \
+        [--message tick|detections] [--boxes 150] [--receivers 1 6]
 
 The benchmark's services are Zenoh clients of one router (docker-compose.yml), so
 every frame and detection crosses two links. This sends ticks (the smallest
@@ -9,7 +10,10 @@ message) at --hz from one process to another, first through a `lasp serve router
 prints the receive delay (send wall time to the receiver's callback) of each. On
 an otherwise idle host it is the floor under the report's frame and detection
 transport figures: what remains above it in a `./dev bench` run is contention
-with the other services for the two cores.
+with the other services for the two cores. `--message detections` sends a Detections
+of `--boxes` boxes with 6-mode trajectories instead (the LASP model's answers are ~50 KB),
+and `--receivers 1 6` repeats each route with that many receiving processes (the
+benchmark has six subscribers of detections: the four compensators, the scorer, a probe).
 """
 
 from __future__ import annotations
@@ -22,8 +26,9 @@ import time
 
 import numpy as np
 
+from lasp.shared.boxes import Boxes
 from lasp.shared.clock import now_us
-from lasp.shared.messages import Tick
+from lasp.shared.messages import Detections, Tick, encode
 from lasp.shared.ports import free_port
 from lasp.shared.transport import Bus, BusConfig
 
@@ -31,17 +36,40 @@ RUN = "bench-route"
 WARMUP = 10  # first ticks while the links settle
 
 
-def receive(endpoint: str, mode: str, seconds: float) -> None:
-    """Child: print the receive delays (ms) of the ticks that arrive within `seconds`."""
+def detections(i: int, boxes: int) -> Detections:
+    """A LASP-sized answer: `boxes` boxes, each with 6 modes x 4 steps of trajectory."""
+    rng = np.random.default_rng(i)
+    prob = rng.uniform(0.1, 1, (boxes, 6))
+    w = now_us()
+    return Detections(
+        worker="detector-0", seq=i, detector="bench", scene="bench", index=i, t0=i, w_frame=w,
+        w_recv=w, w_start=w, w_end=w,
+        boxes=Boxes(center=rng.normal(size=(boxes, 3)) * 20, size=rng.uniform(0.5, 4, (boxes, 3)),
+                    yaw=rng.uniform(-np.pi, np.pi, boxes), velocity=rng.normal(size=(boxes, 2)),
+                    label=rng.integers(0, 10, boxes), score=rng.uniform(0, 1, boxes),
+                    attribute=rng.integers(-1, 8, boxes),
+                    traj=rng.normal(size=(boxes, 6, 4, 2)),
+                    traj_prob=prob / prob.sum(1, keepdims=True),
+                    traj_times=np.arange(1, 5) * 0.5))
+
+
+def receive(endpoint: str, mode: str, seconds: float, message: str) -> None:
+    """Child: print the receive delays (ms) of the messages that arrive within `seconds`."""
     cfg = BusConfig(mode=mode, connect=(endpoint,), multicast_scouting=False)
     got: list[int] = []
     with Bus(cfg, RUN) as bus:
-        bus.on(bus.topics.ticks, lambda t: got.append(now_us() - t.wall))
+        # the arrival is stamped before decoding, as the scorer's recorder does
+        if message == "tick":
+            bus.on(bus.topics.ticks, lambda at, t: got.append(at - t.wall), stamped=True)
+        else:
+            bus.on(bus.topics.detections("detector-0"), lambda at, d: got.append(at - d.w_end),
+                   stamped=True)
         time.sleep(seconds)
     print(json.dumps([d / 1e3 for d in got[WARMUP:]]))
 
 
-def measure(route: str, seconds: float, hz: float) -> np.ndarray:
+def measure(route: str, seconds: float, hz: float, message: str = "tick", boxes: int = 150,
+            receivers: int = 1) -> np.ndarray:
     ep = f"tcp/127.0.0.1:{free_port()}"
     router = None
     if route == "router":
@@ -55,38 +83,47 @@ def measure(route: str, seconds: float, hz: float) -> np.ndarray:
         pub_cfg, sub_mode = BusConfig(listen=(ep,), multicast_scouting=False), "peer"
     try:
         with Bus(pub_cfg, RUN) as bus:
-            rx = subprocess.Popen([sys.executable, __file__, "--receive", ep, sub_mode,
-                                   str(seconds + 2.0)], stdout=subprocess.PIPE, text=True)
-            time.sleep(1.5)
-            pub = bus.publisher(bus.topics.ticks)
+            rxs = [subprocess.Popen([sys.executable, __file__, "--receive", ep, sub_mode,
+                                     str(seconds + 2.0), message], stdout=subprocess.PIPE,
+                                    text=True) for _ in range(receivers)]
+            time.sleep(1.5 + 0.3 * receivers)
+            key = bus.topics.ticks if message == "tick" else bus.topics.detections("detector-0")
+            pub = bus.publisher(key)
             end, i = time.monotonic() + seconds, 0
             while time.monotonic() < end:
-                pub.put(Tick(scene="bench", index=i, t=i, wall=now_us()))
+                pub.put(Tick(scene="bench", index=i, t=i, wall=now_us()) if message == "tick"
+                        else detections(i, boxes))
                 i += 1
                 time.sleep(1.0 / hz)
-            out, _ = rx.communicate(timeout=60)
+            outs = [rx.communicate(timeout=60)[0] for rx in rxs]
     finally:
         if router is not None:
             router.terminate()
             router.wait(10)
-    return np.asarray(json.loads(out.strip().splitlines()[-1]))
+    return np.concatenate([np.asarray(json.loads(o.strip().splitlines()[-1])) for o in outs])
 
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--seconds", type=float, default=8.0)
     p.add_argument("--hz", type=float, default=12.0)
-    p.add_argument("--receive", nargs=3, help=argparse.SUPPRESS)
+    p.add_argument("--message", choices=("tick", "detections"), default="tick")
+    p.add_argument("--boxes", type=int, default=150, help="boxes of each detections message")
+    p.add_argument("--receivers", type=int, nargs="+", default=[1],
+                   help="receiving processes (several values: one run each)")
+    p.add_argument("--receive", nargs=4, help=argparse.SUPPRESS)
     args = p.parse_args()
     if args.receive:
-        receive(args.receive[0], args.receive[1], float(args.receive[2]))
+        receive(args.receive[0], args.receive[1], float(args.receive[2]), args.receive[3])
         return
-    print(f"ticks at {args.hz:g} Hz for {args.seconds:g} s; receive delay (ms)")
-    for route in ("router", "peer"):
-        d = measure(route, args.seconds, args.hz)
+    size = len(encode(detections(0, args.boxes))) if args.message == "detections" else 0
+    what = "ticks" if args.message == "tick" else f"detections ({size / 1e3:.1f} KB)"
+    print(f"{what} at {args.hz:g} Hz for {args.seconds:g} s; receive delay (ms)")
+    for route, n in ((r, n) for n in args.receivers for r in ("router", "peer")):
+        d = measure(route, args.seconds, args.hz, args.message, args.boxes, n)
         if len(d) == 0:
-            raise SystemExit(f"{route}: no tick arrived")
-        print(f"  {route:<7} n {len(d):>4}  p50 {np.percentile(d, 50):6.2f}  "
+            raise SystemExit(f"{route}: nothing arrived")
+        print(f"  {route:<7} x{n}  n {len(d):>4}  p50 {np.percentile(d, 50):6.2f}  "
               f"p95 {np.percentile(d, 95):6.2f}  p99 {np.percentile(d, 99):6.2f}  "
               f"max {d.max():6.2f}")
 
