@@ -304,3 +304,39 @@ def test_training_trajectories_for_the_top_queries_only(world: Dataset) -> None:
     assert torch.isfinite(losses["traj"]) and torch.isfinite(losses["loss"])
     everyone = model_for().train().forward_frame(make_batch([f], cfg), None, [t])[0]
     assert everyone.traj_index.shape[1] == everyone.query_valid.shape[1]  # 0: every query
+
+
+def test_the_motion_gate_stops_boxes_the_attribute_head_calls_still(world: Dataset) -> None:
+    """Parked cars, standing pedestrians and every cone keep still; moving boxes keep
+    their velocity and trajectories. Compensators extrapolate whatever they are given."""
+    from dataclasses import replace
+
+    from lasp.shared.classes import ATTRIBUTE_INDEX, DETECTION_CLASSES
+
+    model = model_for().eval()
+    cfg = model.cfg
+    out, _ = model.step(make_batch([world.frames[2]], cfg))
+    n = out.logits.shape[2]
+    cls = {c: DETECTION_CLASSES.index(c) for c in ("car", "pedestrian", "traffic_cone")}
+    kind = torch.arange(n) % 4  # 0 moving car, 1 parked car, 2 standing pedestrian, 3 cone
+    logits = torch.full_like(out.logits, -8.0)
+    label = torch.tensor([cls["car"], cls["car"], cls["pedestrian"], cls["traffic_cone"]])[kind]
+    logits[:, 0, torch.arange(n), label] = torch.linspace(4.0, 0.0, n)  # distinct scores
+    attr = torch.zeros_like(out.attr)
+    attr[:, 0, kind == 0, ATTRIBUTE_INDEX["vehicle.moving"]] = 5.0
+    attr[:, 0, kind == 1, ATTRIBUTE_INDEX["vehicle.parked"]] = 5.0
+    attr[:, 0, kind == 2, ATTRIBUTE_INDEX["pedestrian.standing"]] = 5.0
+    code = out.code.clone()
+    code[..., 8:10] = torch.tensor([3.0, -1.0])  # every box: 3.2 m/s in the ego frame
+    out = replace(out, logits=logits, attr=attr, code=code)
+    plain = decode_boxes(out, cfg.traj_times)
+    gated = decode_boxes(out, cfg.traj_times, motion_gate=True)
+    moving = plain.attribute == ATTRIBUTE_INDEX["vehicle.moving"]
+    assert moving.any() and (~moving).any()
+    assert np.allclose(np.linalg.norm(plain.velocity, axis=1), np.hypot(3.0, 1.0))
+    assert np.allclose(gated.velocity[moving], plain.velocity[moving])
+    assert np.array_equal(gated.traj[moving], plain.traj[moving])
+    assert np.all(gated.velocity[~moving] == 0.0)
+    still = gated.traj[~moving]  # every mode and step at the box's own centre
+    assert np.allclose(still, gated.center[~moving, None, None, :2], atol=1e-4)
+    assert np.array_equal(gated.center, plain.center) and np.array_equal(gated.score, plain.score)

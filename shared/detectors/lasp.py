@@ -80,4 +80,4 @@ class LaspPlugin:
         out, self.memory = self.model.step(batch, self.memory, self.precision)
         self._last = (frame.scene, frame.timestamp)
         return decode_boxes(out, self.model.cfg.traj_times, score_threshold=self.score_threshold,
-                            max_boxes=self.max_boxes)
+                            max_boxes=self.max_boxes, motion_gate=self.model.cfg.motion_gate)

@@ -53,7 +53,8 @@ Streaming plugin (what the `lasp` detector plugin must do)::
     def detect(frame_input):                      # a FrameInput from the worker
         batch = make_batch([frame_input], model.cfg)          # resize, intrinsics, RGB
         out, memory = model.step(batch, memory)               # no autograd
-        return decode_boxes(out, model.cfg.traj_times, score_threshold=0.05)
+        return decode_boxes(out, model.cfg.traj_times, score_threshold=0.05,
+                            motion_gate=model.cfg.motion_gate)
 
 `step` is `forward_frame` under `torch.inference_mode`; `FrameBatch.reset` (B,) also
 clears memory per item. Inference gives trajectories (and so boxes) for the top

@@ -69,6 +69,9 @@ class ModelConfig:
     # entries scoring below this are never associated: a low-score background query
     # beside a real object would otherwise lend it a neighbour's displacement
     velocity_cue_min_score: float = 0.0
+    # decoding: a box its attribute head calls not moving (cones, barriers always) gets
+    # zero velocity and a standing trajectory (decode.decode_boxes)
+    motion_gate: bool = False
 
     # -- intention-guided predictive head
     num_modes: int = 6  # K intention points per class

@@ -6,8 +6,29 @@ import numpy as np
 import torch
 
 from ..boxes import Boxes
+from ..classes import ATTRIBUTE_INDEX, DETECTION_CLASSES
 from .heads import attribute_mask, decode_code
 from .outputs import FrameOutput
+
+# The attribute that says a box of the class is in motion (None: the class never moves).
+MOVING_ATTRIBUTE: dict[str, str | None] = {
+    **{c: "vehicle.moving" for c in ("car", "truck", "bus", "trailer", "construction_vehicle")},
+    "pedestrian": "pedestrian.moving",
+    "motorcycle": "cycle.with_rider",
+    "bicycle": "cycle.with_rider",
+    "traffic_cone": None,
+    "barrier": None,
+}
+
+
+def moving_probability(label: torch.Tensor, attr_logits: torch.Tensor,
+                       mask: torch.Tensor) -> torch.Tensor:
+    """P(in motion) of each box (n,) from its attribute logits among those its class may
+    carry (`mask` (n, A)); 0 for classes that never move (cones, barriers)."""
+    moving = torch.tensor([ATTRIBUTE_INDEX[a] if (a := MOVING_ATTRIBUTE[c]) else -1
+                           for c in DETECTION_CLASSES], device=label.device)[label]
+    prob = attr_logits.masked_fill(~mask, -torch.inf).softmax(-1).nan_to_num(0.0)
+    return prob.gather(-1, moving.clamp(min=0)[:, None])[:, 0] * (moving >= 0)
 
 
 def decode_boxes(
@@ -17,11 +38,16 @@ def decode_boxes(
     score_threshold: float = 0.0,
     max_boxes: int | None = None,
     ego_to_global: np.ndarray | None = None,
+    motion_gate: bool = False,
 ) -> Boxes:
     """One item's boxes in the global frame, best first, one per query with trajectories.
 
     The ego pose defaults to the frame's own (`out.ego_to_global`); attributes are
     chosen among those the predicted class may carry (-1 for cones and barriers).
+    `motion_gate`: a box its attribute head calls not moving (parked, stopped,
+    standing, no rider; cones and barriers always) gets zero velocity and a trajectory
+    that stays where it is. Per-frame jitter of a standing box's velocity is otherwise
+    extrapolated by every compensator over the whole detection age (~0.3 s).
     """
     b = batch_index
     idx = out.traj_index[b]
@@ -36,6 +62,12 @@ def decode_boxes(
     attr = attr_logits.masked_fill(~mask, -torch.inf).argmax(-1)
     attr = torch.where(mask.any(-1), attr, torch.full_like(attr, -1))
     traj = out.traj[-1, b][keep_valid]  # (n, K, S, 2) ego
+    velocity = boxes.velocity
+    if motion_gate:
+        still = moving_probability(label, attr_logits, mask) < 0.5
+        velocity = velocity.masked_fill(still[:, None], 0.0)
+        traj = torch.where(still[:, None, None, None],
+                           boxes.center[:, None, None, :2].to(traj.dtype), traj)
     traj_prob = out.traj_logits[-1, b][keep_valid].float().softmax(-1)
 
     order = torch.argsort(score, descending=True)
@@ -52,7 +84,7 @@ def decode_boxes(
     heading = np.arctan2(rot[1, 0], rot[0, 0])
     centre = np64(boxes.center)
     n = len(centre)
-    vel = np.concatenate([np64(boxes.velocity), np.zeros((n, 1))], 1) @ rot.T
+    vel = np.concatenate([np64(velocity), np.zeros((n, 1))], 1) @ rot.T
     tr = np64(traj.float())  # (n, K, S, 2)
     tz = np.broadcast_to(centre[:, None, None, 2:3], (*tr.shape[:-1], 1))
     tr_g = np.concatenate([tr, tz], -1) @ rot.T + trans

@@ -72,7 +72,8 @@ def predict_scene(model: LASPDetector, frames: list[Frame], score_threshold: flo
     for frame in frames:
         batch = make_batch([frame], model.cfg)
         res, memory = model.step(batch, memory, precision)
-        out.append(decode_boxes(res, model.cfg.traj_times, score_threshold=score_threshold))
+        out.append(decode_boxes(res, model.cfg.traj_times, score_threshold=score_threshold,
+                                motion_gate=model.cfg.motion_gate))
     return out
 
 
