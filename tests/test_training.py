@@ -246,6 +246,31 @@ def test_resume_continues_from_the_saved_step_like_an_uninterrupted_run(
 
 
 @pytest.mark.slow
+def test_resume_may_switch_decoding_only_fields_but_not_the_network(
+    root: Path, config_file: Path, trained: Path, tmp_path: Path
+) -> None:
+    import shutil
+
+    from lasp.shared.model import load_checkpoint
+
+    base = TrainConfig.load(config_file)
+    for name, model, ok in (("gate", replace(base.model, motion_gate=True), True),
+                            ("wider", replace(base.model, ffn_dims=base.model.ffn_dims * 2),
+                             False)):
+        run = tmp_path / name
+        shutil.copytree(trained, run)
+        replace(base, steps=3, model=model).save(tmp_path / f"{name}.json")
+        r = lasp_cli("train", "--data", str(root), "--out", str(run), "--resume",
+                     "--config", str(tmp_path / f"{name}.json"), "--no-progress")
+        if ok:
+            assert r.returncode == 0, r.stderr
+            shipped, extra = load_checkpoint(run / "model.pt")
+            assert shipped.cfg.motion_gate and extra["step"] == 3
+        else:
+            assert r.returncode == 2 and "differs from the training config in ffn_dims" in r.stderr
+
+
+@pytest.mark.slow
 def test_init_starts_a_new_stage_from_a_run_and_until_stops_on_its_schedule(
     root: Path, config_file: Path, trained: Path, tmp_path: Path
 ) -> None:

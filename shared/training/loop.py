@@ -41,6 +41,10 @@ MODEL = "model.pt"
 LOG = "train_log.jsonl"
 
 
+
+# ModelConfig fields that change how outputs are decoded, not the network or its training
+DECODING_ONLY = frozenset({"motion_gate"})
+
 def lr_factor(step: int, warmup: int, total: int, min_ratio: float) -> float:
     """Multiplier of the base lr at `step` (0-based): linear warmup, then cosine decay."""
     if warmup > 0 and step < warmup:
@@ -155,8 +159,11 @@ def train(
         if not last.is_file():
             raise TrainConfigError(f"{last}: no checkpoint to resume from")
         model, extra = load_checkpoint(last)
-        if model.cfg.to_dict() != mcfg.to_dict():
-            raise TrainConfigError(f"{last}: its model config differs from the training config")
+        differ = {k for k, v in mcfg.to_dict().items() if model.cfg.to_dict().get(k) != v}
+        if differ - DECODING_ONLY:
+            raise TrainConfigError(f"{last}: its model config differs from the training config "
+                                   f"in {', '.join(sorted(differ - DECODING_ONLY))}")
+        model.cfg = mcfg  # fields that only change decoding may be switched on resume
         start = int(extra["step"])
     else:
         torch.manual_seed(cfg.seed)
