@@ -77,7 +77,7 @@ def run(args: argparse.Namespace) -> int:
             node.record(fam, rec.on_sample)
         node.on_alive(rec.on_alive)
         gauges = LiveGauges(node.telemetry)
-        gauges.start(args.live_every, rec.snapshot, ds, args.grace_ms)
+        gauges.start(args.live_every, out / "run.log", args.data, args.version, args.grace_ms)
         log.info("scoring run %s into %s", args.run, out)
         for _ in node.events():
             pass  # the recorder does the work; the loop ends the run

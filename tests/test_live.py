@@ -62,3 +62,58 @@ def test_the_byte_cap_bounds_a_burst() -> None:
         window.add(LogRecord(W0 + i, "x", bytes(100)))
     assert len(window) == 10 and window.nbytes == 1_000
     assert [r.recv_wall for r in window.snapshot()] == [W0 + i for i in range(90, 100)]
+
+
+def test_the_log_tail_reads_each_record_once_and_a_torn_one_when_whole(tmp_path: Path) -> None:
+    from lasp.shared.scoring.framing import frame
+    from lasp.shared.scoring.runlog import LogTail
+
+    path = tmp_path / "run.log"
+    tail = LogTail(path)
+    assert tail.read_new() == []  # nothing written yet
+    with RunLogWriter(path) as writer:
+        for i in range(3):
+            writer.append("lasp/r/ticks", bytes([i]) * 10, recv_wall=W0 + i)
+    assert [r.recv_wall for r in tail.read_new()] == [W0, W0 + 1, W0 + 2]
+    assert tail.read_new() == []
+    record = frame(W0 + 3, "lasp/r/ticks", b"x" * 50)
+    with path.open("ab") as f:  # a record half written when the tail reads
+        f.write(record[:20])
+    assert tail.read_new() == []
+    with path.open("ab") as f:
+        f.write(record[20:])
+    assert [r.payload for r in tail.read_new()] == [b"x" * 50]
+    assert tail.health.records == 4 and tail.health.skipped == 0
+
+
+def test_the_live_gauges_score_the_log_in_a_low_priority_child(
+    synth_root: Path, tmp_path: Path
+) -> None:
+    """The child tails the log the scorer writes and scores the same window as in-process."""
+    import os
+    import time
+
+    from lasp.shared.scoring.live import window_summary
+
+    ds = Dataset(synth_root)
+    with RunLogWriter(tmp_path / "run.log") as writer:
+        _feed(Recorder(writer, Telemetry("scorer"), window=LiveWindow()), ds, 400)
+    records = read_log(tmp_path / "run.log")[0]
+    newest = max(r.recv_wall for r in records)
+    window = [r for r in records if r.recv_wall >= newest - 5_000_000]
+    expected = window_summary(window, ds, grace_ms=50.0)
+    assert expected["queries"] > 0
+    tm = Telemetry("scorer")
+    gauges = LiveGauges(tm)
+    gauges.start(0.2, tmp_path / "run.log", synth_root, None, grace_ms=50.0, span_s=5.0)
+    try:
+        deadline = time.monotonic() + 90
+        while time.monotonic() < deadline and not tm.value("lasp_scorer_queries"):
+            time.sleep(0.2)
+        assert tm.value("lasp_scorer_queries") == expected["queries"]
+        assert gauges.child_pid and os.getpriority(os.PRIO_PROCESS, gauges.child_pid) == 19
+        child = gauges.child_pid
+    finally:
+        gauges.stop()
+    assert not Path(f"/proc/{child}").exists() or "zombie" in Path(f"/proc/{child}/status") \
+        .read_text().lower()

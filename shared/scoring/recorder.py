@@ -30,8 +30,9 @@ class Recorder:
                  window: LiveWindow | None = None) -> None:
         self.writer = writer
         self.lock = threading.Lock()
-        # what the live gauges score: the recent past, bounded (the log holds the whole run)
-        self.window = LiveWindow() if window is None else window
+        # a window of the recent past, bounded (the log holds the whole run); the scorer's
+        # live gauges tail the log in a child process instead (live.py), so none by default
+        self.window = window
         self.replayer_done = threading.Event()
         self.finished: set[str] = set()
         self.producers: set[str] = set()
@@ -54,7 +55,8 @@ class Recorder:
     def on_sample(self, topic: str, payload: bytes, recv: int) -> None:
         with self.lock:
             self.writer.append(topic, payload, recv_wall=recv)
-            self.window.add(LogRecord(recv, topic, payload))
+            if self.window is not None:
+                self.window.add(LogRecord(recv, topic, payload))
         try:
             msg = decode(payload)
         except MessageError:
@@ -95,4 +97,4 @@ class Recorder:
     def snapshot(self) -> list[LogRecord]:
         """The live window's samples (the run log holds them all)."""
         with self.lock:
-            return self.window.snapshot()
+            return self.window.snapshot() if self.window is not None else []

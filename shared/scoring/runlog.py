@@ -24,8 +24,8 @@ import msgpack
 from .framing import LogHealth, LogRecord, frame, scan
 
 META_TOPIC = "_meta"  # a dict describing the run (dataroot, scenes, grace, epoch, offsets)
-__all__ = ["META_TOPIC", "LogHealth", "LogRecord", "RunLogError", "RunLogWriter", "iter_log",
-           "meta_of", "read_log"]
+__all__ = ["META_TOPIC", "LogHealth", "LogRecord", "LogTail", "RunLogError", "RunLogWriter",
+           "iter_log", "meta_of", "read_log"]
 
 
 class RunLogWriter:
@@ -109,6 +109,35 @@ def iter_log(path: str | Path, health: LogHealth | None = None) -> Iterator[LogR
             if health.records == before and health.skipped:
                 raise RunLogError(f"{p}: no valid record (damage at byte {health.offsets[0]}): "
                                   "not a run log")
+
+
+class LogTail:
+    """The records appended to a growing run log since the last read (`tail -f`).
+
+    Each read starts where the last complete record ended, so a record still being
+    written (a torn tail) is read whole next time; damage in between is skipped and
+    counted in `health`, as by :func:`iter_log`.
+    """
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        self.offset = 0
+        self.health = LogHealth()
+
+    def read_new(self) -> list[LogRecord]:
+        try:
+            with self.path.open("rb") as f:
+                f.seek(self.offset)
+                chunk = f.read()
+        except OSError:
+            return []  # not written yet
+        found = LogHealth()
+        records = list(scan(chunk, found))
+        self.offset += len(chunk) - found.torn_tail_bytes
+        self.health.records += found.records
+        self.health.skipped += found.skipped
+        self.health.skipped_bytes += found.skipped_bytes
+        return records
 
 
 def read_log(path: str | Path) -> tuple[list[LogRecord], LogHealth]:
