@@ -6,12 +6,17 @@ mapped back to their host paths, service host names mapped to 127.0.0.1, every
 listening endpoint and metrics port bound to loopback (inside compose's own
 network `tcp/0.0.0.0:...` is right; on a host it would open the run to the LAN),
 `--metrics-port` values moved to free ports, and the detector's `cpu_quota`/`cpu_period`
-handed to it as LASP_CPUS / LASP_CFS_PERIOD_US (the worker applies them as a CFS quota
-on its compute child, as docker does on the container).
+handed to it as LASP_CPUS (the worker applies it as a CFS quota on its compute child, with
+its own period setting, as docker does on the container).
 
 The CPU share has one name, LASP_CPUS. compose's `cpus:` is not used: it fixes the
 kernel's 100 ms period, and a spent quota would freeze the whole container for up to half
 of it (DESIGN §7); the file gives `cpu_period`/`cpu_quota` instead (see `_apply_cpu_share`).
+
+`lasp experiment` rewrites the topology before that (`derive_compose`): only the
+compensators a grid reports are started, which frees CPU for the rest.
+`lasp bench --external-detector NAME` leaves the detector out (`without_detector`):
+a detector run by someone else (lasp.client) joins the run as worker NAME.
 """
 
 from __future__ import annotations
@@ -129,13 +134,13 @@ def cpu_override(share: str, service: str = "detector") -> str:
             f"    environment:\n      LASP_CPUS: \"{share}\"\n")
 
 
-def _cpu_share_of(svc: dict) -> tuple[str, str] | None:
-    """(LASP_CPUS, LASP_CFS_PERIOD_US) for a service's `cpu_quota`/`cpu_period`, if it has them."""
+def _cpu_share_of(svc: dict) -> str | None:
+    """LASP_CPUS for a service's `cpu_quota`/`cpu_period`, if it has them."""
     if "cpu_quota" not in svc:
         return None
     quota = int(svc["cpu_quota"])
     period = int(svc.get("cpu_period") or 100_000)  # the kernel's default period
-    return (f"{quota / period:g}" if quota > 0 else "0"), str(period)
+    return f"{quota / period:g}" if quota > 0 else "0"
 
 
 @dataclass
@@ -178,7 +183,7 @@ def local_plan(doc: dict, project_dir: Path, keep_ports: bool = False) -> list[L
         env["LASP_METRICS_ADDR"] = LOOPBACK
         share = _cpu_share_of(svc)
         if share is not None and "--cpus" not in argv:
-            env["LASP_CPUS"], env["LASP_CFS_PERIOD_US"] = share
+            env["LASP_CPUS"] = share
         if argv[0] == "lasp":
             argv = [sys.executable, "-m", "lasp.cli", *argv[1:]]
         out.append(

@@ -35,7 +35,6 @@ def test_the_repo_topology_as_local_processes(tmp_path: Path) -> None:
     assert order.index("inputs") < order.index("detector") and plan["inputs"].one_shot
     det = plan["detector"]
     assert det.env["LASP_CPUS"] == "0.5"  # the container's quota becomes the worker's own
-    assert det.env["LASP_CFS_PERIOD_US"] == "10000"
     assert det.env["LASP_ZENOH_CONNECT"] == "tcp/127.0.0.1:7999"
     assert det.env["LASP_DATA"] == str((tmp_path / "world").resolve())
     assert det.argv[:3] == [sys.executable, "-m", "lasp.cli"]
@@ -95,7 +94,7 @@ def test_the_cpu_share_becomes_a_short_period_quota(
     assert (int(det["cpu_period"]), int(det["cpu_quota"])) == (period, quota)
     plan = {s.name: s for s in local_plan(doc, REPO)}
     assert plan["detector"].env["LASP_CPUS"] == local
-    assert plan["detector"].env["LASP_CFS_PERIOD_US"] == str(period)
+    assert "LASP_CFS_PERIOD_US" not in plan["detector"].env  # the worker's own setting
 
 
 def test_the_override_file_gives_the_container_that_share(tmp_path: Path) -> None:
