@@ -76,6 +76,16 @@ CLASS_ATTRIBUTES: dict[str, tuple[str, ...]] = {
     "barrier": (),
 }
 
+# The attribute that says a box of the class is in motion (None: the class never moves).
+MOVING_ATTRIBUTE: dict[str, str | None] = {
+    **{c: "vehicle.moving" for c in ("car", "truck", "bus", "trailer", "construction_vehicle")},
+    "pedestrian": "pedestrian.moving",
+    "motorcycle": "cycle.with_rider",
+    "bicycle": "cycle.with_rider",
+    "traffic_cone": None,
+    "barrier": None,
+}
+
 # Evaluation range per class in metres from the ego (devkit detection_cvpr_2019).
 CLASS_RANGE_M: dict[str, float] = {
     "car": 50.0,

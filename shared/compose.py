@@ -117,12 +117,12 @@ def _apply_cpu_share(doc: dict) -> dict:
 
 def cpu_budget(share: str, period: object = None, who: str = "detector") -> tuple[int, int]:
     """(cpu_period, cpu_quota) for a LASP_CPUS value; quota -1 for no limit."""
+    period = period or DEFAULT_PERIOD_US
     try:
-        budget = cfs_budget(cpu_share(share), period or DEFAULT_PERIOD_US)
-        period_us = check_period(period or DEFAULT_PERIOD_US)
+        budget = cfs_budget(cpu_share(share), period)  # checks the period too
     except (ValueError, argparse.ArgumentTypeError) as exc:
         raise ComposeError(f"{who}: LASP_CPUS={share}: {exc}") from None
-    return (period_us, NO_QUOTA) if budget is None else budget
+    return (check_period(period), NO_QUOTA) if budget is None else budget
 
 
 def cpu_override(share: str, service: str = "detector") -> str:

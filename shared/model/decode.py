@@ -6,27 +6,20 @@ import numpy as np
 import torch
 
 from ..boxes import Boxes
-from ..classes import ATTRIBUTE_INDEX, DETECTION_CLASSES
+from ..classes import ATTRIBUTE_INDEX, DETECTION_CLASSES, MOVING_ATTRIBUTE
 from .heads import attribute_mask, decode_code
 from .outputs import FrameOutput
 
-# The attribute that says a box of the class is in motion (None: the class never moves).
-MOVING_ATTRIBUTE: dict[str, str | None] = {
-    **{c: "vehicle.moving" for c in ("car", "truck", "bus", "trailer", "construction_vehicle")},
-    "pedestrian": "pedestrian.moving",
-    "motorcycle": "cycle.with_rider",
-    "bicycle": "cycle.with_rider",
-    "traffic_cone": None,
-    "barrier": None,
-}
+# per class: the index of its in-motion attribute, -1 for classes that never move
+_MOVING_INDEX = torch.tensor([ATTRIBUTE_INDEX[a] if (a := MOVING_ATTRIBUTE[c]) else -1
+                              for c in DETECTION_CLASSES])
 
 
 def moving_probability(label: torch.Tensor, attr_logits: torch.Tensor,
                        mask: torch.Tensor) -> torch.Tensor:
     """P(in motion) of each box (n,) from its attribute logits among those its class may
     carry (`mask` (n, A)); 0 for classes that never move (cones, barriers)."""
-    moving = torch.tensor([ATTRIBUTE_INDEX[a] if (a := MOVING_ATTRIBUTE[c]) else -1
-                           for c in DETECTION_CLASSES], device=label.device)[label]
+    moving = _MOVING_INDEX.to(label.device)[label]
     prob = attr_logits.masked_fill(~mask, -torch.inf).softmax(-1).nan_to_num(0.0)
     return prob.gather(-1, moving.clamp(min=0)[:, None])[:, 0] * (moving >= 0)
 

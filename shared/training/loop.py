@@ -39,11 +39,9 @@ from .sampling import Clip, ClipSampler, clip_frames, step_rng
 LAST = "checkpoint_last.pt"
 MODEL = "model.pt"
 LOG = "train_log.jsonl"
-
-
-
 # ModelConfig fields that change how outputs are decoded, not the network or its training
 DECODING_ONLY = frozenset({"motion_gate"})
+
 
 def lr_factor(step: int, warmup: int, total: int, min_ratio: float) -> float:
     """Multiplier of the base lr at `step` (0-based): linear warmup, then cosine decay."""
@@ -159,7 +157,8 @@ def train(
         if not last.is_file():
             raise TrainConfigError(f"{last}: no checkpoint to resume from")
         model, extra = load_checkpoint(last)
-        differ = {k for k, v in mcfg.to_dict().items() if model.cfg.to_dict().get(k) != v}
+        saved = model.cfg.to_dict()
+        differ = {k for k, v in mcfg.to_dict().items() if saved.get(k) != v}
         if differ - DECODING_ONLY:
             raise TrainConfigError(f"{last}: its model config differs from the training config "
                                    f"in {', '.join(sorted(differ - DECODING_ONLY))}")
