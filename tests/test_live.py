@@ -10,16 +10,19 @@ from lasp.shared.messages import Stream, Tick, encode
 from lasp.shared.scoring.framing import LogRecord
 from lasp.shared.scoring.live import LiveGauges, LiveWindow
 from lasp.shared.scoring.recorder import Recorder
-from lasp.shared.scoring.runlog import RunLogWriter, read_log
+from lasp.shared.scoring.runlog import LogTail, RunLogWriter, read_log
 from lasp.shared.telemetry import Telemetry
 
 W0 = 1_800_000_000_000_000
 STEP_US = 50_000  # 20 Hz
 
 
-def _feed(rec: Recorder, ds: Dataset, n: int) -> list[tuple[int, int]]:
-    """n ticks (and an answer each) cycling through the world's frames; the window's
-    (length, bytes) after each."""
+def _feed(rec: Recorder, ds: Dataset, n: int, window: LiveWindow | None = None
+          ) -> list[tuple[int, int]]:
+    """n ticks (and an answer each) cycling through the world's frames, recorded into the
+    run log; with `window`, what the live scorer's tail of the log puts into it, and the
+    window's (length, bytes) after each."""
+    tail = LogTail(rec.writer.path)
     frames = [(s, f) for s in ds.scenes for f in s.frames]
     sizes = []
     for i in range(n):
@@ -30,7 +33,10 @@ def _feed(rec: Recorder, ds: Dataset, n: int) -> list[tuple[int, int]]:
                         boxes=Boxes.empty(), t0=tick.t, seq=i, worker="w")
         rec.on_sample("lasp/r/ticks", encode(tick), wall)
         rec.on_sample("lasp/r/stream/m", encode(answer), wall + 1_000)
-        sizes.append((len(rec.window), rec.window.nbytes))
+        if window is not None:
+            for r in tail.read_new():
+                window.add(r)
+            sizes.append((len(window), window.nbytes))
     return sizes
 
 
@@ -40,19 +46,19 @@ def test_the_live_window_stays_the_same_size_past_its_span(
     ds = Dataset(synth_root)
     span_s = 1.0
     with RunLogWriter(tmp_path / "run.log") as writer:
-        rec = Recorder(writer, Telemetry("scorer"), window=LiveWindow(span_s=span_s))
-        sizes = _feed(rec, ds, 400)  # 20 s of samples through a 1 s window
+        window = LiveWindow(span_s=span_s)
+        sizes = _feed(Recorder(writer, Telemetry("scorer")), ds, 400, window)  # 20 s, 1 s window
     per_span = int(span_s * 1e6 / STEP_US)
     steady = sizes[2 * per_span :]
     held = {n for n, _ in steady}  # a tick and an answer per step of the span, constant
     assert len(held) == 1 and held.pop() <= 2 * (per_span + 1)
-    largest = max(len(r.payload) for r in rec.snapshot())
+    largest = max(len(r.payload) for r in window.snapshot())
     assert max(b for _, b in steady) <= 2 * (per_span + 1) * largest
-    assert rec.window.nbytes == sum(len(r.payload) for r in rec.snapshot())
+    assert window.nbytes == sum(len(r.payload) for r in window.snapshot())
     assert len(read_log(tmp_path / "run.log")[0]) == 800  # the log keeps everything
     # the gauges score the window: its queries, not the run's
     tm = Telemetry("scorer")
-    LiveGauges(tm).update(rec.snapshot(), ds, grace_ms=50.0)
+    LiveGauges(tm).update(window.snapshot(), ds, grace_ms=50.0)
     assert tm.value("lasp_scorer_queries") in (per_span, per_span + 1)
 
 
@@ -66,7 +72,6 @@ def test_the_byte_cap_bounds_a_burst() -> None:
 
 def test_the_log_tail_reads_each_record_once_and_a_torn_one_when_whole(tmp_path: Path) -> None:
     from lasp.shared.scoring.framing import frame
-    from lasp.shared.scoring.runlog import LogTail
 
     path = tmp_path / "run.log"
     tail = LogTail(path)
@@ -97,7 +102,7 @@ def test_the_live_gauges_score_the_log_in_a_low_priority_child(
 
     ds = Dataset(synth_root)
     with RunLogWriter(tmp_path / "run.log") as writer:
-        _feed(Recorder(writer, Telemetry("scorer"), window=LiveWindow()), ds, 400)
+        _feed(Recorder(writer, Telemetry("scorer")), ds, 400)
     records = read_log(tmp_path / "run.log")[0]
     newest = max(r.recv_wall for r in records)
     window = [r for r in records if r.recv_wall >= newest - 5_000_000]

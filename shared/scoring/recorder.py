@@ -17,22 +17,17 @@ from ..clock import now_us
 from ..contract import REPLAYER, compensator_name
 from ..messages import Control, Detections, MessageError, Stream, Tick, decode
 from ..telemetry import Telemetry
-from .live import LiveWindow
 from .records import ALIVE_TOPIC
-from .runlog import LogRecord, RunLogWriter
+from .runlog import RunLogWriter
 
 
 class Recorder:
     """Appends every sample to the run log; tracks producers, finishes and the first tick."""
 
     def __init__(self, writer: RunLogWriter, telemetry: Telemetry,
-                 on_first_tick: Callable[[], None] | None = None,
-                 window: LiveWindow | None = None) -> None:
+                 on_first_tick: Callable[[], None] | None = None) -> None:
         self.writer = writer
         self.lock = threading.Lock()
-        # a window of the recent past, bounded (the log holds the whole run); the scorer's
-        # live gauges tail the log in a child process instead (live.py), so none by default
-        self.window = window
         self.replayer_done = threading.Event()
         self.finished: set[str] = set()
         self.producers: set[str] = set()
@@ -55,8 +50,6 @@ class Recorder:
     def on_sample(self, topic: str, payload: bytes, recv: int) -> None:
         with self.lock:
             self.writer.append(topic, payload, recv_wall=recv)
-            if self.window is not None:
-                self.window.add(LogRecord(recv, topic, payload))
         try:
             msg = decode(payload)
         except MessageError:
@@ -93,8 +86,3 @@ class Recorder:
     def pending(self, alive: frozenset[str] | set[str]) -> set[str]:
         """Producers still alive that have not sent their end of stream."""
         return {p for p in self.producers if p not in self.finished and p in alive}
-
-    def snapshot(self) -> list[LogRecord]:
-        """The live window's samples (the run log holds them all)."""
-        with self.lock:
-            return self.window.snapshot() if self.window is not None else []
