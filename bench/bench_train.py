@@ -48,6 +48,9 @@ SETTINGS: dict[str, tuple[str, bool, dict]] = {  # name -> (precision, channels-
     "fp32-traj200": ("fp32", True, {"traj_train_topk": 200}),
     "bf16-traj200": ("bf16", True, {"traj_train_topk": 200}),
     "bf16-traj200-dn1": ("bf16", True, {"traj_train_topk": 200, "dn_groups": 1}),
+    # a network change (no weights change): cross-attention over 2x2-pooled image tokens
+    "bf16-traj200-pool2": ("bf16", True, {"traj_train_topk": 200, "token_pool": 2}),
+    "fp32-pool2": ("fp32", True, {"traj_train_topk": 0, "token_pool": 2}),
 }
 
 

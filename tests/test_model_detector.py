@@ -271,6 +271,28 @@ def test_every_temporal_mode_trains_and_streams(world: Dataset, temporal: str,
     assert len(decode_boxes(out, cfg.traj_times, score_threshold=0.0)) == cfg.traj_topk
 
 
+def test_token_pooling_gives_the_decoder_a_quarter_of_the_keys_and_still_trains(
+    world: Dataset,
+) -> None:
+    keys: dict[int, int] = {}
+    for pool in (1, 2):
+        model = model_for(token_pool=pool).train()
+        cfg = model.cfg
+        hook = model.decoder.register_forward_pre_hook(
+            lambda _m, args, pool=pool: keys.__setitem__(pool, args[2].shape[1]))
+        clip = [world.frames[0], world.frames[2]]
+        tg = [[frame_targets(world, f, cfg)] for f in clip]
+        outs, _ = model.forward_clip([make_batch([f], cfg) for f in clip], tg)
+        loss = LASPCriterion(cfg).clip(outs, tg)["loss"]
+        loss.backward()
+        hook.remove()
+        assert torch.isfinite(loss)
+        assert model.pe.mlp[0].weight.grad.abs().sum() > 0  # the pooled PE is trained
+    h, w = -(-cfg.image_height // cfg.stride), -(-cfg.image_width // cfg.stride)  # ceil
+    assert keys[1] == cfg.num_cameras * h * w
+    assert keys[2] == cfg.num_cameras * -(-h // 2) * -(-w // 2)
+
+
 def test_a_batch_with_an_empty_item_and_per_item_reset(world: Dataset) -> None:
     model = model_for().train()
     cfg = model.cfg

@@ -17,7 +17,12 @@ from lasp.shared.model.decoder import Decoder
 from lasp.shared.model.denoising import attention_allowed, make_denoising
 from lasp.shared.model.heads import DetectionHead, decode_code, encode_boxes
 from lasp.shared.model.inputs import FrameTargets, scale_intrinsics
-from lasp.shared.model.losses import dense_targets, gaussian_focal_loss, sigmoid_focal_loss
+from lasp.shared.model.losses import (
+    LASPCriterion,
+    dense_targets,
+    gaussian_focal_loss,
+    sigmoid_focal_loss,
+)
 from lasp.shared.model.matching import hungarian_match
 from lasp.shared.model.outputs import DenseOutput
 from lasp.shared.model.position import (
@@ -101,6 +106,31 @@ def test_frustum_points_lie_on_each_pixel_ray_in_the_ego_frame() -> None:
     assert torch.allclose(centre[0, 0, 0, 0, 0], torch.tensor([11.0, 0.0, 1.5]), atol=1e-4)
     c2 = centre[0, 1, 0, 0, 0]
     assert math.isclose(math.atan2(c2[1], c2[0]), 2.0, abs_tol=1e-4)
+
+
+def test_pooled_cells_average_the_features_and_sit_on_the_mean_ray_of_their_cells() -> None:
+    from lasp.shared.model.backbone import pooled_tokens
+
+    feats = torch.randn(1, 2, 4, 6, 10)
+    pooled = pooled_tokens(feats, 2)
+    assert pooled.shape == (1, 2, 4, 3, 5)
+    assert torch.allclose(pooled[..., 1, 2], feats[..., 2:4, 4:6].mean((-2, -1)))
+    assert pooled_tokens(feats, 1) is feats
+    odd = pooled_tokens(torch.ones(1, 1, 1, 5, 5), 2)  # partial edge windows: their own mean
+    assert odd.shape[-2:] == (3, 3) and torch.allclose(odd, torch.ones_like(odd))
+    ext = FRONT[None, None]
+    depth = torch.tensor([10.0])
+    fine = frustum_points(K[None, None], ext, (6, 10), 16, depth)[0, 0, ..., 0, :]
+    coarse = frustum_points(K[None, None], ext, (3, 5), 32, depth, offset=8.0)[0, 0, ..., 0, :]
+    # a pooled cell's ray passes through the mean pixel of its 2 x 2 cells (same depth)
+    block_mean = fine.view(3, 2, 5, 2, 3).mean((1, 3))
+    assert torch.allclose(coarse, block_mean, atol=1e-4)
+    cfg = tiny_config()
+    pe = PositionEmbedding3D(cfg)
+    expect = pe.mlp(inverse_sigmoid(normalize_points(frustum_points(
+        K[None, None], ext, (3, 5), 2 * cfg.stride, pe.depths, cfg.stride / 2), cfg.pc_range))
+        .flatten(-2))
+    assert torch.allclose(pe(K[None, None], ext, (3, 5), pool=2), expect)
 
 
 def test_position_embedding_shape_and_dependence_on_extrinsics() -> None:
@@ -206,6 +236,39 @@ def test_focal_loss_is_bce_without_focusing_and_down_weights_easy_examples() -> 
     ratio_hard = sigmoid_focal_loss(hard, one, -1, 2.0) / F.binary_cross_entropy_with_logits(
         hard, one, reduction="sum")
     assert ratio_easy < 0.01 < 0.3 < ratio_hard
+
+
+def test_class_weights_scale_the_class_column_and_the_box_loss_of_that_class() -> None:
+    """A weight w on class 1 multiplies class 1's focal column and its matched boxes' L1 by
+    w and leaves class 0's terms as they were."""
+    cfg = tiny_config()
+    weights = tuple(3.0 if c == 1 else 1.0 for c in range(cfg.num_classes))
+    gen = torch.Generator().manual_seed(3)
+    logits = torch.randn(1, 5, cfg.num_classes, generator=gen)
+    code = torch.randn(1, 5, 10, generator=gen)
+    t = targets([[5.0, 0.0, 0.0], [9.0, 2.0, 0.0]], [0, 1])
+    idx = ([torch.tensor([0, 1])], [torch.tensor([0, 1])])
+    valid = torch.ones(1, 5, dtype=torch.bool)
+
+    def parts(w: tuple[float, ...], only: int) -> tuple[torch.Tensor, torch.Tensor]:
+        crit = LASPCriterion(replace(cfg, class_weights=w))
+        q = [idx[0][0][only:only + 1]]
+        g = [idx[1][0][only:only + 1]]
+        cls, box, _ = crit._set_losses(logits, code, None, q, g, [t], valid)
+        return cls, box
+
+    for gt, factor in ((0, 1.0), (1, 3.0)):
+        _, box_plain = parts((), gt)
+        _, box_weighted = parts(weights, gt)
+        assert torch.allclose(box_weighted, factor * box_plain)
+    onehot = torch.zeros(5, cfg.num_classes)
+    onehot[1, 1] = 1.0
+    col = sigmoid_focal_loss(logits[0, :, 1:2], onehot[:, 1:2])
+    rest = sigmoid_focal_loss(logits[0], onehot) - col
+    cls_weighted = sigmoid_focal_loss(logits[0], onehot, class_weight=torch.tensor(weights))
+    assert torch.allclose(cls_weighted, rest + 3.0 * col)
+    with pytest.raises(ValueError, match="class_weights"):
+        replace(cfg, class_weights=(1.0, 2.0))
 
 
 def test_dense_targets_put_the_centre_peak_and_depth_where_the_box_projects() -> None:

@@ -191,13 +191,14 @@ def test_moving_objects_weigh_more_in_the_velocity_loss() -> None:
     pred[:, 9] = 1.0  # the same 1 m/s error on both boxes
     plain = LASPCriterion(tiny_config(code_weights=(1.0,) * 10))
     weighted = LASPCriterion(tiny_config(code_weights=(1.0,) * 10, loss_vel_moving=1.5))
-    per_box = [weighted._box_l1(pred[i:i + 1], gt_code[i:i + 1], gt_vel[i:i + 1]).item()
-               for i in range(2)]
-    assert plain._box_l1(pred, gt_code, gt_vel).item() == pytest.approx(2.0)
+    label = torch.zeros(2, dtype=torch.long)
+    per_box = [weighted._box_l1(pred[i:i + 1], gt_code[i:i + 1], gt_vel[i:i + 1],
+                                label[:1]).item() for i in range(2)]
+    assert plain._box_l1(pred, gt_code, gt_vel, label).item() == pytest.approx(2.0)
     assert per_box == pytest.approx([1.0, 2.5])  # 1 + 1.5 x min(5, 5) / 5
     # a box with an unknown velocity still adds nothing
     unknown = torch.full((1, 2), float("nan"))
-    assert weighted._box_l1(pred[:1], gt_code[:1], unknown).item() == 0.0
+    assert weighted._box_l1(pred[:1], gt_code[:1], unknown, label[:1]).item() == 0.0
 
 
 def test_low_score_entries_are_never_associated(world: Dataset) -> None:

@@ -159,6 +159,34 @@ def test_train_config_json_yaml_round_trip_and_errors(tmp_path: Path) -> None:
         TrainConfig(steps=0)
 
 
+def test_class_balance_weights_rare_classes_up_and_keeps_the_mean_box_weight(root: Path
+                                                                            ) -> None:
+    from lasp.shared.training.class_balance import (
+        class_annotation_counts,
+        class_balanced_weights,
+    )
+    from lasp.shared.training.loop import with_class_balance
+
+    counts = np.array([400, 100, 25, 0])
+    w = np.array(class_balanced_weights(counts, 0.5))
+    assert w[0] < w[1] < w[2] == w[3]  # the absent class gets the largest weight
+    assert (counts * w).sum() == pytest.approx(counts.sum(), rel=1e-3)
+    assert np.allclose(class_balanced_weights(counts, 0.0)[:3], 1.0, atol=1e-3)
+    ds = Dataset(root, split="train")
+    per_class = class_annotation_counts(ds, 10)
+    every = class_annotation_counts(Dataset(root), 10)
+    assert 0 < per_class.sum() < every.sum()  # counted over the chosen split only
+    cfg = TrainConfig(model=tiny_config(), class_balance=0.5)
+    mcfg = with_class_balance(cfg, ds)
+    assert mcfg.class_weights == class_balanced_weights(per_class, 0.5)
+    assert with_class_balance(replace(cfg, model=mcfg), ds) == mcfg  # resume: same weights
+    wrong = replace(cfg, model=replace(mcfg, class_weights=(1.0,) * 10))
+    with pytest.raises(TrainConfigError, match="class_weights"):
+        with_class_balance(wrong, ds)
+    with pytest.raises(TrainConfigError, match="class_balance"):
+        TrainConfig(class_balance=2.0)
+
+
 def test_lr_warms_up_then_decays_by_cosine() -> None:
     f = [lr_factor(s, 10, 110, 0.01) for s in range(110)]
     assert f[0] == pytest.approx(0.1) and f[9] == pytest.approx(1.0)

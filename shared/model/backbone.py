@@ -62,15 +62,27 @@ class Backbone(nn.Module):
         self.stages = nn.Sequential(*stages)
         self.neck = nn.Conv2d(cin, cfg.embed_dims, 1)
         self.register_buffer("mean", torch.tensor(PIXEL_MEAN).view(1, 3, 1, 1), persistent=False)
-        self.register_buffer("std", torch.tensor(PIXEL_STD).view(1, 3, 1, 1), persistent=False)
+        self.register_buffer("inv_std", 1.0 / torch.tensor(PIXEL_STD).view(1, 3, 1, 1),
+                             persistent=False)
         self.stride = cfg.stride
         self.channels_last = True  # False only to measure against the plain layout
 
     def forward(self, images: torch.Tensor) -> torch.Tensor:
         b, n = images.shape[:2]
-        x = images.flatten(0, 1).float()
-        x = (x - self.mean) / self.std
+        x = images.flatten(0, 1)
         if self.channels_last:  # the layout oneDNN's fast (AMX / AVX-512) conv kernels use
-            x = x.contiguous(memory_format=torch.channels_last)
+            x = x.contiguous(memory_format=torch.channels_last)  # moved as bytes, not floats
+        x = (x.float() - self.mean) * self.inv_std
         x = self.neck(self.stages(self.stem(x)))
         return x.view(b, n, *x.shape[1:])
+
+
+def pooled_tokens(feats: torch.Tensor, pool: int) -> torch.Tensor:
+    """(B, N, C, h, w) -> (B, N, C, ceil(h/pool), ceil(w/pool)): k x k averages of feature
+    cells, the keys of a cheaper cross-attention (a partial edge window averages the cells
+    it holds). pool 1 returns the features as they are."""
+    if pool == 1:
+        return feats
+    b, n = feats.shape[:2]
+    out = torch.nn.functional.avg_pool2d(feats.flatten(0, 1), pool, ceil_mode=True)
+    return out.unflatten(0, (b, n))

@@ -49,6 +49,10 @@ class ModelConfig:
     # its depth and offset (0: none; then the dense head is a training-only auxiliary)
     num_proposals: int = 0
     dropout: float = 0.0
+    # the decoder's cross-attention reads the image features average-pooled k x k (the
+    # dense head and proposals keep full resolution): k * k fewer keys, the attention's
+    # cost (a third of a training step) shrinks with them
+    token_pool: int = 1
 
     # -- memory queue and temporal alignment
     memory_len: int = 256  # entries kept (several frames' top-k)
@@ -104,13 +108,17 @@ class ModelConfig:
     # velocity L1 of a GT box weighted 1 + loss_vel_moving * min(speed, 5 m/s) / 5 m/s: in a
     # world where most objects stand, the unweighted L1 optimum is ~0 m/s for any doubt
     loss_vel_moving: float = 0.0
+    # per-class loss weights (classification column and box L1 of a matched GT of that
+    # class); empty: all 1. Training fills them from `TrainConfig.class_balance`.
+    class_weights: tuple[float, ...] = ()
     match_cls: float = 2.0
     match_box: float = 0.25
 
     extra: dict = field(default_factory=dict)  # free-form notes (e.g. the command that trained)
 
     def __post_init__(self) -> None:
-        for name in ("pc_range", "stage_channels", "stage_blocks", "stage_strides", "code_weights"):
+        for name in ("pc_range", "stage_channels", "stage_blocks", "stage_strides", "code_weights",
+                     "class_weights"):
             setattr(self, name, tuple(getattr(self, name)))
         if self.temporal not in TEMPORAL_MODES:
             raise ValueError(f"temporal must be one of {TEMPORAL_MODES}, not {self.temporal!r}")
@@ -118,8 +126,13 @@ class ModelConfig:
             raise ValueError("embed_dims must be divisible by num_heads")
         if len(self.pc_range) != 6 or len(self.code_weights) != 10:
             raise ValueError("pc_range needs 6 numbers and code_weights 10")
+        if self.class_weights and (len(self.class_weights) != self.num_classes
+                                   or min(self.class_weights) <= 0):
+            raise ValueError(f"class_weights needs {self.num_classes} positive numbers (or none)")
         if not len(self.stage_channels) == len(self.stage_blocks) == len(self.stage_strides):
             raise ValueError("stage_channels, stage_blocks and stage_strides differ in length")
+        if self.token_pool < 1:
+            raise ValueError("token_pool must be >= 1")
         if self.num_propagated > self.memory_len:
             raise ValueError("num_propagated cannot exceed memory_len")
         if self.num_proposals < 0 or (self.num_proposals and not self.aux_dense):

@@ -14,7 +14,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from .backbone import Backbone
+from .backbone import Backbone, pooled_tokens
 from .config import ModelConfig
 from .decoder import Decoder
 from .denoising import attention_allowed, make_denoising
@@ -75,9 +75,10 @@ class LASPDetector(nn.Module):
         cfg = self.cfg
         b = batch.batch
         feats = self.backbone(batch.images)  # (B, N, C, h, w)
-        h, w = feats.shape[-2:]
-        feat_pos = self.pe(batch.intrinsics.float(), batch.sensor_to_ego.float(), (h, w))
-        tokens = feats.permute(0, 1, 3, 4, 2).reshape(b, -1, cfg.embed_dims)
+        keys = pooled_tokens(feats, cfg.token_pool)
+        feat_pos = self.pe(batch.intrinsics.float(), batch.sensor_to_ego.float(),
+                           keys.shape[-2:], cfg.token_pool)
+        tokens = keys.permute(0, 1, 3, 4, 2).reshape(b, -1, cfg.embed_dims)
         feat_pos = feat_pos.reshape(b, -1, cfg.embed_dims)
 
         memory = (self.init_memory(b, feats.device) if memory is None else memory)

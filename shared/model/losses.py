@@ -27,14 +27,18 @@ from .outputs import FrameOutput
 
 
 def sigmoid_focal_loss(logits: torch.Tensor, target: torch.Tensor, alpha: float = 0.25,
-                       gamma: float = 2.0) -> torch.Tensor:
-    """Summed focal loss; target is one-hot (…, C). alpha < 0 disables the class balance."""
+                       gamma: float = 2.0, class_weight: torch.Tensor | None = None
+                       ) -> torch.Tensor:
+    """Summed focal loss; target is one-hot (…, C). alpha < 0 disables the positive/negative
+    balance; `class_weight` (C,) scales each class's column (rare classes count more)."""
     p = logits.sigmoid()
     ce = F.binary_cross_entropy_with_logits(logits, target, reduction="none")
     p_t = p * target + (1 - p) * (1 - target)
     loss = ce * (1 - p_t).pow(gamma)
     if alpha >= 0:
         loss = loss * (alpha * target + (1 - alpha) * (1 - target))
+    if class_weight is not None:
+        loss = loss * class_weight
     return loss.sum()
 
 
@@ -111,6 +115,7 @@ class LASPCriterion:
     def __init__(self, cfg: ModelConfig) -> None:
         self.cfg = cfg
         self.code_weights = torch.tensor(cfg.code_weights)
+        self.class_weights = torch.tensor(cfg.class_weights) if cfg.class_weights else None
         self.attr_mask = attribute_mask(cfg.num_classes, cfg.num_attributes)
 
     def clip(self, outputs: Sequence[FrameOutput], targets: Sequence[Sequence[FrameTargets]]
@@ -119,8 +124,8 @@ class LASPCriterion:
         parts = [self(o, t) for o, t in zip(outputs, targets, strict=True)]
         return {k: torch.stack([p[k] for p in parts]).mean() for k in parts[0]}
 
-    def _box_l1(self, pred: torch.Tensor, gt_code: torch.Tensor, gt_vel: torch.Tensor
-                ) -> torch.Tensor:
+    def _box_l1(self, pred: torch.Tensor, gt_code: torch.Tensor, gt_vel: torch.Tensor,
+                gt_label: torch.Tensor) -> torch.Tensor:
         w = self.code_weights.to(pred.device)
         diff = (pred - gt_code).abs() * w
         known = torch.isfinite(gt_vel).all(-1)
@@ -129,6 +134,8 @@ class LASPCriterion:
             speed = torch.nan_to_num(gt_vel).norm(dim=-1).clamp(max=MOVING_SPEED_CAP_MPS)
             weight = weight * (1 + self.cfg.loss_vel_moving * speed / MOVING_SPEED_CAP_MPS)
         diff[..., 8:] = diff[..., 8:] * weight[..., None]
+        if self.class_weights is not None:
+            diff = diff * self.class_weights.to(pred.device)[gt_label][:, None]
         return diff.sum()
 
     def _set_losses(self, logits: torch.Tensor, code: torch.Tensor, attr: torch.Tensor | None,
@@ -143,14 +150,16 @@ class LASPCriterion:
         for b, t in enumerate(targets):
             q, g = pred_idx[b], gt_idx[b]
             onehot[b, q, t.labels[g]] = 1.0
-            box = box + self._box_l1(code[b, q], t.code()[g], t.velocity[g])
+            box = box + self._box_l1(code[b, q], t.code()[g], t.velocity[g], t.labels[g])
             if attr is not None:
                 has = t.attribute[g] >= 0
                 if has.any():
                     lg = attr[b, q[has]].masked_fill(
                         ~self.attr_mask.to(attr.device)[t.labels[g[has]]], -1e4)
                     attr_terms.append(F.cross_entropy(lg, t.attribute[g[has]], reduction="sum"))
-        cls = sigmoid_focal_loss(logits[valid], onehot[valid], cfg.focal_alpha, cfg.focal_gamma)
+        class_weight = None if self.class_weights is None else self.class_weights.to(logits)
+        cls = sigmoid_focal_loss(logits[valid], onehot[valid], cfg.focal_alpha, cfg.focal_gamma,
+                                 class_weight)
         attr_sum = torch.stack(attr_terms).sum() if attr_terms else logits.new_zeros(())
         return cls, box, attr_sum
 

@@ -54,17 +54,19 @@ def frustum_points(
     feat_hw: tuple[int, int],
     stride: int,
     depths: torch.Tensor,
+    offset: float = 0.0,
 ) -> torch.Tensor:
     """Ego-frame points (B, N, H, W, D, 3) along the ray of each feature cell, at each depth.
 
     Cell (i, j) of a stride-s map of stride-2 3x3 convs is centred on input pixel
-    (s*j, s*i); intrinsics are those of the network input image (after any resize).
+    (s*j + offset, s*i + offset), offset 0 (a k x k average of such cells: stride k*s,
+    offset s*(k-1)/2); intrinsics are those of the network input image (after any resize).
     """
     h, w = feat_hw
     dev, dt = intrinsics.device, intrinsics.dtype
     v, u = torch.meshgrid(
-        torch.arange(h, device=dev, dtype=dt) * stride,
-        torch.arange(w, device=dev, dtype=dt) * stride,
+        torch.arange(h, device=dev, dtype=dt) * stride + offset,
+        torch.arange(w, device=dev, dtype=dt) * stride + offset,
         indexing="ij",
     )
     pix = torch.stack([u, v, torch.ones_like(u)], dim=-1)  # (H, W, 3)
@@ -91,10 +93,13 @@ class PositionEmbedding3D(nn.Module):
         )
 
     def forward(
-        self, intrinsics: torch.Tensor, sensor_to_ego: torch.Tensor, feat_hw: tuple[int, int]
+        self, intrinsics: torch.Tensor, sensor_to_ego: torch.Tensor, feat_hw: tuple[int, int],
+        pool: int = 1,
     ) -> torch.Tensor:
-        """(B, N, 3, 3), (B, N, 4, 4) -> embeddings (B, N, H, W, C)."""
-        pts = frustum_points(intrinsics, sensor_to_ego, feat_hw, self.stride, self.depths)
+        """(B, N, 3, 3), (B, N, 4, 4) -> embeddings (B, N, H, W, C) of a feature map whose
+        cells average `pool` x `pool` cells of the backbone's."""
+        pts = frustum_points(intrinsics, sensor_to_ego, feat_hw, self.stride * pool, self.depths,
+                             self.stride * (pool - 1) / 2)
         u = inverse_sigmoid(normalize_points(pts, self.pc_range))  # outside range -> clamped
         return self.mlp(u.flatten(-2))
 

@@ -42,6 +42,9 @@ class TrainConfig:
     intention_stride: int = 1  # frame stride of the k-means over the training split
     # forward-pass precision: "fp32", or "bf16" autocast (weights, optimiser, loss stay fp32)
     precision: str = "fp32"
+    # > 0: per-class loss weights (median / count) ** class_balance from the split's
+    # annotation counts, written into the model config (shared/training/class_balance.py)
+    class_balance: float = 0.0
 
     def __post_init__(self) -> None:
         problems = []
@@ -55,6 +58,8 @@ class TrainConfig:
             problems.append("warmup_steps must be >= 0 and min_lr_ratio in [0, 1]")
         if self.checkpoint_every < 1 or self.threads < 1 or self.intention_stride < 1:
             problems.append("checkpoint_every, threads and intention_stride must be >= 1")
+        if not 0 <= self.class_balance <= 1:
+            problems.append("class_balance must be in [0, 1]")
         if self.precision not in PRECISIONS:
             problems.append(f"precision must be one of {PRECISIONS}")
         if problems:

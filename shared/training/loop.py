@@ -11,6 +11,7 @@ state: the small file to ship and to give the `lasp` plugin.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import sys
@@ -22,9 +23,11 @@ from typing import Any
 import numpy as np
 import torch
 
+from ..classes import DETECTION_CLASSES
 from ..data.reader import Dataset
 from ..model import (
     LASPDetector,
+    ModelConfig,
     compute_intention_points,
     frame_targets,
     load_checkpoint,
@@ -33,6 +36,7 @@ from ..model import (
 )
 from ..model.losses import LASPCriterion
 from ..model.precision import compute_precision, outputs_to_float
+from .class_balance import class_annotation_counts, class_balanced_weights
 from .config import TrainConfig, TrainConfigError
 from .sampling import Clip, ClipSampler, clip_frames, step_rng
 
@@ -41,6 +45,22 @@ MODEL = "model.pt"
 LOG = "train_log.jsonl"
 # ModelConfig fields that change how outputs are decoded, not the network or its training
 DECODING_ONLY = frozenset({"motion_gate"})
+
+
+def with_class_balance(cfg: TrainConfig, ds: Dataset) -> ModelConfig:
+    """The model config with the class weights `cfg.class_balance` asks for, from `ds`."""
+    mcfg = cfg.model
+    if cfg.class_balance <= 0:
+        return mcfg
+    counts = class_annotation_counts(ds, mcfg.num_classes)
+    weights = class_balanced_weights(counts, cfg.class_balance)
+    if mcfg.class_weights and tuple(mcfg.class_weights) != weights:
+        raise TrainConfigError(f"model class_weights {list(mcfg.class_weights)} differ from "
+                               f"those class_balance {cfg.class_balance} gives: {list(weights)}")
+    print("class weights (boxes): " + ", ".join(
+        f"{c} {w:.2f} ({n})" for c, w, n in zip(DETECTION_CLASSES, weights, counts,
+                                                strict=False)), file=sys.stderr)
+    return dataclasses.replace(mcfg, class_weights=weights)
 
 
 def lr_factor(step: int, warmup: int, total: int, min_ratio: float) -> float:
@@ -149,7 +169,7 @@ def train(
     out.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(cfg.threads)
     ds = Dataset(data, split=cfg.split)
-    mcfg = cfg.model
+    mcfg = cfg.model = with_class_balance(cfg, ds)
     sampler = ClipSampler(ds, cfg.clip_len, cfg.intervals, mcfg.forecast, mcfg.forecast_tau_s)
     last = out / LAST
     start = 0
