@@ -48,9 +48,15 @@ SETTINGS: dict[str, tuple[str, bool, dict]] = {  # name -> (precision, channels-
     "fp32-traj200": ("fp32", True, {"traj_train_topk": 200}),
     "bf16-traj200": ("bf16", True, {"traj_train_topk": 200}),
     "bf16-traj200-dn1": ("bf16", True, {"traj_train_topk": 200, "dn_groups": 1}),
+    "bf16-traj100": ("bf16", True, {"traj_train_topk": 100}),
     # a network change (no weights change): cross-attention over 2x2-pooled image tokens
     "bf16-traj200-pool2": ("bf16", True, {"traj_train_topk": 200, "token_pool": 2}),
+    "bf16-traj100-pool2": ("bf16", True, {"traj_train_topk": 100, "token_pool": 2}),
     "fp32-pool2": ("fp32", True, {"traj_train_topk": 0, "token_pool": 2}),
+    # + batch norm frozen at its running statistics (TrainConfig.frozen_bn)
+    "bf16-traj100-pool2-fbn": ("bf16", True, {"traj_train_topk": 100, "token_pool": 2}),
+    "bf16-traj100-fbn": ("bf16", True, {"traj_train_topk": 100}),
+    "fp32-traj100-fbn": ("fp32", True, {"traj_train_topk": 100}),
 }
 
 
@@ -65,6 +71,8 @@ def build(cfg: TrainConfig, init: str | None, names: list[str]) -> dict[str, tup
         model = copy.deepcopy(base).train()
         model.cfg = replace(model.cfg, **overrides)
         model.backbone.channels_last = channels_last
+        if name.endswith("-fbn"):
+            model.backbone.freeze_batch_norm()
         runs[name] = (model, LASPCriterion(model.cfg), make_optimizer(model, cfg), precision)
     return runs
 

@@ -293,6 +293,31 @@ def test_token_pooling_gives_the_decoder_a_quarter_of_the_keys_and_still_trains(
     assert keys[2] == cfg.num_cameras * -(-h // 2) * -(-w // 2)
 
 
+def test_frozen_batch_norm_keeps_its_statistics_and_affine_while_the_convs_train(
+    world: Dataset,
+) -> None:
+    model = model_for()
+    model.backbone.freeze_batch_norm()
+    model.train()  # must not put batch norm back into training mode
+    bns = [m for m in model.backbone.modules() if isinstance(m, torch.nn.BatchNorm2d)]
+    assert bns and not any(m.training for m in bns)
+    before = {k: v.clone() for k, v in model.backbone.state_dict().items()}
+    cfg = model.cfg
+    clip = [world.frames[0], world.frames[2]]
+    tg = [[frame_targets(world, f, cfg)] for f in clip]
+    opt = torch.optim.AdamW([p for p in model.parameters() if p.requires_grad], lr=1e-2)
+    outs, _ = model.forward_clip([make_batch([f], cfg) for f in clip], tg)
+    LASPCriterion(cfg).clip(outs, tg)["loss"].backward()
+    opt.step()
+    after = model.backbone.state_dict()
+    bn_keys = [k for k in before if any(k.startswith(n + ".") for n, m in
+                                        model.backbone.named_modules()
+                                        if isinstance(m, torch.nn.BatchNorm2d))]
+    assert bn_keys and all(torch.equal(before[k], after[k]) for k in bn_keys)
+    conv = [k for k in before if k not in bn_keys and k.endswith("weight")]
+    assert any(not torch.equal(before[k], after[k]) for k in conv)
+
+
 def test_a_batch_with_an_empty_item_and_per_item_reset(world: Dataset) -> None:
     model = model_for().train()
     cfg = model.cfg

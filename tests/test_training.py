@@ -308,7 +308,8 @@ def test_init_starts_a_new_stage_from_a_run_and_until_stops_on_its_schedule(
     from lasp.shared.model import load_checkpoint
 
     base = TrainConfig.load(config_file)
-    stage = replace(base, steps=4, model=replace(base.model, num_proposals=4))
+    stage = replace(base, steps=4, model=replace(base.model, num_proposals=4), frozen_bn=True,
+                    class_balance=0.5)
     stage.save(tmp_path / "stage2.json")
     out = tmp_path / "stage2"
     r = lasp_cli("train", "--data", str(root), "--config", str(tmp_path / "stage2.json"),
@@ -325,6 +326,11 @@ def test_init_starts_a_new_stage_from_a_run_and_until_stops_on_its_schedule(
     model, extra = load_checkpoint(out / "checkpoint_last.pt")
     assert extra["step"] == 2
     assert np.array_equal(model.intention_points, source.intention_points)
+    # frozen batch norm: the stage kept the statistics it started from
+    stats = [k for k in model.state_dict() if k.startswith("backbone") and "running_" in k]
+    assert stats and all(torch.equal(model.state_dict()[k], source.state_dict()[k])
+                         for k in stats)
+    assert len(model.cfg.class_weights) == model.cfg.num_classes  # class balance recorded
     # the model.pt of a run is float16 on disk; a weight the stage barely moved stays close
     raw = torch.load(out / "model.pt", weights_only=True)["state_dict"]
     assert raw["backbone.neck.weight"].dtype == torch.float16

@@ -66,6 +66,25 @@ class Backbone(nn.Module):
                              persistent=False)
         self.stride = cfg.stride
         self.channels_last = True  # False only to measure against the plain layout
+        self.frozen_bn = False  # see freeze_batch_norm
+
+    def freeze_batch_norm(self) -> None:
+        """Batch norm as the fixed affine of its running statistics from now on (training
+        too): a stage that starts from trained weights saves the statistics' forward and
+        backward work (a tenth of a step) and no longer sees 6-image batch statistics."""
+        self.frozen_bn = True
+        for m in self.modules():
+            if isinstance(m, nn.BatchNorm2d):
+                m.requires_grad_(False)
+        self.train(self.training)
+
+    def train(self, mode: bool = True) -> Backbone:
+        super().train(mode)
+        if self.frozen_bn:
+            for m in self.modules():
+                if isinstance(m, nn.BatchNorm2d):
+                    m.eval()
+        return self
 
     def forward(self, images: torch.Tensor) -> torch.Tensor:
         b, n = images.shape[:2]

@@ -45,6 +45,9 @@ class TrainConfig:
     # > 0: per-class loss weights (median / count) ** class_balance from the split's
     # annotation counts, written into the model config (shared/training/class_balance.py)
     class_balance: float = 0.0
+    # batch norm in the image encoder fixed at its running statistics (Backbone.
+    # freeze_batch_norm): for stages that start from trained weights
+    frozen_bn: bool = False
 
     def __post_init__(self) -> None:
         problems = []

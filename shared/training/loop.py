@@ -195,6 +195,8 @@ def train(
             points = compute_intention_points(ds, mcfg.num_modes, mcfg.traj_horizon_s,
                                               seed=cfg.seed, frame_stride=cfg.intention_stride)
             model = LASPDetector(mcfg, intention_points=points)
+    if cfg.frozen_bn:
+        model.backbone.freeze_batch_norm()
     model.train()
     criterion = LASPCriterion(model.cfg)
     opt = make_optimizer(model, cfg)
