@@ -50,8 +50,8 @@ class ModelConfig:
     num_proposals: int = 0
     dropout: float = 0.0
     # the decoder's cross-attention reads the image features average-pooled k x k (the
-    # dense head and proposals keep full resolution): k * k fewer keys, the attention's
-    # cost (a third of a training step) shrinks with them
+    # dense head and proposals keep full resolution): k * k fewer keys for the
+    # cross-attention, which is about a tenth of a bf16 training step at k = 1
     token_pool: int = 1
 
     # -- memory queue and temporal alignment
