@@ -23,6 +23,7 @@ import copy
 import json
 import time
 from dataclasses import replace
+from typing import NamedTuple
 
 import numpy as np
 import torch
@@ -39,24 +40,36 @@ from lasp.shared.training.loop import (
 )
 from lasp.shared.training.sampling import ClipSampler, step_rng
 
-SETTINGS: dict[str, tuple[str, bool, dict]] = {  # name -> (precision, channels-last, model)
-    "fp32-plain": ("fp32", False, {"traj_train_topk": 0}),
-    "fp32": ("fp32", True, {"traj_train_topk": 0}),
-    "bf16": ("bf16", True, {"traj_train_topk": 0}),
+
+class Setting(NamedTuple):
+    """How one setting trains: forward precision, image layout, ModelConfig overrides and
+    whether batch norm is frozen at its running statistics (TrainConfig.frozen_bn)."""
+
+    precision: str
+    channels_last: bool
+    model: dict
+    frozen_bn: bool = False
+
+
+SETTINGS: dict[str, Setting] = {
+    "fp32-plain": Setting("fp32", False, {"traj_train_topk": 0}),
+    "fp32": Setting("fp32", True, {"traj_train_topk": 0}),
+    "bf16": Setting("bf16", True, {"traj_train_topk": 0}),
     # training-only knobs (the trained network is the same): trajectories for the top
     # queries only, as at inference, and one denoising group
-    "fp32-traj200": ("fp32", True, {"traj_train_topk": 200}),
-    "bf16-traj200": ("bf16", True, {"traj_train_topk": 200}),
-    "bf16-traj200-dn1": ("bf16", True, {"traj_train_topk": 200, "dn_groups": 1}),
-    "bf16-traj100": ("bf16", True, {"traj_train_topk": 100}),
+    "fp32-traj200": Setting("fp32", True, {"traj_train_topk": 200}),
+    "bf16-traj200": Setting("bf16", True, {"traj_train_topk": 200}),
+    "bf16-traj200-dn1": Setting("bf16", True, {"traj_train_topk": 200, "dn_groups": 1}),
+    "bf16-traj100": Setting("bf16", True, {"traj_train_topk": 100}),
     # a network change (no weights change): cross-attention over 2x2-pooled image tokens
-    "bf16-traj200-pool2": ("bf16", True, {"traj_train_topk": 200, "token_pool": 2}),
-    "bf16-traj100-pool2": ("bf16", True, {"traj_train_topk": 100, "token_pool": 2}),
-    "fp32-pool2": ("fp32", True, {"traj_train_topk": 0, "token_pool": 2}),
-    # + batch norm frozen at its running statistics (TrainConfig.frozen_bn)
-    "bf16-traj100-pool2-fbn": ("bf16", True, {"traj_train_topk": 100, "token_pool": 2}),
-    "bf16-traj100-fbn": ("bf16", True, {"traj_train_topk": 100}),
-    "fp32-traj100-fbn": ("fp32", True, {"traj_train_topk": 100}),
+    "bf16-traj200-pool2": Setting("bf16", True, {"traj_train_topk": 200, "token_pool": 2}),
+    "bf16-traj100-pool2": Setting("bf16", True, {"traj_train_topk": 100, "token_pool": 2}),
+    "fp32-pool2": Setting("fp32", True, {"traj_train_topk": 0, "token_pool": 2}),
+    # + batch norm frozen at its running statistics
+    "bf16-traj100-pool2-fbn": Setting("bf16", True, {"traj_train_topk": 100, "token_pool": 2},
+                                      frozen_bn=True),
+    "bf16-traj100-fbn": Setting("bf16", True, {"traj_train_topk": 100}, frozen_bn=True),
+    "fp32-traj100-fbn": Setting("fp32", True, {"traj_train_topk": 100}, frozen_bn=True),
 }
 
 
@@ -67,13 +80,14 @@ def build(cfg: TrainConfig, init: str | None, names: list[str]) -> dict[str, tup
         init_from_checkpoint(base, init)
     runs = {}
     for name in names:
-        precision, channels_last, overrides = SETTINGS[name]
+        setting = SETTINGS[name]
         model = copy.deepcopy(base).train()
-        model.cfg = replace(model.cfg, **overrides)
-        model.backbone.channels_last = channels_last
-        if name.endswith("-fbn"):
+        model.cfg = replace(model.cfg, **setting.model)
+        model.backbone.channels_last = setting.channels_last
+        if setting.frozen_bn:
             model.backbone.freeze_batch_norm()
-        runs[name] = (model, LASPCriterion(model.cfg), make_optimizer(model, cfg), precision)
+        runs[name] = (model, LASPCriterion(model.cfg), make_optimizer(model, cfg),
+                      setting.precision)
     return runs
 
 
