@@ -13,6 +13,7 @@ import time
 from pathlib import Path
 
 import pytest
+from report_checks import assert_every_tick_answered
 from synth_world import fixed_profile, make_world
 from zenoh_helpers import free_port, wait_for
 
@@ -187,7 +188,7 @@ def test_killing_the_detector_mid_run_still_gives_a_complete_report(
     for method, entry in report["methods"].items():
         # after the kill every answer is built from the last detection: the gap shows as age
         assert entry["detection_age_ms"]["max"] > 1500.0, method
-        assert entry["answered"] == report["queries"]
+    assert_every_tick_answered(report)
     zh = report["methods"]["zero-hold"]
     assert zh["online"]["mAP"] < zh["offline"]["mAP"]
 

@@ -12,7 +12,12 @@ import pytest
 from lasp.shared.boxes import Boxes
 from lasp.shared.data.reader import Dataset
 from lasp.shared.messages import Detections, Stream, Tick, encode
-from lasp.shared.scoring.deadlines import deadlines_of, queries_of, select_outputs
+from lasp.shared.scoring.deadlines import (
+    deadlines_of,
+    own_answer_counts,
+    queries_of,
+    select_outputs,
+)
 from lasp.shared.scoring.records import parse_records
 from lasp.shared.scoring.runlog import META_TOPIC, LogRecord
 from lasp.shared.scoring.score import score_run
@@ -98,6 +103,22 @@ def test_queries_keep_their_order_across_scenes() -> None:
         (None, None, False),
         ("a", 2 * STEP, False),
     ]
+
+
+def test_late_and_missing_count_each_query_by_its_own_answer() -> None:
+    ticks = [_tick(i) for i in range(5)]
+    streams = [
+        (ticks[0].wall + GRACE, _answer(ticks[0])),  # on time, at the deadline
+        (ticks[1].wall + GRACE + 1, _answer(ticks[1])),  # late by 1 µs
+        (ticks[1].wall, _answer(ticks[1])),  # ...but a duplicate came on time: the first counts
+        (ticks[2].wall + 400_000, _answer(ticks[2])),  # late
+        (ticks[4].wall, _answer(ticks[4])),
+    ]  # tick 3: never answered
+    assert own_answer_counts(ticks, streams, 0, GRACE) == (1, 1)
+    # the offset moves arrivals onto the replayer's clock: 1 ms later makes query 0 late too
+    assert own_answer_counts(ticks, streams, 1_000, GRACE) == (2, 1)
+    assert own_answer_counts(ticks, [], 0, GRACE) == (0, 5)
+    assert own_answer_counts([], streams, 0, GRACE) == (0, 0)
 
 
 # ------------------------------------------------------------------ the run's clock offset

@@ -90,10 +90,13 @@ def test_a_killed_compensator_is_marked_and_the_run_is_partial(world: Path,
     assert "never back" in entry["marked"] and entry["stale"] > report["methods"]["zero-hold"][
         "stale"]
     assert "marked" not in report["methods"]["zero-hold"]
+    # the ticks after its death are counted as never answered, not as answered late
+    assert entry["missing"] > 0.5 * report["queries"] and report["methods"]["zero-hold"][
+        "missing"] == 0
     assert report["outcome"]["status"] == "partial"
     assert result.exit_codes["scorer"] == 3
     md = (result.run_dir / "report.md").read_text()
-    assert "kalman (**gone at" in md and "never back" in md
+    assert "kalman (**gone at" in md and "never back" in md and " late)" in md
 
 
 def test_a_stopped_detector_is_an_outage(world: Path, tmp_path: Path) -> None:

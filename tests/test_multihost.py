@@ -18,6 +18,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 import pytest
+from report_checks import assert_every_tick_answered
 from synth_world import make_world
 from zenoh_helpers import free_port, wait_for
 
@@ -149,7 +150,7 @@ def test_detector_on_its_own_host_behind_a_rate_limited_link(
     for r in (free.report, slow.report):
         assert r["queries"] == FRAMES
         assert set(r["methods"]) == {"zero-hold", "constant-velocity"}
-        assert all(e["answered"] == FRAMES for e in r["methods"].values())
+        assert_every_tick_answered(r)
     # the frames crossed the link (not shared memory): host b's end sent them all
     per_frame = _sent_bytes(after["b"]) / sw["frames_published"]
     assert per_frame > 40_000, after["b"]
@@ -245,5 +246,5 @@ def test_an_authenticated_run_across_hosts_refuses_strangers(
                      "the run's own": "joined"}
     r = result.report
     assert r["queries"] == FRAMES
-    assert all(e["answered"] == FRAMES for e in r["methods"].values())
+    assert_every_tick_answered(r)
     assert "multi-host-secret" not in (result.run_dir / "logs" / "router.log").read_text()

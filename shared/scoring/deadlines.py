@@ -76,3 +76,25 @@ def select_outputs(
             if ok[j, k]:
                 out[i] = (items[k][1], int(t[k]) != int(q_t[j]))
     return out
+
+
+def own_answer_counts(
+    queries: list[Tick], streams: list[tuple[int, Stream]], offset_us: int, grace_us: float
+) -> tuple[int, int]:
+    """(late, missing): queries whose own answer (same scene and query time) first arrived
+    after the deadline, and queries that never got one.
+
+    They tell a compensator that fell behind (late: a loaded host) from one that skipped
+    ticks (missing), which `select_outputs` alone can't: both leave a query unanswered or
+    stale.
+    """
+    first: dict[tuple[str, int], int] = {}
+    for recv, s in streams:
+        key = (s.scene, s.t)
+        if key not in first or recv < first[key]:
+            first[key] = recv
+    arrival = np.array([first.get((q.scene, q.t), -1) for q in queries], np.int64)
+    deadline = np.array([q.wall for q in queries], np.int64) + int(grace_us)
+    have = arrival >= 0
+    late = have & (arrival + offset_us > deadline)
+    return int(late.sum()), int((~have).sum())

@@ -49,6 +49,7 @@ def method_rows(report: Report) -> list[dict]:
                 "age_p50_ms": e["detection_age_ms"].get("p50"),
                 "unanswered": e.get("unanswered"),
                 "stale": e.get("stale"),
+                "late": e.get("late"),
                 "marked": e.get("marked"),
             }
         )
@@ -90,7 +91,7 @@ def format_table(report: Report) -> str:
     for r in method_rows(report):
         name = r["method"] if not r["marked"] else (
             f"{r['method']} (**{r['marked']}**; {r['unanswered']} unanswered, "
-            f"{r['stale']} stale)")
+            f"{r['stale']} stale, {r['late']} late)")
         lines.append(
             f"| {name} | {_f(r['online_mAP'])} | {_f(r['online_NDS'])} | "
             f"{_f(r['online_mATE'])} | {_f(r['offline_mAP'])} | {_f(r['ratio'])} | "

@@ -19,7 +19,7 @@ from ..messages import Detections, Stream, Tick
 from ..metrics import DetectionConfig
 from ..metrics.trajectory import evaluate_trajectories
 from ..settings import GRACE_MS
-from .deadlines import Deadlines, deadlines_of, queries_of, select_outputs
+from .deadlines import Deadlines, deadlines_of, own_answer_counts, queries_of, select_outputs
 from .detection import detection_metrics
 from .ground_truth import GroundTruthCache, scored_classes
 from .latency import by_age, played_s, stats_ms, worker_stats
@@ -96,6 +96,7 @@ def _method_entry(
     drew on exactly one."""
     keys = [(q.scene, q.t) for q in queries]
     chosen = select_outputs(queries, streams, deadlines.offset_us, grace_ms * 1e3)
+    late, missing = own_answer_counts(queries, streams, deadlines.offset_us, grace_ms * 1e3)
     preds = [s.boxes if s is not None else Boxes.empty() for s, _ in chosen]
     online = detection_metrics(gt_cache, keys, preds, config)
     age = np.array(
@@ -115,6 +116,8 @@ def _method_entry(
         "answered": int(sum(s is not None for s, _ in chosen)),
         "stale": int(sum(stale for s, stale in chosen if s is not None)),
         "unanswered": int(sum(s is None for s, _ in chosen)),
+        "late": late,
+        "missing": missing,
         "detection_age_ms": stats_ms(age),
         "answer_delay_ms": stats_ms(
             np.array(
