@@ -56,6 +56,7 @@ from . import topics as _topics
 from .contract import CONTRACT, MESSAGE_OF, Family
 from .messages import Message, MessageError, decode, encode
 from .telemetry import Telemetry
+from .thread_names import name_os_thread
 from .topics import Topics
 
 log = logging.getLogger(__name__)
@@ -255,6 +256,7 @@ def _pump(handler: Any, on_item: Callable[[Any], None], on_end: Callable[[], Non
     """A daemon thread feeding ``on_item`` from a Zenoh channel until it closes."""
 
     def run() -> None:
+        name_os_thread(name)
         try:
             while True:
                 try:

@@ -198,6 +198,26 @@ def test_stamped_inbox_keeps_the_arrival_time_not_the_take_time(pair):
     assert before <= arrival <= now_us() - 150_000
 
 
+def test_receiving_threads_carry_their_topic_in_the_kernel(pair):
+    """`top -H`, `perf sched` and py-spy see `sub detections`, not fifteen `python`s."""
+    a, _, _ = pair
+    a.subscribe(a.topics.detections("w0"))
+    a.on(a.topics.ticks, lambda _t: None)
+
+    def names() -> set[str]:
+        base = f"/proc/{os.getpid()}/task"
+        out = set()
+        for tid in os.listdir(base):
+            try:
+                with open(f"{base}/{tid}/comm") as f:
+                    out.add(f.read().strip())
+            except OSError:  # the thread ended meanwhile
+                pass
+        return out
+
+    assert wait_for(lambda: {"sub detections", "sub ticks"} <= names(), 10), names()
+
+
 def test_receive_loop_survives_garbage_and_counts_it(pair):
     a, b, _ = pair
     inbox = b.subscribe(b.topics.ticks)
