@@ -13,7 +13,8 @@ transport figures: what remains above it in a `./dev bench` run is contention
 with the other services for the two cores. `--message detections` sends a Detections
 of `--boxes` boxes with 6-mode trajectories instead (the LASP model's answers are ~50 KB),
 and `--receivers 1 6` repeats each route with that many receiving processes (the
-benchmark has six subscribers of detections: the four compensators, the scorer, a probe).
+benchmark has five subscribers of detections, the four compensators and the scorer;
+six is that plus one more, as when bench_probe.py watches a run).
 """
 
 from __future__ import annotations
