@@ -101,6 +101,9 @@ ENV_VARS: dict[str, str] = {
 AUTH = ("user", "password", "auth_file")  # Zenoh's transport/auth/usrpwd, empty = off
 
 
+SHM_MODE = "init"
+
+
 @dataclass(frozen=True)
 class BusConfig:
     """How to join the Zenoh network.
@@ -196,6 +199,10 @@ class BusConfig:
             ("mode", json.dumps(self.mode)),
             ("scouting/multicast/enabled", json.dumps(self.multicast_scouting)),
             ("transport/shared_memory/enabled", json.dumps(self.shared_memory)),
+            # Set up shared memory when the session opens (~20 ms once), not on the first
+            # large message: lazily, one put among a publisher's first few stalled 6-150 ms
+            # here (bench/bench_shm_first.py), a late answer at the start of every run.
+            ("transport/shared_memory/mode", json.dumps(SHM_MODE)),
             ("transport/link/tx/lease", str(int(self.lease_ms))),
             ("transport/link/tx/keep_alive", str(int(self.keep_alive))),
         ]

@@ -74,6 +74,7 @@ def test_config_keys_reach_zenoh():
     assert z.get_json("mode") == '"client"'
     assert z.get_json("scouting/multicast/enabled") == "false"
     assert z.get_json("transport/shared_memory/enabled") == "false"
+    assert BusConfig().to_zenoh().get_json("transport/shared_memory/mode") == '"init"'
     assert z.get_json("transport/link/tx/lease") == "800"
     assert z.get_json("transport/link/tx/keep_alive") == "4"
     assert z.get_json("connect/endpoints") == '["tcp/10.0.0.1:7447"]'
