@@ -19,8 +19,9 @@ from lasp.shared.settings import default
 
 log = logging.getLogger("lasp.services.compensator")
 
-SPEC = NodeSpec("compensator", subscribes=("ticks", "detections", "control", "alive"),
-                publishes=("stream", "control", "alive"))
+SPEC = NodeSpec("compensator", subscribes=("ticks", "detections", "control", "alive",
+                                              "warmup"),
+                publishes=("stream", "control", "alive", "warmup"))
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

@@ -26,8 +26,8 @@ from lasp.shared.throttle import DEFAULT_PERIOD_US, check_period
 
 log = logging.getLogger("lasp.services.detector")
 
-SPEC = NodeSpec("detector", subscribes=("frames", "control", "clock", "alive"),
-                publishes=("detections", "control", "alive"))
+SPEC = NodeSpec("detector", subscribes=("frames", "control", "clock", "alive", "warmup"),
+                publishes=("detections", "control", "alive", "warmup"))
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

@@ -31,8 +31,8 @@ from lasp.shared.settings import default
 
 log = logging.getLogger("lasp.services.replayer")
 
-SPEC = NodeSpec("replayer", subscribes=("control", "alive"),
-                publishes=("frames", "ticks", "clock", "control", "alive"))
+SPEC = NodeSpec("replayer", subscribes=("control", "alive", "warmup"),
+                publishes=("frames", "ticks", "clock", "control", "alive", "warmup"))
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

@@ -18,7 +18,7 @@ from lasp.shared.transport import BusConfig
 
 log = logging.getLogger("lasp.services.router")
 
-SPEC = NodeSpec("router", subscribes=("alive",), publishes=("alive",))
+SPEC = NodeSpec("router", subscribes=("alive", "warmup"), publishes=("alive", "warmup"))
 DEFAULT_LISTEN = "tcp/0.0.0.0:7447"
 
 

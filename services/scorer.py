@@ -33,7 +33,8 @@ from lasp.shared.settings import default
 log = logging.getLogger("lasp.services.scorer")
 
 SPEC = NodeSpec("scorer", subscribes=("ticks", "detections", "stream", "control", "clock",
-                                      "alive"), publishes=("control", "alive"))
+                                      "alive", "warmup"),
+                publishes=("control", "alive", "warmup"))
 RECORDED = ("ticks", "detections", "stream", "control")
 EXIT_CODES = {COMPLETE: 0, PARTIAL: 3, FAILED: 4}  # the run's outcome is the exit code
 

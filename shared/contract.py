@@ -63,6 +63,10 @@ CONTRACT: dict[str, Family] = {
         # Liveliness tokens: every service holds one (the Bus declares it) and watches them.
         Family("alive", "lasp/<run>/alive/<service>", None, True, False, "DATA", False,
                ("router", *_ALL), ("router", *_ALL)),
+        # Opaque bytes that set up shared memory between every pair before the run
+        # plays (the Bus sends and sinks them; shared/shm_warmup.py); no data.
+        Family("warmup", "lasp/<run>/warmup/<service>", None, True, True, "BACKGROUND", True,
+               ("router", *_ALL), ("router", *_ALL)),
     )
 }
 
@@ -114,7 +118,8 @@ def table_markdown() -> str:
     for f in CONTRACT.values():
         delivery = ("latest wins, droppable" if f.latest else
                     "reliable" if f.reliable else "droppable")
-        msg = f.message.__name__ if f.message else ("queryable" if f.name == "clock" else "token")
+        msg = f.message.__name__ if f.message else {"clock": "queryable", "warmup": "bytes"}.get(
+            f.name, "token")
         rows.append(f"| {f.name} | `{f.key}` | {msg} | {delivery} | {f.priority} | "
                     f"{', '.join(f.publishers)} | {', '.join(f.subscribers)} |")
     return "\n".join(rows)

@@ -12,7 +12,8 @@ import re
 from dataclasses import dataclass
 
 PREFIX = "lasp"
-FAMILIES = ("frames", "ticks", "clock", "detections", "stream", "control", "alive")
+FAMILIES = ("frames", "ticks", "clock", "detections", "stream", "control", "alive",
+            "warmup")
 NAME = re.compile(r"[A-Za-z0-9_.\-]{1,64}")  # a key chunk: no wildcards, no levels
 
 __all__ = ["FAMILIES", "NAME", "Topics", "check_name", "family", "label", "leaf"]
@@ -64,6 +65,9 @@ class Topics:
 
     def alive(self, service: str = "*") -> str:
         return f"{self.root}/alive/{check_name(service, 'service', wildcard=True)}"
+
+    def warmup(self, service: str = "*") -> str:
+        return f"{self.root}/warmup/{check_name(service, 'service', wildcard=True)}"
 
 
 def _parts(key: str) -> list[str]:

@@ -55,8 +55,9 @@ import zenoh
 from . import topics as _topics
 from .contract import CONTRACT, MESSAGE_OF, Family
 from .messages import Message, MessageError, decode, encode
+from .pump import pump_thread
+from .shm_warmup import ShmWarmup
 from .telemetry import Telemetry
-from .thread_names import name_os_thread
 from .topics import Topics
 
 log = logging.getLogger(__name__)
@@ -258,27 +259,6 @@ KIND_OF: dict[str, type] = dict(MESSAGE_OF)
 # -- receiving -------------------------------------------------------------------------------
 
 
-def _pump(handler: Any, on_item: Callable[[Any], None], on_end: Callable[[], None],
-          name: str) -> threading.Thread:
-    """A daemon thread feeding ``on_item`` from a Zenoh channel until it closes."""
-
-    def run() -> None:
-        name_os_thread(name)
-        try:
-            while True:
-                try:
-                    item = handler.recv()  # releases the GIL; ZError once the channel closes
-                except zenoh.ZError:
-                    return
-                on_item(item)
-        finally:
-            on_end()
-
-    th = threading.Thread(target=run, name=name, daemon=True)
-    th.start()
-    return th
-
-
 class _Decoder:
     """Decode + validate + count; one log line per dropped message (then throttled).
 
@@ -356,7 +336,7 @@ class Subscription:
                 self._sub = bus.session.declare_subscriber(key, handler)
         except zenoh.ZError as exc:
             raise BusError(f"cannot subscribe to {key}: {exc}") from None
-        self._thread = _pump(self._sub.handler, on_item, self._on_end, f"lasp-sub {key}")
+        self._thread = pump_thread(self._sub.handler, on_item, self._on_end, f"lasp-sub {key}")
         bus._register(self)
 
     def _on_end(self) -> None:
@@ -636,13 +616,23 @@ class Bus:
         self._pumps: list[threading.Thread] = []  # every subscription's pump thread
         self._finalizer = weakref.finalize(self, _close_session, self.session, self._pumps)
         self._token = None
+        self._warmup: ShmWarmup | None = None
         if self.service is not None:
             try:
+                if config.shared_memory:  # its sink before the token (shared/shm_warmup.py)
+                    self._warmup = ShmWarmup(self.session, self.topics.warmup())
                 self._token = self.session.liveliness().declare_token(
                     self.topics.alive(self.service))
+                if self._warmup is not None:
+                    self._warmup.start(self.topics.warmup(self.service), self.topics.alive())
             except zenoh.ZError as exc:
                 self._finalizer()
                 raise BusError(f"cannot declare liveliness for {self.service}: {exc}") from None
+
+    @property
+    def warmup_bursts(self) -> int:
+        """Shared-memory warm-up bursts sent so far (0 without shared memory or a service)."""
+        return self._warmup.bursts if self._warmup is not None else 0
 
     # -- bookkeeping
     def _register(self, sub: Subscription) -> None:
@@ -777,6 +767,9 @@ class Bus:
             s.close()
         for p in senders:
             p.close()
+        if self._warmup is not None:
+            self._warmup.close()
+            self._warmup = None
         if self._token is not None:
             with contextlib.suppress(zenoh.ZError):
                 self._token.undeclare()

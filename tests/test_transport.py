@@ -219,6 +219,31 @@ def test_receiving_threads_carry_their_topic_in_the_kernel(pair):
     assert wait_for(lambda: {"sub detections", "sub ticks"} <= names(), 10), names()
 
 
+def test_every_bus_warms_shared_memory_at_open_and_for_each_newcomer():
+    """shared/shm_warmup.py: a burst for every token a bus sees, at open and later."""
+    port = free_port()
+    seen: dict[str, int] = {}
+
+    def count(sample: zenoh.Sample) -> None:
+        sender = str(sample.key_expr).rsplit("/", 1)[1]
+        seen[sender] = seen.get(sender, 0) + 1
+
+    with Bus(listen_config(port), RUN, "svc-a") as a:
+        watcher = a.session.declare_subscriber(a.topics.warmup(), count)
+        assert wait_for(lambda: a.warmup_bursts >= 1, 10)  # its own token
+        with Bus(connect_config(port), RUN, "svc-b") as b:
+            assert wait_for(lambda: a.warmup_bursts >= 2, 10)  # a answered b's token
+            assert wait_for(lambda: seen.get("svc-b", 0) >= 3, 10), seen  # b's own burst
+            assert seen.get("svc-a", 0) >= 3, seen
+            assert b.warmup_bursts >= 1
+            with Bus(connect_config(port, shared_memory=False), RUN, "svc-c") as c:
+                assert c.warmup_bursts == 0  # no shared memory, nothing to warm
+                assert wait_for(lambda: a.warmup_bursts >= 3, 10)
+            time.sleep(0.3)
+            assert "svc-c" not in seen
+        watcher.undeclare()
+
+
 def test_receive_loop_survives_garbage_and_counts_it(pair):
     a, b, _ = pair
     inbox = b.subscribe(b.topics.ticks)
