@@ -92,7 +92,10 @@ def test_fixed_latency_run_garbage_and_rescore(world: Path, tmp_path: Path) -> N
     profile = fixed_profile(tmp_path / "fixed.json", 250.0)
     th, box, port = _start(world, tmp_path, "fixed", LASP_PROFILE=str(profile))
     assert wait_for(lambda: "replayer" in _pids(tmp_path, "fixed"), 60)
-    time.sleep(1.5)
+    # the garbage must reach the slowest starter too (on a loaded CI host the detector was
+    # ready only after a fixed 1.5 s + 3 s window had passed)
+    log = tmp_path / "runs" / "fixed" / "logs" / "detector.log"
+    assert wait_for(lambda: log.is_file() and " ready: " in log.read_text(), 60)
     script = _GARBAGE.format(tests=str(Path(__file__).parent), port=port, run="fixed")
     garbage = subprocess.run(
         [sys.executable, "-c", script], capture_output=True, text=True, timeout=60
