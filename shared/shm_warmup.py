@@ -7,11 +7,10 @@ use of that sender's shared memory. In a run that is the first answers of every
 compensator and the first detections, late at the start of every run. Three 4 KB
 payloads (over Zenoh's 3 KB shared-memory threshold) on a key of their own,
 `lasp/<run>/warmup/<service>`, take that cost before the run: each bus sends them
-for every service's liveliness token it sees (those there when it opens, and each
-newcomer's), its own token included, and
-receives everyone's into a ring of one that nobody reads (no Python runs for them).
-The receiving subscription is declared before the bus's own token, so a peer that
-sees the token and sends reaches it.
+for every service's liveliness token it sees (those there when it opens, its own
+included, and each newcomer's), and receives everyone's into a ring of one that
+nobody reads (no Python runs for them). The receiving subscription is declared
+before the bus's own token, so a peer that sees the token and sends reaches it.
 """
 
 from __future__ import annotations

@@ -31,6 +31,9 @@ Design points (measured on eclipse-zenoh 1.10.2, see the tests and bench/):
   judge this process, so a hung (SIGSTOPped) process' token vanishes after
   about one lease. Each process must set it — the observer's own lease does
   not help (10 s default measured).
+* **Shared-memory warm-up**: a bus with a service name sends a few small payloads
+  to every other for each liveliness token it sees, so the first real messages
+  between two processes do not pay Zenoh's shared-memory set-up (``shm_warmup.py``).
 * **Closing**: :meth:`Bus.close` (or the ``with`` block) undeclares everything
   and closes the session; blocked ``recv`` calls raise :class:`BusClosed`.
 """
