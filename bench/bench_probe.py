@@ -33,6 +33,7 @@ import numpy as np
 from lasp.experiment.launcher import BenchConfig, run_bench
 from lasp.shared.messages import Detections, Frame, MessageError, decode
 from lasp.shared.ports import free_port
+from lasp.shared.scoring.latency import stats_ms
 from lasp.shared.scoring.records import parse_records
 from lasp.shared.scoring.runlog import read_log
 
@@ -108,11 +109,12 @@ def probe(endpoint: str, run: str, nice: int, out: str, how: str, late_s: float)
 
 
 def stats(x_us: np.ndarray) -> str:
-    x = np.asarray(x_us, np.float64) / 1e3
-    if not len(x):
+    """One line of the report's delay statistics (shared/scoring/latency.py's stats_ms)."""
+    st = stats_ms(x_us)
+    if not st["count"]:
         return "nothing"
-    return (f"n {len(x):4d}  p50 {np.percentile(x, 50):6.2f}  p95 {np.percentile(x, 95):6.2f}  "
-            f"p99 {np.percentile(x, 99):6.2f} ms")
+    return (f"n {st['count']:4d}  p50 {st['p50']:6.2f}  p95 {st['p95']:6.2f}  "
+            f"p99 {st['p99']:6.2f} ms")
 
 
 def compare(run_dir: Path, rows: list) -> dict:
@@ -159,6 +161,10 @@ def main() -> int:
     data = Path(args.data)
     if not (data / "splits.json").is_file():
         print(f"error: {data} is not a generated world: run ./dev bench once", file=sys.stderr)
+        return 2
+    bad = [kv for kv in args.env if "=" not in kv]
+    if bad:
+        print(f"error: --env wants KEY=VALUE, got {bad[0]!r}", file=sys.stderr)
         return 2
     env = dict(kv.split("=", 1) for kv in args.env)
     port = free_port()
