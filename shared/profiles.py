@@ -5,7 +5,7 @@ always measured, never taken from the profile."""
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -27,6 +27,20 @@ class LatencyProfile:
     max_ms: float
     description: str = ""
     quantiles_ms: tuple[float, ...] = ()  # an empirical profile: quantiles at 0, 1/(Q-1), .., 1
+    fps: float | None = None  # the platform's published frame rate the median comes from
+
+    def scaled(self, factor: float) -> LatencyProfile:
+        """The same distribution with every latency multiplied by `factor` (time dilation:
+        a data-time profile played at rate r is padded in wall time by factor 1 / r)."""
+        if not factor > 0:
+            raise ProfileError(f"a profile scale must be > 0, got {factor}")
+        return replace(
+            self,
+            median_ms=self.median_ms * factor,
+            min_ms=self.min_ms * factor,
+            max_ms=self.max_ms * factor,
+            quantiles_ms=tuple(q * factor for q in self.quantiles_ms),
+        )
 
     def sample_ms(self, rng: np.random.Generator, n: int | None = None) -> np.ndarray | float:
         """Latency draws in ms: from the recorded quantiles if any, else the lognormal."""
@@ -58,11 +72,19 @@ def load_profile(name_or_path: str) -> LatencyProfile:
             max_ms=float(d.get("max_ms", 1e9)),
             description=str(d.get("description", "")),
             quantiles_ms=tuple(float(x) for x in d.get("quantiles_ms", ())),
+            fps=None if d.get("fps") is None else float(d["fps"]),
         )
     except (json.JSONDecodeError, KeyError, TypeError, ValueError) as exc:
         raise ProfileError(f"{path}: malformed latency profile ({exc})") from None
     if prof.median_ms <= 0 or prof.sigma < 0 or prof.min_ms > prof.max_ms:
         raise ProfileError(f"{path}: needs median_ms > 0, sigma >= 0 and min_ms <= max_ms")
+    if prof.fps is not None and not (
+        prof.fps > 0 and abs(prof.median_ms - 1000.0 / prof.fps) <= 0.01 * prof.median_ms
+    ):
+        raise ProfileError(
+            f"{path}: fps {prof.fps:g} gives a median of 1000 / fps = "
+            f"{1000.0 / prof.fps if prof.fps > 0 else float('inf'):.1f} ms, not {prof.median_ms:g}"
+        )
     if prof.quantiles_ms and any(np.diff(prof.quantiles_ms) < 0):
         raise ProfileError(f"{path}: quantiles_ms must be non-decreasing")
     return prof

@@ -221,6 +221,34 @@ def test_intention_head_modes_start_at_their_points_and_refine_per_layer() -> No
     assert head.intent_mlp[0].weight.grad.abs().sum() > 0
 
 
+def test_velocity_anchored_modes_are_constant_velocity_when_the_layers_add_nothing() -> None:
+    """traj_velocity_anchor: every mode starts on velocity x t, so with zero residuals each
+    mode is the constant-velocity path (ego frame), whatever the heading; the anchors that
+    pick the winning mode stay the intention lines."""
+    torch.manual_seed(0)
+    cfg = tiny_config(traj_velocity_anchor=True)
+    head = IntentionHead(cfg, default_intention_points(10, 6, 2.0))
+    for layer in head.layers:  # the learned residual: nothing
+        torch.nn.init.zeros_(layer.traj[-1].weight)
+        torch.nn.init.zeros_(layer.traj[-1].bias)
+    centre = torch.tensor([[[10.0, 5.0, 0.0], [-3.0, 2.0, 0.0]]])
+    yaw = torch.tensor([[0.3, 2.0]])
+    vel = torch.tensor([[[6.0, 0.0], [-1.0, 2.0]]])
+    traj, _, anchor = head(torch.randn(1, 4, cfg.embed_dims), torch.ones(1, 4, dtype=torch.bool),
+                           torch.tensor([[0, 3]]), centre, yaw, torch.tensor([[0, 8]]), vel)
+    times = torch.tensor(cfg.traj_times)
+    expected = centre[0, :, None, :2] + vel[0, :, None] * times[None, :, None]  # (P, S, 2)
+    for layer in range(cfg.traj_layers):
+        for mode in range(cfg.num_modes):
+            assert torch.allclose(traj[layer, 0, :, mode], expected, atol=1e-4)
+    assert not torch.allclose(anchor[0, :, 0], expected, atol=0.1)  # intention lines
+    off = IntentionHead(tiny_config(), default_intention_points(10, 6, 2.0))
+    off.load_state_dict(head.state_dict())
+    plain, _, _ = off(torch.randn(1, 4, cfg.embed_dims), torch.ones(1, 4, dtype=torch.bool),
+                      torch.tensor([[0, 3]]), centre, yaw, torch.tensor([[0, 8]]), vel)
+    assert torch.allclose(plain[-1], anchor, atol=1e-4)  # off: the intention lines
+
+
 def test_trajectory_loss_is_winner_take_all_on_the_nearest_anchor(world: Dataset) -> None:
     model = model_for().train()
     cfg = model.cfg

@@ -86,6 +86,25 @@ def test_profile_intervals_are_drawn_from_the_profile() -> None:
     assert np.array_equal(gaps, np.clip(np.rint(lat / FRAME_MS), 1, 10).astype(int))
 
 
+def test_profile_intervals_without_max_gap_reach_the_profiles_slowest_frame() -> None:
+    """Orin at the paper's 556 ms: k = latency / frame period (~6.7 sweeps), and the
+    profile's max (1111 ms, 13 sweeps) is a possible gap, not clipped at 4 or 6."""
+    from lasp.shared.profiles import load_profile
+
+    prof = load_profile("orin")
+    iv = IntervalConfig(profile="orin", max_gap=None)
+    assert iv.longest_gap(FRAME_MS) == round(prof.max_ms / FRAME_MS) == 13
+    gaps = iv.draw_gaps(np.random.default_rng(0), 20_000, FRAME_MS)
+    assert np.median(gaps) == round(prof.median_ms / FRAME_MS)
+    assert gaps.max() > 6  # what the old max_gap cut off
+    lat = prof.sample_ms(np.random.default_rng(0), 20_000)
+    assert np.array_equal(gaps, np.clip(np.rint(lat / FRAME_MS), 1, 13).astype(int))
+    no_profile = IntervalConfig(latency_ms=250.0, sigma=0.2, max_gap=None)
+    assert no_profile.longest_gap(FRAME_MS) == round(250.0 * math.exp(0.6) / FRAME_MS)
+    with pytest.raises(ValueError, match="min_gap <= max_gap"):
+        IntervalConfig(min_gap=3, max_gap=2)
+
+
 def test_clips_stay_in_one_scene_follow_the_gaps_and_are_deterministic(root: Path) -> None:
     ds = Dataset(root)  # both scenes
     assert len(ds.scenes) == 2

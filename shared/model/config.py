@@ -87,6 +87,10 @@ class ModelConfig:
     # trajectory loss only reaches matched queries, and the head's cost grows with
     # queries x modes, so a top-k like inference's saves most of it.
     traj_train_topk: int = 0
+    # every mode starts from the box's own constant-velocity path (velocity x t, agent frame)
+    # and the layers learn the residual, so a well-measured mover is never predicted worse
+    # than constant velocity; off: modes start on straight lines to the intention points
+    traj_velocity_anchor: bool = False
 
     # -- training-only switches (read by the training loop and the loss)
     forecast: bool = False  # supervise frame t with the labels at t + forecast_tau_s

@@ -143,6 +143,8 @@ class IntentionHead(nn.Module):
         self.register_buffer("intention_points", torch.from_numpy(pts.copy()))
         times = torch.tensor(cfg.traj_times, dtype=torch.float32)
         self.register_buffer("time_frac", times / times[-1], persistent=False)
+        self.register_buffer("times", times, persistent=False)
+        self.velocity_anchor = cfg.traj_velocity_anchor
         self.feats = c // 2
         self.intent_mlp = mlp(2 * self.feats, c, c)  # intention point, agent frame
         self.pos_mlp = mlp(3 * self.feats, c, c)  # endpoint, ego frame
@@ -184,14 +186,19 @@ class IntentionHead(nn.Module):
         pts = self.intention_points[label]  # (B, P, K, 2) agent frame
         q = self.intent_mlp(sine_embed((pts / (2 * AGENT_EXTENT_M) + 0.5).clamp(0, 1), self.feats))
         q = q + self.det_proj(sel)[:, :, None]
-        if self.vel_proj is not None and velocity is not None:
+        v_local = None
+        if velocity is not None:
             c, s = yaw.cos(), yaw.sin()  # ego axes -> agent frame (x forward)
             v = velocity.detach()
             v_local = torch.stack([c * v[..., 0] + s * v[..., 1], -s * v[..., 0] + c * v[..., 1]],
                                   -1)
+        if self.vel_proj is not None and v_local is not None:
             q = q + self.vel_proj(v_local / SPEED_SCALE_MPS)[:, :, None]
         local = pts[..., None, :] * self.time_frac[:, None]  # straight to the point: (B,P,K,S,2)
         anchor = to_ego(local, centre[..., :2], yaw)
+        if self.velocity_anchor and v_local is not None:  # constant velocity, every mode
+            cv = v_local[:, :, None, None, :] * self.times[:, None]  # (B, P, 1, S, 2)
+            local = cv.expand_as(local)
         trajs, logits = [], []
         for layer in self.layers:
             pos = self._pos(local[..., -1, :].detach(), centre, yaw)

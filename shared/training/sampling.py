@@ -30,12 +30,14 @@ class IntervalConfig:
     profile: str | None = None  # draw latencies from a platform profile instead (e.g. "orin")
     frame_ms: float | None = None  # sweep period; None: measured from the data (83 ms at 12 Hz)
     min_gap: int = 1
-    max_gap: int = 6
+    # None: as long as the latencies drawn get (the profile's max_ms, or three sigma above the
+    # lognormal's median), so a profile's slowest frames become gaps as they would be streamed
+    max_gap: int | None = 6
 
     def __post_init__(self) -> None:
         if self.latency_ms <= 0 or self.sigma < 0:
             raise ValueError("intervals need latency_ms > 0 and sigma >= 0")
-        if not 1 <= self.min_gap <= self.max_gap:
+        if self.min_gap < 1 or (self.max_gap is not None and self.max_gap < self.min_gap):
             raise ValueError("intervals need 1 <= min_gap <= max_gap")
 
     @classmethod
@@ -55,10 +57,23 @@ class IntervalConfig:
             return np.asarray(load_profile(self.profile).sample_ms(rng, n), np.float64)
         return self.latency_ms * np.exp(self.sigma * rng.standard_normal(n))
 
+    def longest_gap(self, frame_ms: float) -> int:
+        """The largest gap in sweeps a clip may have: `max_gap`, or where None the longest
+        latency the distribution draws (a profile's max_ms; 3 sigma over a lognormal)."""
+        if self.max_gap is not None:
+            return self.max_gap
+        if self.profile:
+            from ..profiles import load_profile
+
+            longest_ms = load_profile(self.profile).max_ms
+        else:
+            longest_ms = self.latency_ms * float(np.exp(3.0 * self.sigma))
+        return max(self.min_gap, int(np.rint(longest_ms / frame_ms)))
+
     def draw_gaps(self, rng: np.random.Generator, n: int, frame_ms: float) -> np.ndarray:
         """n gaps in sweeps: the drawn latencies rounded to whole sweeps, clipped."""
         k = np.rint(self.draw_latency_ms(rng, n) / frame_ms).astype(np.int64)
-        return np.clip(k, self.min_gap, self.max_gap)
+        return np.clip(k, self.min_gap, self.longest_gap(frame_ms))
 
 
 def frame_period_ms(ds: Dataset) -> float:
