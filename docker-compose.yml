@@ -84,7 +84,8 @@ services:
               "--checkpoint", "${LASP_CHECKPOINT:-/models/lasp_small.pt}",
               "--precision", "${LASP_PRECISION:-fp32}",
               "--results", "${LASP_RESULTS:-/runs/inputs/noisy_gt.json}",
-              "--profile", "${LASP_PROFILE:-orin}", "--metrics-port", "9102"]
+              "--profile", "${LASP_PROFILE:-orin}", "--rate", "${LASP_RATE:-1.0}",
+              "--metrics-port", "9102"]
     environment:
       <<: *lasp-env
       LASP_CPUS: ${LASP_CPUS:-1.0}  # the share it must find itself under (else it refuses)

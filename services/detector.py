@@ -19,7 +19,7 @@ from lasp.shared.contract import NodeSpec
 from lasp.shared.detectors.worker import ISOLATIONS, DetectionWorker, profile_of
 from lasp.shared.metrics.results_io import ResultsFormatError
 from lasp.shared.node import Node, add_node_arguments
-from lasp.shared.options import cpu_share, latency_profile
+from lasp.shared.options import cpu_share, latency_profile, playback_rate
 from lasp.shared.profiles import ProfileError
 from lasp.shared.settings import WORKER, default
 from lasp.shared.throttle import DEFAULT_PERIOD_US, check_period
@@ -60,6 +60,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="keep the compute child on the last ceil(--cpus) CPUs, leaving the "
                    "first to receiving (default on; env LASP_PIN_COMPUTE=0 turns it off)")
     p.add_argument("--seed", type=int, default=0, help="seed of the latency profile draws")
+    p.add_argument("--rate", type=playback_rate, default=default("LASP_RATE") or 1.0,
+                   help="the replayer's playback rate (env LASP_RATE, default 1): profile "
+                   "latencies are data time, so the worker pads to latency / rate of wall time "
+                   "(time dilation: a platform faster than this host, played slower)")
 
 
 def _period(v: str | int) -> int:

@@ -54,8 +54,34 @@ class LatencyProfile:
         return float(x) if n is None else x
 
 
+RATE_PREFIX = "fps:"  # `fps:4`: a streaming rate of 4 Hz, i.e. a median latency of 250 ms
+RATE_SIGMA = 0.1  # the spread of such a profile (assumed, as the platform profiles' is)
+
+
+def rate_profile(fps: float, sigma: float = RATE_SIGMA) -> LatencyProfile:
+    """A detector that answers at `fps` frames a second: median 1000 / fps ms, lognormal
+    `sigma`, clipped to [0.7, 2.0] x the median like the platform profiles (Fig. 2 sweeps)."""
+    if not (fps > 0 and np.isfinite(fps)):
+        raise ProfileError(f"a streaming rate must be > 0 frames a second, got {fps}")
+    median = 1000.0 / fps
+    return LatencyProfile(
+        name=f"{RATE_PREFIX}{fps:g}", median_ms=median, sigma=sigma, min_ms=0.7 * median,
+        max_ms=2.0 * median, fps=fps,
+        description=f"a detector at {fps:g} FPS (median {median:.1f} ms; sigma {sigma:g} "
+        "assumed)",
+    )
+
+
 def load_profile(name_or_path: str) -> LatencyProfile:
-    """A profile by name (deploy/profiles/NAME.json) or by path."""
+    """A profile by name (deploy/profiles/NAME.json), by path, or `fps:N` (a rate)."""
+    if str(name_or_path).startswith(RATE_PREFIX):
+        text = str(name_or_path)[len(RATE_PREFIX):]
+        try:
+            fps = float(text)
+        except ValueError:
+            raise ProfileError(
+                f"{name_or_path!r}: fps:N wants a number of frames a second") from None
+        return rate_profile(fps)
     path = Path(name_or_path)
     if not path.suffix:
         path = PROFILE_DIR / f"{name_or_path}.json"

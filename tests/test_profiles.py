@@ -80,3 +80,14 @@ def test_bad_profiles_are_named(tmp_path: Path) -> None:
     bad.write_text(json.dumps({"name": "b", "median_ms": -1}))
     with pytest.raises(ProfileError, match="median_ms > 0"):
         load_profile(str(bad))
+
+
+@pytest.mark.parametrize("fps", [12.0, 1.5, 1.0])
+def test_a_rate_spec_is_a_profile_of_median_1000_over_fps(fps: float) -> None:
+    p = load_profile(f"fps:{fps:g}")
+    assert p.median_ms == pytest.approx(1000.0 / fps)
+    assert p.fps == fps and p.min_ms < p.median_ms < p.max_ms
+    with pytest.raises(ProfileError, match="number of frames"):
+        load_profile("fps:fast")
+    with pytest.raises(ProfileError, match="> 0"):
+        load_profile("fps:0")

@@ -21,7 +21,9 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="run a grid of benchmark runs (CPU share x profile x network x method)",
         description=__doc__.split("\n\n")[0],
     )
-    p.add_argument("--grid", required=True, help="grid file (YAML or JSON)")
+    p.add_argument("grid_file", nargs="?", default=None, metavar="FILE",
+                   help="experiment file (YAML or JSON), e.g. deploy/experiments/paper_table4.yaml")
+    p.add_argument("--grid", default=None, help="the experiment file, as an option")
     p.add_argument("--data", default="data/synth", help="dataroot (the shipped world if missing)")
     p.add_argument("--out", default=None, help="output folder (default runs/experiments/<name>)")
     p.add_argument("--dry-run", action="store_true", help="list the points and exit")
@@ -39,8 +41,12 @@ def _experiment(args: argparse.Namespace) -> int:
         level=logging.INFO if args.verbose else logging.WARNING,
         format="%(asctime)s experiment %(message)s",
     )
+    path = args.grid_file or args.grid
+    if not path or (args.grid_file and args.grid and args.grid_file != args.grid):
+        print("error: give one experiment file (FILE or --grid FILE)", file=sys.stderr)
+        return 2
     try:
-        grid = load_grid(args.grid)
+        grid = load_grid(path)
         if args.dry_run:
             print(grid_summary(grid))
             return 0
@@ -75,7 +81,12 @@ def _experiment(args: argparse.Namespace) -> int:
             return exc.exit_code
     print()
     print(table(result))
-    bad = [f"{p['id']} ({p['status']})" for p in result["points"] if p["status"] != "ok"]
+    skipped = [f"{p['id']} ({p['error']})" for p in result["points"]
+               if p["status"] == "skipped"]
+    if skipped:
+        print(f"{len(skipped)} points not run yet: {'; '.join(skipped)}")
+    bad = [f"{p['id']} ({p['status']})" for p in result["points"]
+           if p["status"] not in ("ok", "skipped")]
     print(f"\nexperiment: {out / 'experiment.md'} (experiment.json and plots beside it)")
     if bad:
         print(f"{len(bad)} of {len(result['points'])} points did not complete: {', '.join(bad)}")

@@ -13,6 +13,17 @@ complete bench (its own run id and run folder) and summarised from its report:
     plot_latency: processing       # or end_to_end: the x axis of the latency plots
     env: {LASP_SPLIT: val}         # compose variables for every point
     timeout_s: 600                 # per point
+    dilation: auto                 # playback rate per point: auto (slower only where the
+                                   # host's compute cannot reach the profile; a LASP_RATE
+                                   # the file sets wins), or one rate for every point
+    paper: {...}                   # a table with the paper's figures (lasp/experiment/paper.py)
+
+Instead of the axes cpus / profiles / vary, `points:` may list the runs one by one, for
+experiments that pair settings rather than cross them (a checkpoint with its own rate):
+
+    points:
+      - {name: baseline-orin, profile: orin_streampetr, env: {LASP_CHECKPOINT: a.pt}}
+      - {name: lasp-orin, profile: orin, cpus: 1.0}
 
 A `net` entry other than `local` puts the detector worker on its own test host (a
 Linux network namespace joined to the rest by a veth pair, lasp.shared.netns; root
@@ -33,12 +44,13 @@ from pathlib import Path
 import yaml
 
 from lasp.shared.netns import LinkShape, netem_unavailable, netns_unavailable
-from lasp.shared.profiles import ProfileError, load_profile
+from lasp.shared.profiles import RATE_PREFIX, ProfileError, load_profile
 
 KNOWN_KEYS = {
     "name", "description", "cpus", "profiles", "net", "methods", "vary", "env", "timeout_s",
-    "plot_latency",
+    "plot_latency", "points", "dilation", "paper",
 }  # fmt: skip
+POINT_KEYS = {"name", "profile", "cpus", "env", "optional"}
 LATENCY_AXES = {  # plot_latency: which measured latency the plots put on their x axis
     "processing": ("processing_ms_p50", "detector latency p50 (ms)"),
     "end_to_end": ("end_to_end_ms_p50", "end-to-end latency p50, frame to detection (ms)"),
@@ -77,6 +89,9 @@ class Grid:
     timeout_s: float = 600.0
     description: str = ""
     plot_latency: str = "processing"
+    explicit: list[ExplicitPoint] = field(default_factory=list)  # `points:` instead of axes
+    dilation: str = "auto"  # "auto" or a playback rate, e.g. "0.25"
+    paper: dict | None = None  # the paper-table spec, checked by lasp.experiment.paper
 
     @property
     def needs_hosts(self) -> bool:
@@ -87,9 +102,21 @@ class Grid:
         return any(n.link.delay_ms for n in self.net)
 
 
+@dataclass(frozen=True)
+class ExplicitPoint:
+    """One run of a `points:` list, as written (its profile resolved)."""
+
+    name: str
+    profile: str
+    profile_arg: str
+    cpus: float
+    env: dict[str, str]
+    optional: bool = False  # a point whose checkpoint is still to be trained is skipped
+
+
 @dataclass
 class Point:
-    """One combination of the axes: one full bench run."""
+    """One combination of the axes (or one entry of `points:`): one full bench run."""
 
     index: int
     cpus: float
@@ -97,6 +124,8 @@ class Point:
     profile_arg: str
     net: Net
     vary: dict[str, str]
+    name: str = ""  # the entry's name in a `points:` list
+    optional: bool = False  # skipped (and said so) while its checkpoint does not exist
 
     @property
     def id(self) -> str:
@@ -104,7 +133,8 @@ class Point:
 
     @property
     def label(self) -> str:
-        parts = [f"cpus={self.cpus:g}", f"profile={self.profile}", f"net={self.net.name}"]
+        parts = [self.name] if self.name else []
+        parts += [f"cpus={self.cpus:g}", f"profile={self.profile}", f"net={self.net.name}"]
         parts += [f"{k}={v}" for k, v in self.vary.items()]
         return " ".join(parts)
 
@@ -171,16 +201,7 @@ def load_grid(path: str | Path) -> Grid:
     if any(c < 0 or math.isnan(c) for c in cpus):
         raise GridError(f"{p}: cpus must be >= 0")
     profiles = [str(x) for x in _list(doc, "profiles", ["orin"])]
-    args = []
-    for prof in profiles:
-        arg = prof
-        if Path(prof).suffix:  # a file: relative to the grid file
-            arg = str((p.parent / prof).resolve()) if not Path(prof).is_absolute() else prof
-        try:
-            load_profile(arg)
-        except ProfileError as exc:
-            raise GridError(f"{p}: profile {prof!r}: {exc}") from None
-        args.append(arg)
+    args = [_profile_arg(p, prof) for prof in profiles]
     nets = [_net(e, i) for i, e in enumerate(_list(doc, "net", ["local"]))]
     methods = [str(m) for m in _list(doc, "methods")]
     if len(set(methods)) != len(methods):
@@ -191,10 +212,21 @@ def load_grid(path: str | Path) -> Grid:
         raise GridError(f"{p}: vary maps compose variables to non-empty lists of values")
     if not isinstance(env, dict):
         raise GridError(f"{p}: env maps compose variables to values")
+    explicit = _explicit_points(p, doc, cpus[0])
     owned = {"LASP_CPUS", "LASP_PROFILE", "LASP_RUN", "LASP_ROUTER_PORT"}
-    for key in [*vary, *env]:
+    dilation = str(doc.get("dilation", "auto"))
+    if dilation != "auto":
+        owned.add("LASP_RATE")  # one playback rate for all: the experiment's
+        try:
+            rate = float(dilation)
+        except ValueError:
+            rate = -1.0
+        if not 0 < rate <= 1:
+            raise GridError(f"{p}: dilation is auto or a playback rate in (0, 1], got "
+                            f"{dilation!r}")
+    for key in [*vary, *env, *(k for e in explicit for k in e.env)]:
         if key in owned:
-            raise GridError(f"{p}: {key} is set by the experiment (use cpus/profiles)")
+            raise GridError(f"{p}: {key} is set by the experiment (use cpus/profiles/dilation)")
     plot_latency = str(doc.get("plot_latency", "processing"))
     if plot_latency not in LATENCY_AXES:
         raise GridError(f"{p}: plot_latency is one of {sorted(LATENCY_AXES)}")
@@ -215,11 +247,84 @@ def load_grid(path: str | Path) -> Grid:
         timeout_s=timeout_s,
         description=str(doc.get("description") or ""),
         plot_latency=plot_latency,
+        explicit=explicit,
+        dilation=dilation,
+        paper=_paper(p, doc, explicit, methods),
     )
 
 
+def _profile_arg(grid_path: Path, prof: str) -> str:
+    """What LASP_PROFILE gets for a profile as written: a name, `fps:N`, or an absolute
+    path (a file is found beside the grid file); checked by loading it."""
+    arg = prof
+    if Path(prof).suffix and not prof.startswith(RATE_PREFIX):  # a file: beside the grid
+        arg = str((grid_path.parent / prof).resolve()) if not Path(prof).is_absolute() else prof
+    try:
+        load_profile(arg)
+    except ProfileError as exc:
+        raise GridError(f"{grid_path}: profile {prof!r}: {exc}") from None
+    return arg
+
+
+def _explicit_points(p: Path, doc: dict, default_cpus: float) -> list[ExplicitPoint]:
+    """The `points:` list, checked; it replaces the cpus / profiles / vary axes."""
+    raw = doc.get("points")
+    if raw is None:
+        return []
+    crossed = sorted({"profiles", "vary", "cpus"} & set(doc))
+    if crossed:
+        raise GridError(f"{p}: points: lists every run; it cannot be crossed with {crossed} "
+                        "(give each point its own profile / cpus / env)")
+    if not isinstance(raw, list) or not raw:
+        raise GridError(f"{p}: points: is a non-empty list of runs")
+    out = []
+    for i, entry in enumerate(raw):
+        if not isinstance(entry, dict) or "profile" not in entry:
+            raise GridError(f"{p}: points[{i}] needs at least a profile")
+        unknown = set(entry) - POINT_KEYS
+        if unknown:
+            raise GridError(f"{p}: points[{i}]: unknown keys {sorted(unknown)} "
+                            f"(known: {sorted(POINT_KEYS)})")
+        env = entry.get("env") or {}
+        if not isinstance(env, dict):
+            raise GridError(f"{p}: points[{i}]: env maps compose variables to values")
+        try:
+            cpus = float(entry.get("cpus", default_cpus))
+        except (TypeError, ValueError):
+            raise GridError(f"{p}: points[{i}]: cpus must be a number") from None
+        prof = str(entry["profile"])
+        out.append(ExplicitPoint(
+            name=str(entry.get("name") or f"point{i + 1}"), profile=prof,
+            profile_arg=_profile_arg(p, prof), cpus=cpus,
+            env={str(k): str(v) for k, v in env.items()},
+            optional=bool(entry.get("optional", False)),
+        ))
+    names = [e.name for e in out]
+    if len(set(names)) != len(names):
+        raise GridError(f"{p}: points: names must be unique, got {names}")
+    return out
+
+
+def _paper(p: Path, doc: dict, explicit: list[ExplicitPoint], methods: list[str]
+           ) -> dict | None:
+    """The paper-table spec, checked against the points and methods it refers to."""
+    if doc.get("paper") is None:
+        return None
+    from .paper import PaperSpecError, check_paper_spec
+
+    try:
+        return check_paper_spec(doc["paper"], [e.name for e in explicit], methods)
+    except PaperSpecError as exc:
+        raise GridError(f"{p}: paper: {exc}") from None
+
+
 def points(grid: Grid) -> list[Point]:
-    """Every combination of the axes, in the order the file lists them."""
+    """Every combination of the axes (or the `points:` list), in the order the file lists
+    them; with several nets, each explicit point runs on each."""
+    if grid.explicit:
+        combos = itertools.product(grid.explicit, grid.net)
+        return [Point(i, e.cpus, e.profile, e.profile_arg, net, dict(e.env), e.name,
+                      e.optional) for i, (e, net) in enumerate(combos, 1)]
     keys = list(grid.vary)
     out = []
     combos = itertools.product(
@@ -234,7 +339,13 @@ def points(grid: Grid) -> list[Point]:
 
 
 def check_prerequisites(grid: Grid) -> None:
-    """Refuse a grid this machine cannot run faithfully, before any point runs."""
+    """Refuse a grid this machine cannot run faithfully, before any point runs: a missing
+    checkpoint is refused unless its point is `optional` (a model still to be trained)."""
+    for p in points(grid):
+        ckpt = {**grid.env, **p.vary}.get("LASP_CHECKPOINT")
+        if ckpt and not Path(ckpt).is_file() and not p.optional:
+            raise GridError(f"{p.id} ({p.label}): checkpoint {ckpt} does not exist; fix the "
+                            "path, or mark the point optional: true if it is still to be trained")
     if grid.needs_hosts:
         reason = netns_unavailable()
         if reason:

@@ -11,6 +11,7 @@ import math
 from pathlib import Path
 
 from .grid import LATENCY_AXES
+from .paper import paper_table, plot_paper
 from .plots import plot
 
 
@@ -28,7 +29,9 @@ def summarise(report: dict, methods: list[str]) -> dict:
     w = workers.get(wname, {}) if wname else {}
 
     def stat(key: str, q: str) -> float | None:
-        return (w.get(key) or {}).get(q)
+        # data time where the scorer gives it (a dilated run), else the wall figure
+        data_key = key.replace("_ms", "_data_ms")
+        return (w.get(data_key) or w.get(key) or {}).get(q)
 
     offline = (report.get("offline") or {}).get(wname, {}) if wname else {}
     return {
@@ -39,7 +42,8 @@ def summarise(report: dict, methods: list[str]) -> dict:
         "end_to_end_ms_p50": stat("end_to_end_ms", "p50"),
         "frame_transport_ms_p50": stat("frame_transport_ms", "p50"),
         "frame_transport_ms_p95": stat("frame_transport_ms", "p95"),
-        "fps": w.get("fps"),
+        "fps": w.get("fps_data", w.get("fps")),  # frames answered per second of data time
+        "rate": report.get("rate", 1.0),
         "frames_processed": w.get("frames_processed"),
         "played_s": report.get("played_s"),
         "drop_rate": w.get("drop_rate"),
@@ -54,11 +58,17 @@ def summarise(report: dict, methods: list[str]) -> dict:
                 "online_mAP": e["online"].get("mAP"),
                 "online_NDS": e["online"].get("NDS"),
                 "online_mATE": e["online"].get("mATE"),
+                "online_mASE": e["online"].get("mASE"),
+                "online_mAOE": e["online"].get("mAOE"),
+                "online_mAVE": e["online"].get("mAVE"),
+                "online_mAAE": e["online"].get("mAAE"),
+                "analysis_only": bool(e.get("analysis_only")),
+                "by_speed": e.get("by_speed"),
                 "ratio": e.get("online_offline_ratio"),
                 "detection_age_ms_p50": (e.get("detection_age_ms") or {}).get("p50"),
             }
             for m, e in (report.get("methods") or {}).items()
-            if m in methods
+            if m in methods or e.get("analysis_only")
         },
     }
 
@@ -67,19 +77,20 @@ def table(result: dict) -> str:
     """The experiment table (Markdown): one row per point."""
     methods = result["methods"]
     head = (
-        "| point | CPU share | profile | net | detector latency p50 / p95 (ms) | end-to-end p50 "
-        "(ms) | frame transport p50 (ms) | streaming FPS | drop rate | offline mAP | "
+        "| point | CPU share | profile | net | playback rate | detector latency p50 / p95 "
+        "(ms) | end-to-end p50 (ms) | frame transport p50 (ms) | streaming FPS | drop rate | "
+        "offline mAP | "
         + " | ".join(f"{m}: online mAP / NDS / ratio" for m in methods)
         + " |"
     )
-    lines = [head, "|" + "---|" * (10 + len(methods))]
+    lines = [head, "|" + "---|" * (11 + len(methods))]
     for p in result["points"]:
         a = p["axes"]
         s = p.get("summary")
         if p["status"] not in ("ok", "partial") or not s:
             lines.append(
-                f"| {p['id']} | {a['cpus']:g} | {a['profile']} | {a['net']} | failed: "
-                f"{p['error']} (logs `{p['logs']}`) |" + " |" * (5 + len(methods))
+                f"| {p['id']} | {a['cpus']:g} | {a['profile']} | {a['net']} | — | "
+                f"{p['status']}: {p['error']} (logs `{p['logs']}`) |" + " |" * (5 + len(methods))
             )
             continue
         cells = [
@@ -87,6 +98,7 @@ def table(result: dict) -> str:
             f"{a['cpus']:g}",
             str(a["profile"]),
             str(a["net"]),
+            f"{a.get('rate', 1.0):g}",
             f"{fmt(s['processing_ms_p50'], 1)} / {fmt(s['processing_ms_p95'], 1)}",
             fmt(s["end_to_end_ms_p50"], 1),
             fmt(s["frame_transport_ms_p50"], 1),
@@ -111,13 +123,18 @@ def markdown(result: dict) -> str:
     lines = [f"# Experiment `{result['name']}`", ""]
     if result.get("description"):
         lines += [result["description"].strip(), ""]
+    if result.get("paper"):
+        lines += [paper_table(result), "", "Plot: `paper.png`. Every run's own figures follow.",
+                  ""]
     lines += [
         f"Grid `{result['grid_file']}` on `{result['data']}`: {len(result['points'])} points, "
         f"{n_ok} completed. Each point is one full `lasp bench` run (its folder is "
         "`runs/<run>`). Detector latency is the worker's processing time per frame "
         "(start to result, achieved); end-to-end is the frame's data time to the detection "
         "reaching the scorer; streaming FPS = frames the worker answered / seconds played; "
-        "ratio = online mAP / offline mAP of the same detections.",
+        "ratio = online mAP / offline mAP of the same detections. A point played at a "
+        "playback rate below 1 emulates a platform faster than this host (time dilation): "
+        "its latencies and FPS are in data time.",
         "",
         table(result),
         "",
@@ -158,3 +175,5 @@ def write(result: dict, out: Path) -> None:
     ok = [p for p in result["points"] if p["status"] == "ok"]
     if ok:
         plot(result, out)
+        if result.get("paper"):
+            plot_paper(result, out)

@@ -18,6 +18,7 @@ import yaml
 from lasp.shared.compose import DEFAULT_COMPOSE, ComposeError, derive_compose
 from lasp.shared.netns import NetnsError, Placement, TwoHosts
 
+from .dilation_plan import Dilations, missing_checkpoint, target_fps
 from .grid import Grid, GridError, Point, check_prerequisites, points
 from .launcher import BenchConfig, run_bench
 from .report import fmt, summarise, write
@@ -30,6 +31,7 @@ def _record(grid: Grid, point: Point, out: Path) -> dict:
     run_dir = out / "runs" / run
     return {
         "id": point.id,
+        "name": point.name,
         "label": point.label,
         "run": run,
         "run_dir": str(run_dir),
@@ -46,8 +48,23 @@ def _record(grid: Grid, point: Point, out: Path) -> dict:
     }
 
 
+def point_env(grid: Grid, point: Point) -> dict[str, str]:
+    """The compose variables of one point (the playback rate is added by `run_point`); a
+    checkpoint path is made absolute, since the services do not run in this folder."""
+    env = {
+        **grid.env,
+        "LASP_CPUS": f"{point.cpus:g}",
+        "LASP_PROFILE": point.profile_arg,
+        **point.vary,
+    }
+    if env.get("LASP_CHECKPOINT"):
+        env["LASP_CHECKPOINT"] = str(Path(env["LASP_CHECKPOINT"]).resolve())
+    return env
+
+
 def run_point(
-    grid: Grid, point: Point, data: Path, out: Path, compose: Path, detectors: list[str]
+    grid: Grid, point: Point, data: Path, out: Path, compose: Path, detectors: list[str],
+    dilation: Dilations | None = None,
 ) -> dict:
     """One full bench run; never raises for a failed run (the record says what failed)."""
     rec = _record(grid, point, out)
@@ -55,12 +72,16 @@ def run_point(
     run_dir = Path(rec["run_dir"])
     if run_dir.exists():
         shutil.rmtree(run_dir)  # a previous experiment's point of the same name
-    env = {
-        **grid.env,
-        "LASP_CPUS": f"{point.cpus:g}",
-        "LASP_PROFILE": point.profile_arg,
-        **point.vary,
-    }
+    env = point_env(grid, point)
+    missing = missing_checkpoint(env)
+    if missing:
+        rec["status"], rec["error"], rec["duration_s"] = "skipped", missing, 0.0
+        return rec
+    chosen = (dilation or Dilations(grid)).for_point(point, env)
+    env["LASP_RATE"] = f"{chosen.rate:g}"
+    rec["axes"]["rate"] = chosen.rate
+    rec["axes"]["target_fps"] = target_fps(point.profile_arg)
+    rec["dilation"] = chosen.describe()
     start = time.monotonic()
     cfg = BenchConfig(
         data=data,
@@ -144,12 +165,15 @@ def run_experiment(
         "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
         "points": [],
     }
+    if grid.paper:
+        result["paper"] = grid.paper
     progress(f"experiment {grid.name}: {len(pts)} points, methods {', '.join(grid.methods)}")
+    dilations = Dilations(grid, progress)
     try:
         for point in pts:
             progress(f"[{point.index}/{len(pts)}] {point.id} {point.label}: running")
             try:
-                rec = run_point(grid, point, data, out, derived, detectors)
+                rec = run_point(grid, point, data, out, derived, detectors, dilations)
             except Exception as exc:  # a bug must not lose the other points: record it, go on
                 rec = _record(grid, point, out)
                 rec["error"] = f"internal error: {type(exc).__name__}: {exc}"
@@ -171,6 +195,8 @@ def run_experiment(
 def progress_line(rec: dict, methods: list[str]) -> str:
     """How one point went, in one line: its reason and logs if it failed."""
     s = rec.get("summary") or {}
+    if rec["status"] == "skipped":
+        return f"SKIPPED: {rec['error']}"
     if rec["status"] == "partial":
         return f"PARTIAL after {rec['duration_s']:.0f} s: {rec['error']} (logs: {rec['logs']})"
     if rec["status"] != "ok":
@@ -178,6 +204,7 @@ def progress_line(rec: dict, methods: list[str]) -> str:
     first = methods[0]
     m = s["methods"].get(first, {})
     return (
-        f"done in {rec['duration_s']:.0f} s: detector latency p50 {fmt(s['processing_ms_p50'], 1)}"
-        f" ms, {fmt(s['fps'], 2)} FPS, {first} online mAP {fmt(m.get('online_mAP'))}"
+        f"done in {rec['duration_s']:.0f} s ({rec.get('dilation', 'real time')}): detector "
+        f"latency p50 {fmt(s['processing_ms_p50'], 1)} ms, {fmt(s['fps'], 2)} FPS (data time), "
+        f"{first} online mAP {fmt(m.get('online_mAP'))}"
     )

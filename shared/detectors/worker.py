@@ -225,7 +225,12 @@ class DetectionWorker:
     """The plugin on its compute thread, under its throttle, padded to its profile."""
 
     def __init__(self, args: argparse.Namespace, profile: LatencyProfile | None) -> None:
-        self.name, self.profile = args.name, profile
+        self.name = args.name
+        self.rate = float(getattr(args, "rate", 1.0) or 1.0)
+        # the profile is in data time; played at `rate`, a data-time latency L takes L / rate
+        # of wall time (time dilation), so the padding is drawn from the profile scaled so
+        self.data_profile = profile
+        self.profile = profile.scaled(1.0 / self.rate) if profile and self.rate != 1.0 else profile
         self.runner = start_plugin(args)
         self.threads = self.runner.threads
         self.description = self.runner.description
@@ -237,7 +242,9 @@ class DetectionWorker:
     def describe(self) -> str:
         return (f"plugin {self.runner.name}, {self.threads} compute threads, throttle "
                 f"{self.runner.throttle_description}, profile "
-                f"{self.profile.name if self.profile else 'none'}")
+                f"{self.profile.name if self.profile else 'none'}"
+                + (f" (time dilation: rate {self.rate:g}, padded to latency / rate in wall "
+                   "time)" if self.rate != 1.0 else ""))
 
     def process(self, frame: Frame, arrival_us: int) -> tuple[Detections, float] | None:
         """The result for `frame` and the plugin's compute seconds, or None if it failed."""
@@ -272,6 +279,7 @@ class DetectionWorker:
                 "throttle": self.runner.throttle_description,
                 "clock_offset_us": self.clock_offset_us,
                 "profile": self.profile.name if self.profile else "",
+                "rate": self.rate,  # the playback rate the profile was dilated by
                 "description": self.description,
             },
         )

@@ -21,6 +21,8 @@ from .matching import devkit_rank, greedy_match
 
 SPEED_BINS = (0.0, 0.5, 1.0, 3.0, 8.0, np.inf)  # m/s
 DISTANCE_BINS = (0.0, 10.0, 20.0, 30.0, 40.0, np.inf)  # m from the ego
+# the report's per-method bins: standing, walking, urban and fast traffic
+ONLINE_SPEED_BINS = (0.0, 1.0, 3.0, 8.0, np.inf)  # m/s
 
 
 def _bin_label(lo: float, hi: float, unit: str) -> str:
@@ -37,11 +39,12 @@ def _medians(mask_rows: dict[str, np.ndarray], errs: dict[str, np.ndarray]) -> d
     return out
 
 
-def error_breakdown(
-    gts: Sequence[Boxes], preds: Sequence[Boxes], ego_xy: Sequence[np.ndarray],
-    match_m: float = 2.0, score_floor: float = 0.3,
-) -> dict:
-    """Median errors of matched pairs over frames (gts[i], preds[i], ego position (2,))."""
+def _matched_pairs(
+    gts: Sequence[Boxes], preds: Sequence[Boxes], match_m: float, score_floor: float,
+) -> tuple[Boxes, Boxes, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(gt, pred, g_frame, gi, pi, dist): all frames' boxes concatenated (predictions under
+    the score floor dropped) and the devkit-greedy pairs (GT index, prediction index, BEV
+    centre distance), one matching pass over every frame at once."""
     n_cls = len(DETECTION_CLASSES)
     gt = concat_boxes(list(gts))
     pr = concat_boxes(list(preds))
@@ -49,21 +52,30 @@ def error_breakdown(
     p_frame = np.repeat(np.arange(len(preds)), [len(p) for p in preds])
     keep = pr.score >= score_floor
     pr, p_frame = pr.select(keep), p_frame[keep]
+    none = np.zeros(0, np.int64)
+    if len(gt) == 0 or len(pr) == 0:
+        return gt, pr, g_frame, none, none, np.zeros(0)
+    match, dist = greedy_match(gt.center[:, :2], g_frame * n_cls + gt.label,
+                               pr.center[:, :2], p_frame * n_cls + pr.label,
+                               devkit_rank(pr.score), [match_m])
+    pi = np.flatnonzero(match[0] >= 0)
+    return gt, pr, g_frame, match[0, pi], pi, dist[0, pi]
+
+
+def error_breakdown(
+    gts: Sequence[Boxes], preds: Sequence[Boxes], ego_xy: Sequence[np.ndarray],
+    match_m: float = 2.0, score_floor: float = 0.3,
+) -> dict:
+    """Median errors of matched pairs over frames (gts[i], preds[i], ego position (2,))."""
+    gt, pr, g_frame, gi, pi, pair_dist = _matched_pairs(gts, preds, match_m, score_floor)
     result: dict = {"match_m": match_m, "score_floor": score_floor,
                     "predicted_speed": {}, "gt_pairs": 0}
     speed_pred = np.hypot(pr.velocity[:, 0], pr.velocity[:, 1])
     if len(speed_pred):
         result["predicted_speed"] = {f"p{q}": float(np.percentile(speed_pred, q))
                                      for q in (50, 90, 99)}
-    if len(gt) == 0 or len(pr) == 0:
-        return result
-    match, dist = greedy_match(gt.center[:, :2], g_frame * n_cls + gt.label,
-                               pr.center[:, :2], p_frame * n_cls + pr.label,
-                               devkit_rank(pr.score), [match_m])
-    pi = np.flatnonzero(match[0] >= 0)
     if len(pi) == 0:
         return result
-    gi = match[0, pi]
     g, p = gt.select(gi), pr.select(pi)
     origin = np.asarray(ego_xy, np.float64)[:, :2][g_frame[gi]]
     gt_speed = np.hypot(g.velocity[:, 0], g.velocity[:, 1])
@@ -71,7 +83,7 @@ def error_breakdown(
     dv = p.velocity - g.velocity
     p_speed = speed_pred[pi]
     errs = {
-        "trans_err_m": dist[0, pi],
+        "trans_err_m": pair_dist,
         "vel_err_mps": np.hypot(dv[:, 0], dv[:, 1]),
         "speed_err_mps": np.abs(p_speed - gt_speed),
         "pred_speed_mps": p_speed,
@@ -92,3 +104,39 @@ def error_breakdown(
         "by_class": _medians(by_class, errs),
     }
     return result
+
+
+def displacement_by_speed(
+    gts: Sequence[Boxes], preds: Sequence[Boxes], match_m: float = 2.0,
+    score_floor: float = 0.3, bins: Sequence[float] = ONLINE_SPEED_BINS,
+) -> dict:
+    """Centre (displacement) error of matched pairs per GT-speed bin, over frames.
+
+    Where latency hurts is in how far a moving object's box trails it; mAP over all
+    objects hides that under the parked cars. Per bin: the GT boxes of that speed (`gt`),
+    how many of them a prediction matched (`pairs`, same class, BEV centre within
+    `match_m`, greedy by score as the devkit does, predictions at or above `score_floor`),
+    `recall` = pairs / gt, and the median and mean BEV centre error of those pairs in
+    metres (None where there is no pair). GT of unknown speed (NaN velocity) is in no bin.
+    """
+    gt, _, _, gi, _, dist = _matched_pairs(gts, preds, match_m, score_floor)
+    edges = np.asarray(bins, np.float64)
+    speed = np.hypot(gt.velocity[:, 0], gt.velocity[:, 1])
+    # bin of each GT box, -1 where its speed is unknown or below the first edge
+    gt_bin = np.where(np.isfinite(speed), np.searchsorted(edges, speed, side="right") - 1, -1)
+    gt_bin = np.where(gt_bin >= len(edges) - 1, -1, gt_bin)
+    pair_bin = gt_bin[gi]
+    n_bins = len(edges) - 1
+    gt_count = np.bincount(gt_bin[gt_bin >= 0], minlength=n_bins)
+    out: dict = {"match_m": match_m, "score_floor": score_floor, "bins": {}}
+    for b, (lo, hi) in enumerate(itertools.pairwise(edges)):
+        d = dist[pair_bin == b]
+        n_gt = int(gt_count[b])
+        out["bins"][_bin_label(lo, hi, "m/s")] = {
+            "gt": n_gt,
+            "pairs": len(d),
+            "recall": len(d) / n_gt if n_gt else None,
+            "median_m": float(np.median(d)) if len(d) else None,
+            "mean_m": float(d.mean()) if len(d) else None,
+        }
+    return out

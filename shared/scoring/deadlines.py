@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..messages import Stream, Tick
+from ..messages import Detections, Stream, Tick
 from .records import RunData
 
 
@@ -53,28 +53,50 @@ def select_outputs(
     `streams` are (scorer receive time, answer) of one method; `offset_us` moves the receive
     times onto the replayer's clock, where the deadline is the query's tick wall + grace.
     """
-    by_scene: dict[str, list[tuple[int, Stream]]] = defaultdict(list)
-    for recv, s in streams:
-        by_scene[s.scene].append((recv, s))
+    pick = _latest_arrived(queries, [(recv, s.scene, s.t) for recv, s in streams],
+                           offset_us, grace_us)
+    return [(None, False) if k < 0 else (streams[k][1], streams[k][1].t != q.t)
+            for q, k in zip(queries, pick, strict=True)]
+
+
+def latest_detections(
+    queries: list[Tick], detections: list[tuple[int, Detections]], offset_us: int,
+    grace_us: float,
+) -> list[Detections | None]:
+    """For each query, the newest detection (data time t0 <= t_q) that had reached the
+    scorer by the query's deadline, None if none had: what a compensator fed by these
+    detections could have answered from (the oracle's input, by the same rule as streams)."""
+    pick = _latest_arrived(queries, [(recv, d.scene, d.t0) for recv, d in detections],
+                           offset_us, grace_us)
+    return [None if k < 0 else detections[k][1] for k in pick]
+
+
+def _latest_arrived(
+    queries: list[Tick], items: list[tuple[int, str, int]], offset_us: int, grace_us: float
+) -> list[int]:
+    """Per query, the index into `items` ((receive time, scene, data time)) of the latest
+    data time at or before t_q among those of its scene that had arrived by its deadline
+    (the first such, as logged), -1 if none had."""
+    by_scene: dict[str, list[int]] = defaultdict(list)
+    for k, (_, scene, _) in enumerate(items):
+        by_scene[scene].append(k)
     asked: dict[str, list[int]] = defaultdict(list)
     for i, q in enumerate(queries):
         asked[q.scene].append(i)
-    out: list[tuple[Stream | None, bool]] = [(None, False)] * len(queries)
+    out = [-1] * len(queries)
     for scene, rows in asked.items():
-        items = by_scene.get(scene)
-        if not items:
+        ks = by_scene.get(scene)
+        if not ks:
             continue
-        t = np.array([s.t for _, s in items], np.int64)
-        arrival = np.array([recv for recv, _ in items], np.int64) + offset_us
+        t = np.array([items[k][2] for k in ks], np.int64)
+        arrival = np.array([items[k][0] for k in ks], np.int64) + offset_us
         q_t = np.array([queries[i].t for i in rows], np.int64)
         deadline = np.array([queries[i].wall for i in rows], np.int64) + grace_us
-        ok = (t <= q_t[:, None]) & (arrival <= deadline[:, None])  # queries x answers
-        # the latest data time among the usable answers (the first such, as logged)
+        ok = (t <= q_t[:, None]) & (arrival <= deadline[:, None])  # queries x items
         best = np.argmax(np.where(ok, t, np.iinfo(np.int64).min), axis=1)
         for j, i in enumerate(rows):
-            k = int(best[j])
-            if ok[j, k]:
-                out[i] = (items[k][1], int(t[k]) != int(q_t[j]))
+            if ok[j, best[j]]:
+                out[i] = ks[int(best[j])]
     return out
 
 

@@ -23,6 +23,7 @@ class GroundTruthCache:
     def __init__(self, ds: Dataset) -> None:
         self.ds = ds
         self._cache: dict[tuple[str, int], GroundTruth | None] = {}
+        self._instance: dict[tuple[str, int], np.ndarray] = {}
         self.missing = 0
 
     def get(self, scene: str, t: int) -> GroundTruth | None:
@@ -36,7 +37,14 @@ class GroundTruthCache:
                 return None
             gt = self.ds.ground_truth(frame)
             self._cache[key] = (gt.boxes, gt.num_pts, frame.ego_to_global[:2, 3].copy())
+            self._instance[key] = gt.instance
         return self._cache[key]
+
+    def tracked(self, scene: str, t: int) -> tuple[Boxes, np.ndarray] | None:
+        """GT boxes at t with their instance ids (what the oracle follows from frame to
+        frame), None where the dataroot has no frame at t."""
+        g = self.get(scene, t)
+        return None if g is None else (g[0], self._instance[(scene, int(t))])
 
     def with_future(self, scene: str, t: int, times: np.ndarray) -> Boxes | None:
         """GT boxes at t whose traj holds their future at `times` (NaN where unknown)."""

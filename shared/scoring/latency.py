@@ -3,6 +3,11 @@
 Every delay is the difference of two wall times on one clock: the replayer's.
 The scorer's receive times are moved there by its offset (`Deadlines.offset_us`),
 a worker's by the offset it measured and sent in its `info`.
+
+Time dilation: the replayer may play at a rate r != 1 (data time advances r µs per µs
+of wall time), and a worker then pads in wall time so that its latency in data time
+follows its profile. A wall delay d is then d x r of data time, which is what the
+detections' age and the scores see; the worker figures give both (`*_data_ms`).
 """
 
 from __future__ import annotations
@@ -12,6 +17,7 @@ from collections import defaultdict
 
 import numpy as np
 
+from ..boxes import Boxes
 from ..messages import Detections, Stream, Tick
 from ..metrics import DetectionConfig
 from .deadlines import Deadlines
@@ -53,10 +59,31 @@ def played_s(queries: list[Tick]) -> float:
     return total
 
 
+def playback_rate(queries: list[Tick], fallback: float = 1.0) -> tuple[float, dict[str, float]]:
+    """(rate, per scene): data time per wall time over each scene's ticks (first to last;
+    one epoch per scene), the median over scenes; `fallback` where no scene has two ticks.
+
+    Tick walls are whole µs, so each estimate is rounded to 4 significant digits (a 1 µs
+    rounding over the shortest span of two sweeps is below that).
+    """
+    spans: dict[str, list[tuple[int, int]]] = defaultdict(list)
+    for q in queries:
+        spans[q.scene].append((q.t, q.wall))
+    by_scene = {}
+    for scene, tw in spans.items():
+        a = np.asarray(tw, np.int64)
+        dt, dw = int(a[:, 0].max() - a[:, 0].min()), int(a[:, 1].max() - a[:, 1].min())
+        if dt > 0 and dw > 0:
+            by_scene[scene] = float(f"{dt / dw:.4g}")
+    rate = float(f"{np.median(list(by_scene.values())):.4g}") if by_scene else float(fallback)
+    return rate, by_scene
+
+
 def worker_stats(
-    run: RunData, deadlines: Deadlines, n_queries: int, played: float = 0.0
+    run: RunData, deadlines: Deadlines, n_queries: int, played: float = 0.0, rate: float = 1.0
 ) -> dict[str, dict]:
-    """Per worker: frames taken and dropped, streaming rate, and each stage's delay."""
+    """Per worker: frames taken and dropped, streaming rate, and each stage's delay, in wall
+    time and (`*_data_ms`, `fps_data`) in data time at the playback `rate`."""
     out = {}
     by_worker: dict[str, list[tuple[int, Detections]]] = defaultdict(list)
     for recv, d in run.detections:
@@ -67,24 +94,30 @@ def worker_stats(
         recv = np.array([r for r, _ in items], np.int64)
         off_w = np.array([int(x.info.get("clock_offset_us", 0)) for x in d], np.int64)
         w_end = np.array([x.w_end for x in d], np.int64) + off_w
+        processing = np.array([x.w_end - x.w_start for x in d], np.float64)
+        latency = np.array([x.w_end - x.w_recv for x in d], np.float64)
+        end_to_end = recv + deadlines.offset_us - np.array(
+            [deadlines.wall_of(x.scene, x.t0) for x in d]
+        )
+        fps = len(d) / played if played > 0 else None
         out[worker] = {
             "detector": d[0].detector,
             "frames_processed": len(d),
             # streaming frame rate: frames the worker answered per second of play
-            "fps": len(d) / played if played > 0 else None,
+            "fps": fps,
+            "fps_data": fps / rate if fps is not None else None,  # per second of data time
             "frames_published": published,
             "drop_rate": float(1 - len(d) / published) if published else None,
-            "processing_ms": stats_ms(np.array([x.w_end - x.w_start for x in d])),
-            "worker_latency_ms": stats_ms(np.array([x.w_end - x.w_recv for x in d])),
+            "processing_ms": stats_ms(processing),
+            "processing_data_ms": stats_ms(processing * rate),
+            "worker_latency_ms": stats_ms(latency),
+            "worker_latency_data_ms": stats_ms(latency * rate),
             "frame_transport_ms": stats_ms(
                 np.array([x.w_recv for x in d]) + off_w - np.array([x.w_frame for x in d])
             ),
             "detection_transport_ms": stats_ms(recv + deadlines.offset_us - w_end),
-            "end_to_end_ms": stats_ms(
-                recv
-                + deadlines.offset_us
-                - np.array([deadlines.wall_of(x.scene, x.t0) for x in d])
-            ),
+            "end_to_end_ms": stats_ms(end_to_end),
+            "end_to_end_data_ms": stats_ms(end_to_end * rate),
             "cpu_share": _last_info(d, "cpu_share"),
             "threads": _last_info(d, "threads"),  # the worker's compute threads
             "throttle": _last_info(d, "throttle"),
@@ -100,20 +133,30 @@ def _last_info(d: list[Detections], key: str) -> object:
     return None
 
 
+def answer_ages_us(
+    queries: list[Tick], chosen: list[tuple[Stream | None, bool]]
+) -> np.ndarray:
+    """Per query, the data-time age (t_q - t0, µs) of the detection its answer came from,
+    NaN where the answer came from none."""
+    return np.array(
+        [
+            float(q.t - s.t0) if s is not None and s.has_source else np.nan
+            for q, (s, _) in zip(queries, chosen, strict=True)
+        ],
+        np.float64,
+    )
+
+
 def by_age(
     gt_cache: GroundTruthCache,
     queries: list[Tick],
-    chosen: list[tuple[Stream | None, bool]],
+    age_us: np.ndarray,
+    preds: list[Boxes],
     config: DetectionConfig,
 ) -> list[dict]:
     """Online mAP/mATE of the queries whose answer came from a detection of each age bin
-    (bins with fewer than three queries are left out)."""
-    age = np.array(
-        [
-            (q.t - s.t0) / 1e3 if s is not None and s.has_source else np.nan
-            for q, (s, _) in zip(queries, chosen, strict=True)
-        ]
-    )
+    (`age_us` per query, NaN for none; bins with fewer than three queries are left out)."""
+    age = np.asarray(age_us, np.float64) / 1e3
     rows = []
     for lo, hi in itertools.pairwise(AGE_BINS_MS):
         sel = np.flatnonzero((age >= lo) & (age < hi))
@@ -122,7 +165,7 @@ def by_age(
         m = detection_metrics(
             gt_cache,
             [(queries[i].scene, queries[i].t) for i in sel],
-            [chosen[i][0].boxes for i in sel],
+            [preds[i] for i in sel],
             config,
         )
         rows.append(

@@ -84,7 +84,7 @@ Summary = dict[str, Any]  # what the gauges show: queries, mAP/NDS per method, .
 def summary_of(report: RunReport) -> Summary:
     """The few numbers of a report the gauges show (what crosses from the child)."""
     online = {m: e["online"] for m, e in report.methods.items()
-              if e["online"].get("mAP") is not None}
+              if e["online"].get("mAP") is not None and not e.get("analysis_only")}
     return {
         "queries": report.queries or 0,
         "map": {m: o["mAP"] for m, o in online.items()},
@@ -96,7 +96,8 @@ def summary_of(report: RunReport) -> Summary:
 
 
 def window_summary(records: list[LogRecord], ds: Dataset, grace_ms: float) -> Summary:
-    return summary_of(score_run(parse_records(records), ds, grace_ms, with_age_bins=False))
+    return summary_of(score_run(parse_records(records), ds, grace_ms, with_age_bins=False,
+                                with_analysis=False))
 
 
 @dataclass

@@ -23,28 +23,53 @@ def _f(x: float | None, digits: int = 3) -> str:
     return "—" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{x:.{digits}f}"
 
 
-def method_rows(report: Report) -> list[dict]:
-    """One row per method, in a stable order: the bench table."""
-    report = as_dict(report)
-    names = sorted(
-        report.get("methods", {}),
-        key=lambda m: (METHOD_ORDER.index(m) if m in METHOD_ORDER else 99, m),
+def rate_of(report: Report) -> float:
+    """The run's playback rate (data time per wall time); 1 for reports from before it was
+    recorded."""
+    return float(as_dict(report).get("rate") or 1.0)
+
+
+def method_names(report: Report) -> list[str]:
+    """The report's methods in table order: the registered ones first, then others by name,
+    then the analysis-only entries (the oracle) last."""
+    methods = as_dict(report).get("methods", {})
+    return sorted(
+        methods,
+        key=lambda m: (bool(methods[m].get("analysis_only")),
+                       METHOD_ORDER.index(m) if m in METHOD_ORDER else 99, m),
     )
+
+
+def method_label(report: Report, method: str) -> str:
+    """How tables name a method: its own label where it has one (the oracle says it is
+    ground truth, for analysis only), else its name."""
+    return str(as_dict(report)["methods"][method].get("label") or method)
+
+
+def method_rows(report: Report) -> list[dict]:
+    """One row per method, in a stable order: the bench table. Latencies are data time
+    (wall x rate) when the run was played at a rate other than 1."""
+    report = as_dict(report)
     workers = report.get("workers", {})
     w = next(iter(workers.values()), {})
+    dilated = rate_of(report) != 1.0
+    lat = w.get("worker_latency_data_ms" if dilated else "worker_latency_ms") or (
+        w.get("worker_latency_ms", {}))
     rows = []
-    for m in names:
+    for m in method_names(report):
         e = report["methods"][m]
         rows.append(
             {
                 "method": m,
+                "label": method_label(report, m),
+                "analysis_only": bool(e.get("analysis_only")),
                 "online_mAP": e["online"].get("mAP"),
                 "online_NDS": e["online"].get("NDS"),
                 "online_mATE": e["online"].get("mATE"),
                 "offline_mAP": e["offline"].get("mAP"),
                 "ratio": e.get("online_offline_ratio"),
-                "latency_p50_ms": w.get("worker_latency_ms", {}).get("p50"),
-                "latency_p95_ms": w.get("worker_latency_ms", {}).get("p95"),
+                "latency_p50_ms": lat.get("p50"),
+                "latency_p95_ms": lat.get("p95"),
                 "drop_rate": w.get("drop_rate"),
                 "age_p50_ms": e["detection_age_ms"].get("p50"),
                 "unanswered": e.get("unanswered"),
@@ -81,16 +106,28 @@ def outage_table(report: Report) -> list[str]:
     return lines
 
 
+def dilation_line(report: Report) -> str:
+    """What time the latencies are in: the playback rate and the time dilation it gives."""
+    r = rate_of(report)
+    if r == 1.0:
+        return "time dilation: none (played at rate 1: data time = wall time)"
+    how = f"{1 / r:.3g}x slower" if r < 1 else f"{r:.3g}x faster"
+    return (f"time dilation: played at rate {r:g} (data time runs {how} than wall time); "
+            "latencies below are in data time = wall x rate")
+
+
 def format_table(report: Report) -> str:
-    """The per-method table as Markdown (also printed by `lasp bench`)."""
+    """The per-method table as Markdown (also printed by `lasp bench`); the analysis-only
+    oracle row is labelled so, and last."""
+    unit = "ms" if rate_of(report) == 1.0 else "ms, data time"
     head = (
         "| method | online mAP | online NDS | online mATE | offline mAP | online/offline "
-        "| latency p50 (ms) | latency p95 (ms) | drop rate | detection age p50 (ms) |"
+        f"| latency p50 ({unit}) | latency p95 ({unit}) | drop rate | detection age p50 (ms) |"
     )
     lines = [head, "|" + "---|" * 10]
     for r in method_rows(report):
-        name = r["method"] if not r["marked"] else (
-            f"{r['method']} (**{r['marked']}**; {r['unanswered']} unanswered, "
+        name = r["label"] if not r["marked"] else (
+            f"{r['label']} (**{r['marked']}**; {r['unanswered']} unanswered, "
             f"{r['stale']} stale, {r['late']} late)")
         lines.append(
             f"| {name} | {_f(r['online_mAP'])} | {_f(r['online_NDS'])} | "
@@ -101,10 +138,39 @@ def format_table(report: Report) -> str:
     return "\n".join(lines)
 
 
+def speed_table(report: Report) -> list[str]:
+    """Matched centre error of each method's online answers per GT-speed bin (Markdown
+    lines; none if no method has a breakdown)."""
+    report = as_dict(report)
+    names = [m for m in method_names(report) if report["methods"][m].get("by_speed")]
+    if not names:
+        return []
+    first = report["methods"][names[0]]["by_speed"]
+    bins = list(first["bins"])
+    lines = [
+        "| method | " + " | ".join(f"GT {b}" for b in bins) + " |",
+        "|" + "---|" * (len(bins) + 1),
+    ]
+    for m in names:
+        cells = report["methods"][m]["by_speed"]["bins"]
+        lines.append(f"| {method_label(report, m)} | " + " | ".join(
+            f"{_f(c['median_m'], 2)} m (n={c['pairs']}, recall {_f(c['recall'], 2)})"
+            if c["pairs"] else f"— (n=0 of {c['gt']})" for c in (cells[b] for b in bins))
+            + " |")
+    return ["## Online error by ground-truth speed", "",
+            f"Median BEV centre error of matched pairs (same class, within "
+            f"{first['match_m']:g} m, greedy by score, score >= {first['score_floor']:g}) at "
+            "each query time; n = pairs, recall = pairs / GT boxes of that speed. The "
+            "oracle moves each detection by the true motion of its object: what is left "
+            "in its row is the detector's own error.", "", *lines, ""]
+
+
 def markdown(report: Report) -> str:
     """report.md: the table, each worker's delays, the replayer's timing, trajectories."""
     report = as_dict(report)
     lines = [f"# LASP-Stream run `{report.get('run')}`", ""]
+    if "rate" in report:
+        lines += [f"**{dilation_line(report)}**", ""]
     if report.get("detector"):
         lines += [f"**Detector:** {report['detector']}", ""]
     if report.get("error"):
@@ -123,6 +189,13 @@ def markdown(report: Report) -> str:
         format_table(report),
         "",
     ]
+    if any(e.get("analysis_only") for e in report.get("methods", {}).values()):
+        lines += ["The oracle row is ground truth, for analysis only: each detection that "
+                  "had arrived, moved by the true motion of the object it matches from its "
+                  "data time to the query time (the most any compensator can win back from "
+                  "these detections). It is no compensator of the run.", ""]
+    lines += speed_table(report)
+    dilated = rate_of(report) != 1.0
     for name, w in report.get("workers", {}).items():
         lines += [
             f"## Worker `{name}` ({w.get('detector')})",
@@ -139,10 +212,18 @@ def markdown(report: Report) -> str:
             "end_to_end_ms",
         ):
             s = w[key]
+            data = w.get(key.replace("_ms", "_data_ms")) if dilated else None
             lines.append(
                 f"- {key.replace('_ms', '').replace('_', ' ')}: p50 {_f(s['p50'], 2)} ms, "
                 f"p95 {_f(s['p95'], 2)} ms, max {_f(s['max'], 2)} ms"
+                + (" wall" if dilated else "")
+                + (f"; data time p50 {_f(data['p50'], 2)} ms, p95 {_f(data['p95'], 2)} ms, "
+                   f"max {_f(data['max'], 2)} ms" if data else "")
             )
+        if w.get("fps") is not None:
+            lines.append(f"- streaming rate {_f(w['fps'], 2)} frames per second of play"
+                         + (f" ({_f(w.get('fps_data'), 2)} per second of data time)"
+                            if dilated else ""))
         lines.append("")
     rp = report.get("replayer")
     if rp:
@@ -230,7 +311,7 @@ def _plots(report: dict, out: Path, latencies_ms: dict[str, np.ndarray]) -> None
         rows = e.get("mAP_by_age_ms") or []
         if rows:
             x = [(r["age_ms"][0] + (r["age_ms"][1] or r["age_ms"][0] + 200)) / 2 for r in rows]
-            ax.plot(x, [r["mAP"] for r in rows], marker="o", label=method)
+            ax.plot(x, [r["mAP"] for r in rows], marker="o", label=e.get("label") or method)
     ax.set_xlabel("age of the detection used at the query (ms)")
     ax.set_ylabel("online mAP")
     ax.set_title("Score vs detection age")
@@ -244,7 +325,7 @@ def _plots(report: dict, out: Path, latencies_ms: dict[str, np.ndarray]) -> None
     x = np.arange(len(rows))
     ax.bar(x - 0.2, [r["online_mAP"] or 0 for r in rows], 0.4, label="online mAP")
     ax.bar(x + 0.2, [r["offline_mAP"] or 0 for r in rows], 0.4, label="offline mAP")
-    ax.set_xticks(x, [r["method"] for r in rows], rotation=15)
+    ax.set_xticks(x, [r["label"] for r in rows], rotation=15, fontsize=7)
     ax.set_ylabel("mAP")
     ax.set_title("Online vs offline per method")
     ax.legend()

@@ -62,6 +62,8 @@ class RunReport:
     classes: list[str] | None = None
     error: str | None = None
     played_s: float | None = None
+    rate: float = 1.0  # playback rate: data time per wall time (time dilation = 1 / rate)
+    rate_by_scene: dict[str, float] | None = None  # only where the scenes' rates differ
     replayer: dict | None = None  # the replayer's end-of-stream counts
     offline: dict[str, dict] = field(default_factory=dict)  # worker -> metrics
     trajectory: dict | None = None
@@ -94,6 +96,12 @@ class RunReport:
         else:
             d |= {
                 "played_s": self.played_s,
+                "rate": self.rate,
+                "time_dilation": 1.0 / self.rate,
+            }
+            if self.rate_by_scene is not None:
+                d["rate_by_scene"] = self.rate_by_scene
+            d |= {
                 "replayer": self.replayer,
                 "offline": self.offline,
                 "trajectory": self.trajectory,

@@ -1,0 +1,65 @@
+"""Each point's playback rate: the grid's fixed rate, or chosen from the host's compute.
+
+`dilation: auto` measures the LASP model's per-frame compute on this host once per
+checkpoint (lasp.experiment.dilation.host_compute_ms) and plays a point slower only
+where its profile is faster than that compute; a stand-in detector (`replay`) computes
+nothing and always plays in real time.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from pathlib import Path
+
+from lasp.shared.profiles import load_profile
+
+from .dilation import Dilation, choose_rate, host_compute_ms
+from .grid import Grid, Point
+
+SHIPPED_CHECKPOINT = Path(__file__).resolve().parents[2] / "deploy" / "models" / "lasp_small.pt"
+
+
+def missing_checkpoint(env: dict[str, str]) -> str | None:
+    """Why a point cannot run yet: the checkpoint it names does not exist (a model that
+    is still to be trained); None if it can."""
+    ckpt = env.get("LASP_CHECKPOINT")
+    if ckpt and not Path(ckpt).is_file():
+        return f"checkpoint {ckpt} does not exist (yet): train it first"
+    return None
+
+
+def target_fps(profile_arg: str) -> float | None:
+    """The frame rate a profile asks for: its published FPS, else 1000 / its median."""
+    if profile_arg.lower() in ("", "none"):
+        return None
+    p = load_profile(profile_arg)
+    return p.fps if p.fps else 1000.0 / p.median_ms
+
+
+class Dilations:
+    """The rate of every point of one grid, measuring each checkpoint's compute once."""
+
+    def __init__(self, grid: Grid, progress: Callable[[str], None] = print) -> None:
+        self.grid = grid
+        self.progress = progress
+        self._compute: dict[str, float] = {}
+
+    def for_point(self, point: Point, env: dict[str, str]) -> Dilation:
+        if self.grid.dilation != "auto":
+            return Dilation(float(self.grid.dilation), None, math.nan)
+        if env.get("LASP_RATE"):  # the file chose this point's rate itself
+            return Dilation(float(env["LASP_RATE"]), None, math.nan)
+        if point.profile_arg.lower() in ("", "none"):
+            return Dilation(1.0, None, math.nan)
+        profile = load_profile(point.profile_arg)
+        if env.get("LASP_DETECTOR", "lasp") != "lasp":
+            return choose_rate(profile, None)  # a stand-in: no compute to dilate for
+        ckpt = env.get("LASP_CHECKPOINT") or str(SHIPPED_CHECKPOINT)
+        if ckpt not in self._compute:
+            threads = max(1, math.ceil(point.cpus)) if point.cpus > 0 else 1
+            precision = env.get("LASP_PRECISION", "fp32")
+            self._compute[ckpt] = host_compute_ms(ckpt, threads, precision)
+            self.progress(f"host compute of {Path(ckpt).name}: p90 {self._compute[ckpt]:.0f} ms "
+                          "a frame (for the playback rate of faster profiles)")
+        return choose_rate(profile, self._compute[ckpt])

@@ -1,0 +1,72 @@
+"""The oracle compensator: detections moved by the true motion of what they detected.
+
+For analysis only, never a method a deployment could run: it reads ground truth,
+which never travels on the bus, so it lives scorer-side (shared/scoring/score.py
+builds it from the run log). Each detection is matched to the ground truth at its
+own data time t0 (same class, BEV centre within `match_m`, greedy by score as the
+devkit does) and moved by that object's ground-truth displacement and turn from t0
+to the query time; an unmatched box, or one whose object is gone by then, stays
+where it is. The detector's own errors (offset, size, score, misses, false alarms)
+are kept, so its online mAP is the most any compensator can win back from these
+detections: the headroom left to compensation.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+from ..boxes import Boxes
+from ..geometry import wrap_angle
+from ..metrics.matching import devkit_rank, greedy_match
+
+NAME = "oracle"
+LABEL = "oracle (ground truth; analysis only)"  # how every table names it
+
+TrackedTruth = tuple[Boxes, np.ndarray]  # GT boxes of one frame and their instance ids
+
+
+class OracleMove(NamedTuple):
+    """The moved boxes, how many matched a GT object at t0, and how many of those moved
+    (their object still exists at the query time)."""
+
+    boxes: Boxes
+    matched: int
+    moved: int
+
+
+def oracle_move(
+    boxes: Boxes, gt_from: TrackedTruth, gt_to: TrackedTruth, match_m: float = 2.0
+) -> OracleMove:
+    """`boxes` (detected at the time of `gt_from`) moved to the time of `gt_to`.
+
+    A matched box is translated by its object's GT centre displacement (x, y, z), turned
+    by its GT yaw change and given its GT velocity at the query time (kept where that is
+    unknown); score, class, size and attribute stay. Trajectories are dropped: they were
+    predicted from t0 and mean nothing once the box has moved.
+    """
+    from_boxes, from_id = gt_from
+    to_boxes, to_id = gt_to
+    out = Boxes(
+        boxes.center.copy(), boxes.size, boxes.yaw.copy(), boxes.velocity.copy(), boxes.label,
+        boxes.score, boxes.attribute,
+    )
+    if len(boxes) == 0 or len(from_boxes) == 0:
+        return OracleMove(out, 0, 0)
+    # one sample: the group is the class alone
+    match, _ = greedy_match(from_boxes.center[:, :2], from_boxes.label, boxes.center[:, :2],
+                            boxes.label, devkit_rank(boxes.score), [match_m])
+    pi = np.flatnonzero(match[0] >= 0)
+    gi = match[0, pi]
+    # where each matched object is at the query time (instance ids are unique in a frame)
+    order = np.argsort(to_id, kind="stable")
+    pos = np.searchsorted(to_id[order], from_id[gi])
+    pos = np.minimum(pos, max(len(to_id) - 1, 0))
+    alive = (to_id[order][pos] == from_id[gi]) if len(to_id) else np.zeros(len(gi), bool)
+    pi, gi, ti = pi[alive], gi[alive], order[pos[alive]]
+    out.center[pi] += to_boxes.center[ti] - from_boxes.center[gi]
+    out.yaw[pi] = wrap_angle(out.yaw[pi] + to_boxes.yaw[ti] - from_boxes.yaw[gi])
+    v = to_boxes.velocity[ti]
+    out.velocity[pi] = np.where(np.isfinite(v), v, out.velocity[pi])
+    return OracleMove(out, len(alive), len(pi))
