@@ -42,8 +42,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--profile", type=latency_profile, default=None,
                    help="latency profile (LASP_PROFILE): a name in deploy/profiles, e.g. orin, "
                    "a file, or none")
-    p.add_argument("--rate", type=playback_rate, default=None,
-                   help=f"playback rate, > 0 and <= {MAX_RATE:g} (LASP_RATE, default 1)")
+    p.add_argument("--rate", type=_rate_or_auto, default=None,
+                   help=f"playback rate, > 0 and <= {MAX_RATE:g} (LASP_RATE, default 1), or "
+                   "auto: slower than real time where the profile is faster than this host's "
+                   "measured compute (time dilation; latencies stay the profile's in data time)")
     p.add_argument("--split", default=None, help="scenes to play (LASP_SPLIT, default val)")
     p.add_argument("--grace-ms", type=grace_ms, default=None,
                    help="scoring grace in ms, >= 0 (LASP_GRACE_MS)")
@@ -64,6 +66,25 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_bench)
 
 
+def _rate_or_auto(v: str) -> float | str:
+    return "auto" if str(v).strip().lower() == "auto" else playback_rate(v)
+
+
+def _auto_rate(args: argparse.Namespace) -> float:
+    """The playback rate `--rate auto` picks for this profile and checkpoint on this host."""
+    from lasp.experiment.dilation import choose_rate, host_compute_ms
+    from lasp.experiment.dilation_plan import SHIPPED_CHECKPOINT
+    from lasp.shared.profiles import NO_PROFILE, load_profile
+
+    profile = args.profile or "orin"
+    if profile.lower() in NO_PROFILE or (args.detector or "lasp") != "lasp":
+        return 1.0
+    compute = host_compute_ms(args.checkpoint or SHIPPED_CHECKPOINT, 1, args.precision or "fp32")
+    chosen = choose_rate(load_profile(profile), compute)
+    print(f"--rate auto: {chosen.describe()}", file=sys.stderr)
+    return chosen.rate
+
+
 def _bench(args: argparse.Namespace) -> int:
     from lasp.experiment.launcher import BenchConfig, run_bench
     from lasp.experiment.signals import Interrupted, owned_signals
@@ -82,6 +103,8 @@ def _bench(args: argparse.Namespace) -> int:
 
         print(f"generating the synthetic world in {data} ({BENCH_WORLD})", file=sys.stderr)
         generate(SynthConfig(out=str(data), **BENCH_WORLD), progress=True)
+    if args.rate == "auto":
+        args.rate = _auto_rate(args)
     env = {}
     for key, val in (
         ("LASP_CPUS", args.cpus),

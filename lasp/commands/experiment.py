@@ -26,6 +26,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--grid", default=None, help="the experiment file, as an option")
     p.add_argument("--data", default="data/synth", help="dataroot (the shipped world if missing)")
     p.add_argument("--out", default=None, help="output folder (default runs/experiments/<name>)")
+    p.add_argument("--detector", default=None, choices=("lasp", "replay"),
+                   help="run every point with this detector plugin (replay: the noisy-GT "
+                   "stand-in, to read a result without the model; output <name>-replay)")
     p.add_argument("--dry-run", action="store_true", help="list the points and exit")
     p.add_argument("--verbose", action="store_true", help="show the launcher's log lines")
     p.set_defaults(func=_experiment)
@@ -47,6 +50,9 @@ def _experiment(args: argparse.Namespace) -> int:
         return 2
     try:
         grid = load_grid(path)
+        if args.detector:
+            grid.env["LASP_DETECTOR"] = args.detector
+            grid.name = f"{grid.name}-{args.detector}" if args.detector == "replay" else grid.name
         if args.dry_run:
             print(grid_summary(grid))
             return 0

@@ -338,12 +338,22 @@ def points(grid: Grid) -> list[Point]:
     return out
 
 
+REPO = Path(__file__).resolve().parents[2]
+
+
+def checkpoint_path(value: str) -> Path:
+    """A LASP_CHECKPOINT as written in an experiment file: relative to the repository
+    root (where deploy/models is), or absolute."""
+    path = Path(value)
+    return path if path.is_absolute() else REPO / path
+
+
 def check_prerequisites(grid: Grid) -> None:
     """Refuse a grid this machine cannot run faithfully, before any point runs: a missing
     checkpoint is refused unless its point is `optional` (a model still to be trained)."""
     for p in points(grid):
         ckpt = {**grid.env, **p.vary}.get("LASP_CHECKPOINT")
-        if ckpt and not Path(ckpt).is_file() and not p.optional:
+        if ckpt and not checkpoint_path(ckpt).is_file() and not p.optional:
             raise GridError(f"{p.id} ({p.label}): checkpoint {ckpt} does not exist; fix the "
                             "path, or mark the point optional: true if it is still to be trained")
     if grid.needs_hosts:

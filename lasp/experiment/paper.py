@@ -32,6 +32,7 @@ METRICS = {  # column key -> (header, where in a point's summary, digits)
     "ratio": ("online / offline", "ratio", 3),
     "age_ms": ("detection age p50 (ms)", "detection_age_ms_p50", 0),
 }
+ORACLE = "oracle"  # the scorer's headroom row (ground truth; analysis only), in every run
 WORKER_KEYS = {"fps", "processing_ms_p50", "offline_mAP"}  # read from the point, not the method
 FIGURES = ("bars", "rate")
 
@@ -61,7 +62,7 @@ def check_paper_spec(spec: object, point_names: list[str], methods: list[str]) -
     for i, row in enumerate(rows):
         if not isinstance(row, dict) or not {"label", "method"} <= set(row):
             raise PaperSpecError(f"rows[{i}] needs a label and a method")
-        if row["method"] not in methods:
+        if row["method"] not in [*methods, ORACLE]:
             raise PaperSpecError(f"rows[{i}]: method {row['method']!r} is not in methods")
         if point_names and row.get("point") not in point_names:
             raise PaperSpecError(f"rows[{i}]: point {row.get('point')!r} is not one of "
@@ -104,7 +105,7 @@ def paper_rows(result: dict) -> list[dict]:
     if spec["figure"] == "rate" and not rows:  # every point, every method
         rows = [{"label": f"{p.get('name') or p['id']}: {m}", "point": p.get("name"),
                  "method": m, "paper": {}, "note": ""}
-                for p in result["points"] for m in result["methods"]]
+                for p in result["points"] for m in [*result["methods"], ORACLE]]
     out = []
     for row in rows:
         point = _point_of(result, row["point"])
@@ -120,9 +121,34 @@ def paper_rows(result: dict) -> list[dict]:
     return out
 
 
+def rate_table(result: dict) -> str:
+    """Fig. 2 as a table: one row per streaming rate, every method's online mAP."""
+    methods = [*result["methods"], ORACLE]
+    lines = ["| streaming rate (Hz) | latency p50 (ms, data time) | playback rate | offline mAP | "
+             + " | ".join(f"{m}{' (analysis only)' if m == ORACLE else ''}" for m in methods)
+             + " |", "|" + "---|" * (4 + len(methods))]
+    for p in result["points"]:
+        a = p.get("axes") or {}
+        target = a.get("target_fps")
+        head = f"{target:g}" if target else p.get("name") or p["id"]
+        if p["status"] not in ("ok", "partial") or not p.get("summary"):
+            lines.append(f"| {head} | {p['status']}: {p.get('error')} |"
+                         + " |" * (2 + len(methods)))
+            continue
+        cells = [head, _fmt(_value(p, methods[0], "latency_ms"), 0),
+                 f"{a.get('rate', 1.0):g}", _fmt(_value(p, methods[0], "offline_mAP"), 3)]
+        cells += [_fmt(_value(p, m, "mAP"), 3) for m in methods]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 def paper_table(result: dict) -> str:
     """Markdown: one row per paper row, each column as `ours (paper)`."""
     spec = result["paper"]
+    if spec["figure"] == "rate" and not spec["rows"]:
+        title = [f"### {spec['title']}", ""] if spec["title"] else []
+        reading = ["", spec["reading"]] if spec["reading"] else []
+        return "\n".join([*title, rate_table(result), *reading])
     cols = spec["columns"]
     lines = []
     if spec["title"]:

@@ -19,7 +19,7 @@ from lasp.shared.compose import DEFAULT_COMPOSE, ComposeError, derive_compose
 from lasp.shared.netns import NetnsError, Placement, TwoHosts
 
 from .dilation_plan import Dilations, missing_checkpoint, target_fps
-from .grid import Grid, GridError, Point, check_prerequisites, points
+from .grid import Grid, GridError, Point, check_prerequisites, checkpoint_path, points
 from .launcher import BenchConfig, run_bench
 from .report import fmt, summarise, write
 from .signals import Interrupted
@@ -58,7 +58,7 @@ def point_env(grid: Grid, point: Point) -> dict[str, str]:
         **point.vary,
     }
     if env.get("LASP_CHECKPOINT"):
-        env["LASP_CHECKPOINT"] = str(Path(env["LASP_CHECKPOINT"]).resolve())
+        env["LASP_CHECKPOINT"] = str(checkpoint_path(env["LASP_CHECKPOINT"]))
     return env
 
 
