@@ -441,3 +441,29 @@ def test_lasp_plugin_streams_global_boxes_with_memory_and_resets(root: Path,
     det.detect(_frame_input(b[3]))
     again = det.detect(_frame_input(a[0]))
     assert np.allclose(again.center, outs[0].center, atol=1e-4)
+
+
+def test_a_forecasting_target_is_the_box_at_t_plus_tau(root: Path) -> None:
+    """The forecasting baseline (StreamYOLO-style, Table IV): frame t is supervised with the
+    ground truth of the sweep nearest t + tau, expressed in frame t's ego frame."""
+    from lasp.shared.model.inputs import frame_targets
+
+    ds = Dataset(root)
+    tau_s = 0.556
+    sampler = ClipSampler(ds, 2, IntervalConfig(latency_ms=250.0, sigma=0.0), forecast=True,
+                          forecast_tau_s=tau_s)
+    cfg = tiny_config(forecast=True, forecast_tau_s=tau_s)
+    clip = sampler.sample(step_rng(3, 0))
+    for frame, label in zip(clip.frames, clip.labels, strict=True):
+        assert label.scene_token == frame.scene_token
+        assert abs(label.timestamp - frame.timestamp - tau_s * 1e6) <= FRAME_MS * 1e3 / 2 + 1
+        target = frame_targets(ds, frame, cfg, label_frame=label)
+        gt_later = ds.ground_truth(label).boxes
+        # back to the global frame: the targets are the later boxes, not frame t's
+        pose = frame.ego_to_global
+        centre = target.center.numpy().astype(np.float64) @ pose[:3, :3].T + pose[:3, 3]
+        d = np.linalg.norm(centre[:, None, :2] - gt_later.center[None, :, :2], axis=-1)
+        assert len(centre) and d.min(axis=1).max() < 1e-3
+        now = ds.ground_truth(frame).boxes
+        moved = np.linalg.norm(centre[:, None, :2] - now.center[None, :, :2], axis=-1).min(1)
+        assert moved.max() > 0.5  # something moved over tau: the target is not frame t's box
