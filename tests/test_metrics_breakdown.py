@@ -6,7 +6,7 @@ import numpy as np
 
 from lasp.shared.boxes import Boxes
 from lasp.shared.classes import CLASS_INDEX
-from lasp.shared.metrics.breakdown import error_breakdown
+from lasp.shared.metrics.breakdown import displacement_by_speed, error_breakdown
 from lasp.shared.metrics.detection import concat_boxes
 
 
@@ -50,3 +50,36 @@ def test_a_wrong_class_or_a_far_prediction_is_no_pair() -> None:
     out = error_breakdown([gt], [pr], [np.zeros(2)])
     assert out["gt_pairs"] == 0 and "by_speed" not in out
     assert error_breakdown([], [], [])["gt_pairs"] == 0
+
+
+def test_displacement_by_speed_counts_pairs_per_gt_speed_bin() -> None:
+    # frame 0: a parked car, a cyclist at 2 m/s, a car at exactly 3 m/s (bin 3-8, edges
+    # belong to the bin above) and a car of unknown speed (in no bin)
+    gt0 = concat_boxes([boxes([(0, 0)], [(0, 0)], "car"),
+                        boxes([(10, 0)], [(2, 0)], "bicycle"),
+                        boxes([(20, 0)], [(0, 3)], "car"),
+                        boxes([(40, 0)], [(np.nan, np.nan)], "car")])
+    pr0 = concat_boxes([boxes([(0.1, 0)], [(0, 0)], "car"),
+                        boxes([(10, 0.5)], [(2, 0)], "bicycle"),
+                        boxes([(20, 1.0)], [(0, 3)], "car"),
+                        boxes([(40, 0)], [(0, 0)], "car")])
+    # frame 1: a truck at 12 m/s seen 1.5 m behind, one at 9 m/s missed (its box is a car),
+    # and the car at 3 m/s again, 0.4 m off
+    gt1 = concat_boxes([boxes([(0, 0)], [(12, 0)], "truck"),
+                        boxes([(0, 30)], [(9, 0)], "truck"),
+                        boxes([(20, 0)], [(0, 3)], "car")])
+    pr1 = concat_boxes([boxes([(-1.5, 0)], [(0, 0)], "truck"),
+                        boxes([(0, 30)], [(9, 0)], "car"),
+                        boxes([(20.4, 0)], [(0, 3)], "car")])
+    out = displacement_by_speed([gt0, gt1], [pr0, pr1])
+    bins = out["bins"]
+    assert list(bins) == ["0-1 m/s", "1-3 m/s", "3-8 m/s", "8+ m/s"]
+    assert [(b["gt"], b["pairs"]) for b in bins.values()] == [(1, 1), (1, 1), (2, 2), (2, 1)]
+    assert np.isclose(bins["0-1 m/s"]["median_m"], 0.1)
+    assert np.isclose(bins["1-3 m/s"]["mean_m"], 0.5)
+    assert np.isclose(bins["3-8 m/s"]["median_m"], 0.7)  # of 1.0 and 0.4
+    assert np.isclose(bins["3-8 m/s"]["mean_m"], 0.7)
+    assert np.isclose(bins["8+ m/s"]["median_m"], 1.5) and bins["8+ m/s"]["recall"] == 0.5
+    empty = displacement_by_speed([gt1], [Boxes.empty()])["bins"]["8+ m/s"]
+    assert empty == {"gt": 2, "pairs": 0, "recall": 0.0, "median_m": None, "mean_m": None}
+    assert displacement_by_speed([], [])["bins"]["0-1 m/s"]["recall"] is None

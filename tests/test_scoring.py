@@ -110,6 +110,11 @@ def test_score_run_rewards_fresh_answers(synth_root: Path, tmp_path: Path) -> No
     assert fresh["online_offline_ratio"] == pytest.approx(
         fresh["online"]["mAP"] / report.offline["w"]["mAP"]
     )
+    # the detections' analysis-only oracle row: fresh detections need no moving
+    oracle = report.methods["oracle"]
+    assert oracle["analysis_only"] and oracle["online"]["mAP"] > 0.95 and "marked" not in oracle
+    assert sum(b["pairs"] for b in fresh["by_speed"]["bins"].values()) > 0
+    assert report.to_dict()["rate"] == 1.0
 
 
 def test_torn_tail_is_skipped_and_garbage_refused(tmp_path: Path) -> None:

@@ -123,6 +123,12 @@ def markdown(result: dict) -> str:
     lines = [f"# Experiment `{result['name']}`", ""]
     if result.get("description"):
         lines += [result["description"].strip(), ""]
+    prov = result.get("provenance")
+    if prov:
+        commit = (prov["commit"] or "?")[:10]
+        lines += [f"Run {prov['date']} on {prov['machine']}, commit `{commit}`"
+                  + (" (with uncommitted changes)" if prov.get("dirty") else "")
+                  + f": `{prov['command']}`", ""]
     if result.get("paper"):
         lines += [paper_table(result), "", "Plot: `paper.png`. Every run's own figures follow.",
                   ""]

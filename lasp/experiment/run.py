@@ -21,6 +21,7 @@ from lasp.shared.netns import NetnsError, Placement, TwoHosts
 from .dilation_plan import Dilations, missing_checkpoint, target_fps
 from .grid import Grid, GridError, Point, check_prerequisites, checkpoint_path, points
 from .launcher import BenchConfig, run_bench
+from .provenance import provenance
 from .report import fmt, summarise, write
 from .signals import Interrupted
 
@@ -163,6 +164,7 @@ def run_experiment(
         "plot_latency": grid.plot_latency,
         "compose": str(derived),
         "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+        "provenance": provenance(),
         "points": [],
     }
     if grid.paper:
