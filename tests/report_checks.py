@@ -10,3 +10,9 @@ def assert_every_tick_answered(report: dict) -> None:
     for method, e in report["methods"].items():
         assert e["missing"] == 0, (method, e["missing"], report["queries"])
         assert e["unanswered"] <= e["late"], (method, e["unanswered"], e["late"])
+
+
+def compensator_rows(methods: dict) -> dict:
+    """The rows of real compensators: analysis-only rows (the headroom oracle, which reads
+    ground truth and is no process) left out."""
+    return {m: e for m, e in methods.items() if not e.get("analysis_only")}

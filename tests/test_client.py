@@ -10,6 +10,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from report_checks import compensator_rows
 from synth_world import make_world
 from zenoh_helpers import free_port, wait_for
 
@@ -184,7 +185,7 @@ def test_an_external_client_is_scored_like_the_worker(world: Path, tmp_path: Pat
     assert ends[name]["processed"] == worker["frames_processed"] > 0
     assert ends[name]["processed"] + ends[name]["dropped"] <= ends["replayer"]["frames"]
     assert f"{ends[name]['processed']} frames answered" in text
-    methods = report["methods"]
+    methods = compensator_rows(report["methods"])
     assert set(methods) == {"zero-hold", "constant-velocity", "kalman", "trajectory"}
     for m in methods.values():
         assert m["online"]["mAP"] is not None  # every method answered from its detections

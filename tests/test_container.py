@@ -22,6 +22,7 @@ import uuid
 from pathlib import Path
 
 import pytest
+from report_checks import compensator_rows
 from synth_world import make_world
 
 from lasp.shared.compose import REPO
@@ -124,8 +125,9 @@ def test_docker_compose_up_runs_the_topology_in_containers(tmp_path: Path) -> No
         assert report_path.is_file(), f"no report:\n{logs()}"
         report = json.loads(report_path.read_text())
         assert (report.get("outcome") or {}).get("status") == "complete", report.get("outcome")
-        assert set(report["methods"]) == METHODS
-        for method, entry in report["methods"].items():
+        assert set(compensator_rows(report["methods"])) == METHODS
+        assert report["methods"]["oracle"]["analysis_only"]  # the headroom row, labelled
+        for method, entry in compensator_rows(report["methods"]).items():
             assert entry["answered"] > 0, method
         worker = report["workers"]["detector-0"]
         assert worker["frames_processed"] > 0, worker

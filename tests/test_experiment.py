@@ -9,6 +9,7 @@ from pathlib import Path
 
 import pytest
 import yaml
+from report_checks import compensator_rows
 from synth_world import fixed_profile, make_world
 
 from lasp.experiment.grid import GridError, load_grid, points
@@ -139,7 +140,8 @@ def test_latency_sweep_two_points_table_plots_and_a_failed_point(tmp_path: Path)
     zf, zs = f["methods"]["zero-hold"], s["methods"]["zero-hold"]
     assert zs["online_mAP"] < zf["online_mAP"]
     assert zs["ratio"] < zf["ratio"]
-    assert set(f["methods"]) == {"zero-hold", "constant-velocity"}
+    assert set(compensator_rows(f["methods"])) == {"zero-hold", "constant-velocity"}
+    assert f["methods"]["oracle"]["analysis_only"]
     md = (out / "experiment.md").read_text()
     rows = [line for line in md.splitlines() if line.startswith("| p0")]
     assert [r.split("|")[1].strip() for r in rows] == ["p01", "p02"]

@@ -18,7 +18,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 import pytest
-from report_checks import assert_every_tick_answered
+from report_checks import assert_every_tick_answered, compensator_rows
 from synth_world import make_world
 from zenoh_helpers import free_port, wait_for
 
@@ -149,7 +149,7 @@ def test_detector_on_its_own_host_behind_a_rate_limited_link(
     fw, sw = free.report["workers"]["detector-0"], slow.report["workers"]["detector-0"]
     for r in (free.report, slow.report):
         assert r["queries"] == FRAMES
-        assert set(r["methods"]) == {"zero-hold", "constant-velocity"}
+        assert set(compensator_rows(r["methods"])) == {"zero-hold", "constant-velocity"}
         assert_every_tick_answered(r)
     # the frames crossed the link (not shared memory): host b's end sent them all
     per_frame = _sent_bytes(after["b"]) / sw["frames_published"]
