@@ -74,13 +74,17 @@ def summarise(report: dict, methods: list[str]) -> dict:
 
 
 def table(result: dict) -> str:
-    """The experiment table (Markdown): one row per point."""
-    methods = result["methods"]
+    """The experiment table (Markdown): one row per point; the headroom oracle (ground
+    truth, analysis only) gets the last column where the runs have it."""
+    methods = list(result["methods"])
+    if any("oracle" in (p.get("summary") or {}).get("methods", {}) for p in result["points"]):
+        methods.append("oracle")
     head = (
         "| point | CPU share | profile | net | playback rate | detector latency p50 / p95 "
         "(ms) | end-to-end p50 (ms) | frame transport p50 (ms) | streaming FPS | drop rate | "
         "offline mAP | "
-        + " | ".join(f"{m}: online mAP / NDS / ratio" for m in methods)
+        + " | ".join(f"{m}{' (analysis only)' if m == 'oracle' else ''}: online mAP / NDS / "
+                     "ratio" for m in methods)
         + " |"
     )
     lines = [head, "|" + "---|" * (11 + len(methods))]
