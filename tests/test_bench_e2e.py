@@ -171,6 +171,31 @@ def test_fixed_latency_run_garbage_and_rescore(world: Path, tmp_path: Path) -> N
         assert (result.run_dir / name).stat().st_size > 0
 
 
+def test_under_time_dilation_the_data_time_latency_follows_the_profile(
+    world: Path, tmp_path: Path
+) -> None:
+    """A platform faster than the host, emulated: played at rate 0.5, a 150 ms profile is
+    padded to 300 ms of wall time, so in data time (what is scored) the latency is 150 ms,
+    and the report says it was dilated."""
+    profile = fixed_profile(tmp_path / "fixed150.json", 150.0)
+    th, box, _ = _start(world, tmp_path, "dilated", LASP_PROFILE=str(profile), LASP_RATE="0.5")
+    th.join(240)
+    result: BenchResult = box["result"]
+    report = result.report
+    assert report is not None and not result.problems(), _failures(result)
+    assert report["rate"] == pytest.approx(0.5, rel=0.01)
+    w = report["workers"]["detector-0"]
+    assert w["processing_ms"]["p50"] == pytest.approx(300.0, abs=20.0)  # wall
+    assert w["processing_data_ms"]["p50"] == pytest.approx(150.0, abs=10.0)  # data time
+    assert w["fps_data"] == pytest.approx(2 * w["fps"], rel=0.01)
+    # an answer serves [t + 150, t + 300) ms (+ a sweep) in data time; undilated it would
+    # serve [t + 300, t + 600)
+    age = report["methods"]["zero-hold"]["detection_age_ms"]["p50"]
+    assert 150.0 <= age < 400.0, age
+    md = (result.run_dir / "report.md").read_text()
+    assert "time dilation" in md and "rate 0.5" in md
+
+
 def test_killing_the_detector_mid_run_still_gives_a_complete_report(
     world: Path, tmp_path: Path
 ) -> None:
