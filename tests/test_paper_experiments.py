@@ -153,3 +153,34 @@ def test_the_paper_table_puts_ours_beside_theirs_and_says_what_is_missing() -> N
     text = paper_table(result)
     assert "| zero-hold | 0.190 (0.304) |" in text
     assert "failed: boom" in text and "skipped: not trained" in text
+
+
+def test_results_are_published_from_the_experiment_files(tmp_path: Path) -> None:
+    import json
+
+    from lasp.experiment.publish import PublishError, publish
+
+    grid = load_grid(EXPERIMENTS / "paper_table3.yaml")
+    summary = {"methods": {"trajectory": {"online_mAP": 0.123, "online_mATE": 0.8}}}
+    folder = tmp_path / "paper_table3"
+    folder.mkdir()
+    (folder / "experiment.json").write_text(json.dumps({
+        "name": grid.name, "description": "d", "grid_file": "g.yaml", "methods": grid.methods,
+        "paper": grid.paper,
+        "provenance": {"commit": "abcdef0123456", "dirty": False, "date": "2026-12-20",
+                       "machine": "2 CPUs", "command": "lasp experiment g.yaml"},
+        "points": [{"id": "p04", "name": "shipped", "status": "ok", "summary": summary,
+                    "axes": {"rate": 1.0}}]}))
+    (folder / "paper.png").write_bytes(b"png")
+    reading = tmp_path / "reading.md"
+    reading.write_text("## Reading\n\nprose")
+    out = tmp_path / "docs" / "results.md"
+    publish([folder], out, reading)
+    page = out.read_text()
+    assert "`lasp experiment g.yaml` — 2026-12-20, 2 CPUs, commit `abcdef0123`" in page
+    assert "| shipped model (ODE, stage-8 recipe) | 0.123 |" in page
+    assert "not run yet (0.327)" in page  # the ablation rows, still to train
+    assert (tmp_path / "docs" / "results_paper_table3.png").read_bytes() == b"png"
+    assert page.rstrip().endswith("prose")
+    with pytest.raises(PublishError, match="not an experiment"):
+        publish([tmp_path / "nothing"], out)

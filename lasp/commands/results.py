@@ -20,6 +20,15 @@ def register(sub: argparse._SubParsersAction) -> None:
     n.add_argument("--seed", type=int, default=0)
     n.add_argument("--scenes", default=None, help="comma-separated scene names (default: all)")
     n.set_defaults(func=_noisy)
+    pub = rsub.add_parser(
+        "publish",
+        help="write docs/results.md from experiment folders (their tables, plots, commands)",
+    )
+    pub.add_argument("experiments", nargs="+", help="experiment folders (runs/experiments/NAME)")
+    pub.add_argument("--out", default="docs/results.md", help="the page to write")
+    pub.add_argument("--reading", default=None,
+                     help="a Markdown file of prose put after the tables (the reading)")
+    pub.set_defaults(func=_publish)
 
 
 def _noisy(args: argparse.Namespace) -> int:
@@ -38,4 +47,19 @@ def _noisy(args: argparse.Namespace) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     print(json.dumps({"out": args.out, **meta}))
+    return 0
+
+
+def _publish(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from ..experiment.publish import PublishError, publish
+
+    try:
+        written = publish([Path(e) for e in args.experiments], Path(args.out),
+                          Path(args.reading) if args.reading else None)
+    except PublishError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    print(f"wrote {args.out} ({len(written)} plots beside it)")
     return 0
