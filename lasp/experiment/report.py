@@ -153,7 +153,7 @@ def markdown(result: dict) -> str:
         [
             k
             for k in result["points"][0]["axes"]
-            if k not in ("cpus", "profile", "net", "net_detail")
+            if k not in ("cpus", "profile", "net", "net_detail", "rate", "target_fps")
         ]
         if result["points"]
         else []
@@ -162,7 +162,7 @@ def markdown(result: dict) -> str:
         lines += [
             "Other axes: "
             + "; ".join(
-                f"{p['id']}: " + ", ".join(f"{k}={p['axes'][k]}" for k in vary)
+                f"{p['id']}: " + ", ".join(f"{k}={p['axes'].get(k, '—')}" for k in vary)
                 for p in result["points"]
             ),
             "",
