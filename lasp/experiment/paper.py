@@ -83,6 +83,11 @@ def _fmt(x: object, digits: int) -> str:
     return f"{float(x):.{digits}f}"
 
 
+def _beside(ours: str, theirs: float | None, digits: int) -> str:
+    """A cell: ours, with the paper's figure in brackets where it has one."""
+    return ours if theirs is None else f"{ours} ({_fmt(theirs, digits)})"
+
+
 def _point_of(result: dict, name: str | None) -> dict | None:
     for p in result["points"]:
         if p.get("name") == name or (name is None and len(result["points"]) == 1):
@@ -111,7 +116,7 @@ def paper_rows(result: dict) -> list[dict]:
         point = _point_of(result, row["point"])
         entry = {**row, "ours": {}, "missing": None}
         if point is None:
-            entry["missing"] = "not run yet"
+            entry["missing"] = "not reached"
         elif point["status"] not in ("ok", "partial") or not point.get("summary"):
             entry["missing"] = f"{point['status']}: {point.get('error')}"
         else:
@@ -159,16 +164,13 @@ def paper_table(result: dict) -> str:
     for row in paper_rows(result):
         label = row["label"] + (f" ({row['note']})" if row["note"] else "")
         if row["missing"]:
-            cells = [f"— ({_fmt(row['paper'].get(c), METRICS[c][2])})" for c in cols]
-            cells[0] = f"{row['missing']} ({_fmt(row['paper'].get(cols[0]), METRICS[cols[0]][2])})"
+            cells = [_beside("—", row["paper"].get(c), METRICS[c][2]) for c in cols]
+            cells[0] = _beside(f"not run ({row['missing']})", row["paper"].get(cols[0]),
+                               METRICS[cols[0]][2])
             lines.append(f"| {label} | " + " | ".join(cells) + " | — |")
             continue
-        cells = []
-        for c in cols:
-            digits = METRICS[c][2]
-            ours = _fmt(row["ours"].get(c), digits)
-            theirs = row["paper"].get(c)
-            cells.append(ours if theirs is None else f"{ours} ({_fmt(theirs, digits)})")
+        cells = [_beside(_fmt(row["ours"].get(c), METRICS[c][2]), row["paper"].get(c),
+                         METRICS[c][2]) for c in cols]
         rate = row.get("rate")
         lines.append(f"| {label} | " + " | ".join(cells)
                      + f" | {'—' if rate is None else f'{float(rate):g}'} |")
@@ -219,20 +221,30 @@ def plot_paper(result: dict, out: Path) -> Path | None:
         ax.legend(fontsize=8)
         ax.set_title(spec["title"] or result["name"], fontsize=10)
     else:
-        col = spec["columns"][0] if "mAP" not in spec["columns"] else "mAP"
-        fig, ax = plt.subplots(figsize=(max(6.4, 1.1 * len(rows)), 4.2))
-        xs = range(len(rows))
-        ours = [r["ours"].get(col) or 0.0 for r in rows]
+        col = "mAP" if "mAP" in spec["columns"] else spec["columns"][0]
+        fig, (ax, dax) = plt.subplots(1, 2, figsize=(max(10.0, 1.8 * len(rows)), 4.6))
+        xs = list(range(len(rows)))
+        ours = [r["ours"].get(col) for r in rows]
         theirs = [r["paper"].get(col) for r in rows]
-        ax.bar([x - 0.2 for x in xs], ours, 0.4, label="ours (synthetic world, this host)")
-        ax.bar([x + 0.2 for x in xs], [t if t is not None else 0.0 for t in theirs], 0.4,
+        ax.bar([x - 0.2 for x in xs], [o or 0.0 for o in ours], 0.4,
+               label="ours (synthetic world, this host)")
+        ax.bar([x + 0.2 for x in xs], [t or 0.0 for t in theirs], 0.4,
                label="paper (nuScenes)", alpha=0.6)
-        ax.set_xticks(list(xs), [r["label"] for r in rows], rotation=25, ha="right",
-                     fontsize=8)
         ax.set_ylabel(METRICS[col][0])
-        ax.grid(alpha=0.3, axis="y")
-        ax.legend(fontsize=8)
-        ax.set_title(spec["title"] or result["name"], fontsize=10)
+        ax.set_title(spec["title"] or result["name"], fontsize=9)
+        # the shape the paper shows: each row's change over the first row, in percent
+        base_o, base_t = ours[0], theirs[0]
+        d_o = [100 * (o / base_o - 1) if o is not None and base_o else 0.0 for o in ours]
+        d_t = [100 * (t / base_t - 1) if t is not None and base_t else 0.0 for t in theirs]
+        dax.bar([x - 0.2 for x in xs], d_o, 0.4, label="ours")
+        dax.bar([x + 0.2 for x in xs], d_t, 0.4, label="paper", alpha=0.6)
+        dax.axhline(0.0, color="k", lw=0.8)
+        dax.set_ylabel(f"{METRICS[col][0]}: change over '{rows[0]['label']}' (%)", fontsize=8)
+        dax.set_title("the same, relative to the first row (the paper's shape)", fontsize=9)
+        for a in (ax, dax):
+            a.set_xticks(xs, [r["label"] for r in rows], rotation=30, ha="right", fontsize=7)
+            a.grid(alpha=0.3, axis="y")
+            a.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
