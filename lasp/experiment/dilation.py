@@ -19,7 +19,10 @@ import numpy as np
 
 from lasp.shared.profiles import LatencyProfile
 
-HEADROOM = 1.15  # padding must exceed compute by this factor, or a slow frame sets the latency
+# padding must exceed the probe's compute by this factor, or a slow frame sets the latency:
+# in a bench the worker's frame also costs decoding and the hand-off to its compute child,
+# and with 1.15 a 6 Hz profile ran at 184 ms for 167 asked (paper_fig2, quiet host)
+HEADROOM = 1.5
 FLOOR_QUANTILE = 5.0  # the profile's fast tail (percent) that compute must fit under
 RATE_STEP = 0.05  # chosen rates are multiples of this (a readable dilation in the report)
 MIN_RATE = 0.05
