@@ -47,8 +47,9 @@ def make(setting: dict[str, float]) -> KalmanCompensator:
     options = {k: v for k, v in setting.items() if k not in SCALES}
     params = {name: replace(p, **{f: getattr(p, f) * s for f, s in scales.items()})
               for name, p in DEFAULT_CLASS_PARAMS.items()} if scales else None
-    if "min_hits" in options:
-        options["min_hits"] = int(options["min_hits"])
+    for key in ("min_hits", "min_misses"):
+        if key in options:
+            options[key] = int(options[key])
     return KalmanCompensator(class_params=params, **options)
 
 

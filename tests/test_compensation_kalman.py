@@ -141,6 +141,26 @@ def test_births_coasting_and_deaths():
     assert comp.predict(T0 + 1_400_000).extra["track_id"][0] != bus_id
 
 
+def test_at_one_result_a_second_a_track_outlives_min_misses_misses():
+    """At 1 Hz, max_age_s = 1 alone would kill every confirmed track at its first miss
+    (the next result is already 2 s after its last match): `min_misses` keeps it through
+    that many missed results, and the next one ends it."""
+    comp = KalmanCompensator(min_hits=2, max_age_s=1.0, min_misses=2)
+    det = boxes_at([[50.0, 0.0]], [[0, 0]], [0], BUS, 0.8)
+    comp.update(det, T0)
+    comp.update(det, T0 + US)  # confirmed
+    for k in (2, 3):  # two missed results, 1 s apart: it coasts
+        comp.update(Boxes.empty(), T0 + k * US)
+        assert comp.num_tracks == 1, k
+    comp.update(Boxes.empty(), T0 + 4 * US)  # the third miss: gone
+    assert comp.num_tracks == 0
+    legacy = KalmanCompensator(min_hits=2, max_age_s=1.0, min_misses=0)
+    legacy.update(det, T0)
+    legacy.update(det, T0 + US)
+    legacy.update(Boxes.empty(), T0 + 2 * US + 100_000)  # a 1.1 s gap (0.9 FPS)
+    assert legacy.num_tracks == 0  # what max_age_s alone did
+
+
 def test_tentative_tracks_can_be_hidden():
     comp = KalmanCompensator(min_hits=2, output_tentative=False)
     det = boxes_at([[0.0, 0.0]], [[10, 0]], [0], CAR)

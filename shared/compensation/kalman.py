@@ -62,7 +62,8 @@ class KalmanCompensator(InOrder):
     Life cycle: every unmatched detection starts a *tentative* track; it is
     *confirmed* after `min_hits` matches. A tentative track is dropped at its
     first miss; a confirmed one when it has not been matched for more than
-    `max_age_s` seconds of data time (intervals may be irregular: ages and
+    `max_age_s` seconds of data time and more than `min_misses` results in a row
+    (intervals may be irregular: ages and
     process noise are in seconds, not frames).
 
     Output at `predict(t_q)`:
@@ -89,6 +90,7 @@ class KalmanCompensator(InOrder):
         self,
         min_hits: int = 2,
         max_age_s: float = 1.0,
+        min_misses: int = 2,
         output_tentative: bool = True,
         output_coasting: bool = True,
         coast_score_factor: float = 0.5,
@@ -97,12 +99,16 @@ class KalmanCompensator(InOrder):
         init_yaw_rate_std_radps: float = 0.5,
         class_params: dict[str, dict | ClassParams] | None = None,
     ) -> None:
-        if min_hits < 1 or max_age_s < 0 or not 0 < smoothing <= 1:
-            raise ValueError("need min_hits >= 1, max_age_s >= 0, 0 < smoothing <= 1")
+        if min_hits < 1 or max_age_s < 0 or min_misses < 0 or not 0 < smoothing <= 1:
+            raise ValueError("need min_hits >= 1, max_age_s >= 0, min_misses >= 0, "
+                             "0 < smoothing <= 1")
         if not 0 <= coast_score_factor <= 1 or (score_decay_s is not None and score_decay_s <= 0):
             raise ValueError("need 0 <= coast_score_factor <= 1 and score_decay_s > 0 or None")
         self.min_hits = int(min_hits)
         self.max_age_us = round(max_age_s * US_PER_S)
+        # at low rates max_age_s alone is one result or less (1 Hz: the first miss kills
+        # every track); a confirmed track outlives this many consecutive misses regardless
+        self.min_misses = int(min_misses)
         self.output_tentative = output_tentative
         self.output_coasting = output_coasting
         self.coast_score_factor = float(coast_score_factor)
@@ -157,7 +163,8 @@ class KalmanCompensator(InOrder):
         missed[ti] = False
         tr.misses[missed] += 1
         dead = missed & (
-            (tr.hits < self.min_hits) | (t0_us - tr.last_hit_us > self.max_age_us)
+            (tr.hits < self.min_hits)
+            | ((t0_us - tr.last_hit_us > self.max_age_us) & (tr.misses > self.min_misses))
         )
         born = np.ones(len(boxes), bool)
         born[di] = False
