@@ -1,8 +1,16 @@
-"""The bus contract table against DESIGN §2-§3, the services' declarations and the transport."""
+"""The bus contract against docs/architecture.md, the services' declarations and the transport.
+
+docs/architecture.md is the repository's own account of the processes, topics,
+messages, latency profiles and run outcomes; its tables marked
+``<!-- contract: NAME -->`` are parsed here and held against the code. DESIGN.md,
+the design contract beside the checkout, is checked against that page only when
+it is there (a clean clone has no such file).
+"""
 
 from __future__ import annotations
 
 import re
+from dataclasses import fields
 from pathlib import Path
 
 import pytest
@@ -11,22 +19,69 @@ import zenoh
 
 from lasp.services import compensator, detector, replayer, router, scorer
 from lasp.shared.contract import CONTRACT, ROLES, ContractError, NodeSpec, table_markdown
+from lasp.shared.messages import KINDS
+from lasp.shared.profiles import PROFILE_DIR, load_profile
 from lasp.shared.settings import SETTINGS
 from lasp.shared.topics import FAMILIES, Topics
 from lasp.shared.transport import KIND_OF, QOS
 
 REPO = Path(__file__).resolve().parents[1]
+ARCHITECTURE = REPO / "docs" / "architecture.md"
 DESIGN = REPO.parent / "shared" / "DESIGN.md"
 SPECS = {m.SPEC.role: m.SPEC for m in (router, replayer, detector, compensator, scorer)}
 
-# DESIGN §2's table (data families only: control and liveliness are the harness's own).
-DESIGN_SECTION_2 = {
-    "replayer": ({""}, {"frames", "ticks", "clock"}),
-    "detector": ({"frames"}, {"detections"}),
-    "compensator": ({"ticks", "detections"}, {"stream"}),
-    "scorer": ({"ticks", "detections", "stream"}, set()),
-}
+# Data families; control, liveliness and warm-up are the harness's own.
 DATA = {"frames", "ticks", "clock", "detections", "stream"}
+
+
+def _contract_table(name: str) -> list[dict[str, str]]:
+    """The rows of the Markdown table after ``<!-- contract: name -->`` in the page, as
+    {header: cell} maps."""
+    text = ARCHITECTURE.read_text()
+    marker = f"<!-- contract: {name} -->"
+    assert text.count(marker) == 1, f"{ARCHITECTURE.name} needs one {marker!r} table"
+    lines = text.split(marker, 1)[1].strip().splitlines()
+    table = []
+    for line in lines:
+        if not line.startswith("|"):
+            break
+        table.append([c.strip() for c in line.strip().strip("|").split("|")])
+    assert len(table) >= 3 and set(table[1]) <= {"---"}, f"no table after {marker!r}"
+    header = table[0]
+    rows = []
+    for cells in table[2:]:
+        assert len(cells) == len(header), (name, cells)
+        rows.append(dict(zip(header, cells, strict=True)))
+    return rows
+
+
+def _names(cell: str) -> set[str]:
+    """The `backticked` names of a cell ("—" holds none)."""
+    return set(re.findall(r"`([^`]+)`", cell))
+
+
+def _families(cell: str) -> set[str]:
+    names = _names(cell)
+    assert names <= set(FAMILIES), f"unknown topic families {sorted(names - set(FAMILIES))}"
+    return names
+
+
+def _doc_processes() -> dict[str, dict[str, set[str]]]:
+    """docs/architecture.md's process table: role -> column -> families."""
+    out = {}
+    for row in _contract_table("processes"):
+        (role,) = _names(row["process"])
+        assert role not in out, f"{role} has two rows"
+        out[role] = {k: _families(row[k])
+                     for k in ("subscribes", "publishes", "queries", "harness")}
+    return out
+
+
+def _doc_data(role: str) -> tuple[set[str], set[str]]:
+    """The page's row of `role`: (subscribes, publishes), data families only ({""}: none)."""
+    row = _doc_processes()[role]
+    return ({f for f in row["subscribes"] if f in DATA} or {""},
+            {f for f in row["publishes"] if f in DATA})
 
 
 def _design_rows(text: str) -> dict[str, tuple[set[str], set[str]]]:
@@ -47,7 +102,7 @@ def _design_rows(text: str) -> dict[str, tuple[set[str], set[str]]]:
 def _declared_data(role: str) -> tuple[set[str], set[str]]:
     spec = SPECS[role]
     subs = {f for f in spec.subscribes if f in DATA} or {""}
-    # querying the replayer's clock is not a subscription in DESIGN's sense
+    # querying the replayer's clock is not a subscription in the process table's sense
     subs = {f for f in subs if f != "clock"} or {""}
     return subs, {f for f in spec.publishes if f in DATA}
 
@@ -63,7 +118,7 @@ def test_every_family_has_one_row_and_the_transport_takes_its_qos_from_it() -> N
         assert QOS[name].priority == getattr(zenoh.Priority, fam.priority)
         want = zenoh.CongestionControl.BLOCK if fam.reliable else zenoh.CongestionControl.DROP
         assert QOS[name].congestion == want
-    # DESIGN §3: frames droppable and latest-wins; detections and stream outputs reliable
+    # docs/architecture.md §4: frames droppable, latest wins; detections and stream reliable
     assert CONTRACT["frames"].latest and not CONTRACT["frames"].reliable
     assert CONTRACT["detections"].reliable and CONTRACT["stream"].reliable
 
@@ -77,16 +132,30 @@ def test_keys_in_the_table_are_the_topics_keys() -> None:
         assert key == want, name
 
 
-def test_services_declare_what_design_section_2_says() -> None:
+def test_services_declare_what_the_architecture_page_says() -> None:
     assert set(SPECS) == set(ROLES)
-    for role, want in DESIGN_SECTION_2.items():
-        assert _declared_data(role) == want, role
+    doc = _doc_processes()
+    assert set(doc) == set(ROLES)
+    for role in ROLES:
+        assert _declared_data(role) == _doc_data(role), role
 
 
-def test_the_copy_of_section_2_is_the_design_file() -> None:
+def test_the_process_table_holds_every_declared_family() -> None:
+    """Beyond the data families: the clock queries and the harness families of each row."""
+    for role, row in _doc_processes().items():
+        spec = SPECS[role]
+        assert row["queries"] == ({"clock"} & set(spec.subscribes)), role
+        assert row["harness"] == set(spec.subscribes) - DATA == set(spec.publishes) - DATA, role
+        assert row["subscribes"] | row["queries"] | row["harness"] == set(spec.subscribes), role
+        assert row["publishes"] | row["harness"] == set(spec.publishes), role
+
+
+def test_the_architecture_page_agrees_with_the_design_file() -> None:
     if not DESIGN.is_file():
         pytest.skip(f"{DESIGN} is not beside this checkout (a clean clone)")
-    assert _design_rows(DESIGN.read_text()) == DESIGN_SECTION_2
+    design = _design_rows(DESIGN.read_text())
+    assert design == {role: _doc_data(role) for role in design}
+    assert set(design) == set(ROLES) - {"router"}
 
 
 def test_declarations_agree_with_the_table_both_ways() -> None:
@@ -133,3 +202,36 @@ def test_compose_defaults_are_the_settings_table() -> None:
 
 def test_the_readme_shows_the_contract_as_it_is() -> None:
     assert table_markdown() in (REPO / "README.md").read_text()
+
+
+def test_the_architecture_page_shows_the_contract_as_it_is() -> None:
+    assert _contract_table("topics")  # the marked table is the rendered one
+    assert table_markdown() in ARCHITECTURE.read_text()
+
+
+def test_the_message_table_names_every_kind_and_real_fields() -> None:
+    rows = {next(iter(_names(r["kind"]))): r for r in _contract_table("messages")}
+    assert set(rows) == set(KINDS)
+    for kind, row in rows.items():
+        have = {f.name for f in fields(KINDS[kind])}
+        named = _names(row["main fields"])
+        assert named and named <= have, (kind, sorted(named - have))
+        family = row["family"].split()[0]
+        if family in KIND_OF:
+            assert KIND_OF[family] is KINDS[kind], kind
+
+
+def test_the_profile_table_is_the_shipped_profiles() -> None:
+    rows = {next(iter(_names(r["profile"]))): r for r in _contract_table("profiles")}
+    assert set(rows) == {p.stem for p in PROFILE_DIR.glob("*.json")}
+    for name, row in rows.items():
+        prof = load_profile(name)
+        assert prof.fps == pytest.approx(float(row["FPS"])), name
+        assert prof.median_ms == pytest.approx(float(row["median ms"]), abs=0.005), name
+        assert prof.median_ms == pytest.approx(1000.0 / prof.fps, rel=0.01), name
+
+
+def test_the_outcome_table_is_the_scorers_exit_codes() -> None:
+    rows = {next(iter(_names(r["outcome"]))): int(r["scorer exit code"])
+            for r in _contract_table("outcomes")}
+    assert rows == scorer.EXIT_CODES
