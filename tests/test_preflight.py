@@ -62,7 +62,7 @@ def test_lasp_bench_refuses_bad_values_in_one_line(synth_root: Path, tmp_path: P
 
 
 @pytest.mark.parametrize(("env", "message"), [
-    ("LASP_RATE=0", "replayer: --rate 0: the playback rate must be > 0"),
+    ("LASP_RATE=0", "--rate 0: the playback rate must be > 0"),  # detector or replayer
     ("LASP_GRACE_MS=-1", "scorer: --grace-ms -1: the grace must be >= 0 ms"),
     ("LASP_PROFILE=nosuch", "detector: --profile nosuch: "),
     ("LASP_CPUS=-2", "detector: LASP_CPUS=-2: the CPU share must be > 0"),
