@@ -24,8 +24,8 @@ from lasp.shared.profiles import LatencyProfile
 # and with 1.15 a 6 Hz profile ran at 184 ms for 167 asked (paper_fig2, quiet host)
 HEADROOM = 1.5
 FLOOR_QUANTILE = 5.0  # the profile's fast tail (percent) that compute must fit under
-RATE_STEP = 0.05  # chosen rates are multiples of this (a readable dilation in the report)
-MIN_RATE = 0.05
+RATE_STEP = 0.01  # chosen rates are multiples of this (a readable dilation in the report)
+MIN_RATE = 0.02
 
 
 @dataclass(frozen=True)
