@@ -48,5 +48,6 @@ paper:
   reading: >
     The paper's FPS is the detector's own rate on the platform; ours is the rate the
     worker achieved in data time (a dilated point plays slower and pads in wall time).
-    The baseline rows need the MLN checkpoint trained at Orin intervals
-    (deploy/train/orin9.sh); until it exists they say so.
+    The baseline rows use the MLN checkpoint trained at Orin intervals
+    (deploy/models/lasp_mln_orin.pt, deploy/train/orin9.sh). On this data the rate is
+    capped at 12 FPS, the sweep rate: a detector cannot answer faster than frames come.
