@@ -214,6 +214,9 @@ def plot_paper(result: dict, out: Path) -> Path | None:
             xs = sorted(offline)
             ax.plot(xs, [offline[x] for x in xs], "k:", marker="x", label="offline")
         ax.set_xscale("log")
+        rates = sorted({x for pts in series.values() for x, _ in pts})
+        ax.set_xticks(rates, [f"{x:g}" for x in rates])
+        ax.minorticks_off()
         ax.set_xlabel("streaming rate (Hz, data time) = 1000 / latency ms")
         ax.set_ylabel("online mAP")
         ax.invert_xaxis()  # latency grows to the right, as in the paper's Fig. 2
