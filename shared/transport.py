@@ -66,6 +66,7 @@ from .topics import Topics
 log = logging.getLogger(__name__)
 
 M = TypeVar("M")
+SIGNAL_POLL_S = 0.25  # a blocking recv wakes this often, so Ctrl-C reaches the main thread
 
 __all__ = [
     "ENV_VARS", "KIND_OF", "QOS", "AliveWatcher", "Bus", "BusClosed", "BusConfig", "BusError",
@@ -427,7 +428,9 @@ class Inbox(Subscription, Generic[M]):
                 self._signal()  # wake any other waiter too
                 raise BusClosed(f"subscription {self.key} is closed")
             if timeout is None:
-                self._ready.acquire()
+                # in slices: a process-directed SIGINT may land on another thread, and the
+                # main thread runs Python's handler only once it wakes (seen: a 15 s hang)
+                self._ready.acquire(timeout=SIGNAL_POLL_S)
                 continue
             if deadline is None:
                 deadline = time.monotonic() + timeout
