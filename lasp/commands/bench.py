@@ -72,15 +72,13 @@ def _rate_or_auto(v: str) -> float | str:
 
 def _auto_rate(args: argparse.Namespace) -> float:
     """The playback rate `--rate auto` picks for this profile and checkpoint on this host."""
-    from lasp.experiment.dilation import choose_rate, host_compute_ms
-    from lasp.experiment.dilation_plan import SHIPPED_CHECKPOINT
-    from lasp.shared.profiles import NO_PROFILE, load_profile
+    from lasp.experiment.dilation_plan import auto_dilation
 
-    profile = args.profile or "orin"
-    if profile.lower() in NO_PROFILE or (args.detector or "lasp") != "lasp":
-        return 1.0
-    compute = host_compute_ms(args.checkpoint or SHIPPED_CHECKPOINT, 1, args.precision or "fp32")
-    chosen = choose_rate(load_profile(profile), compute)
+    env = {"LASP_DETECTOR": args.detector or "lasp",
+           **({"LASP_CHECKPOINT": args.checkpoint} if args.checkpoint else {}),
+           **({"LASP_PRECISION": args.precision} if args.precision else {})}
+    chosen = auto_dilation(args.profile or "orin", env, 1, {},
+                           progress=lambda line: print(line, file=sys.stderr))
     print(f"--rate auto: {chosen.describe()}", file=sys.stderr)
     return chosen.rate
 

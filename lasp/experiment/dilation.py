@@ -42,8 +42,9 @@ class Dilation:
         return 1.0 / self.rate
 
     def describe(self) -> str:
-        if self.compute_ms is None and self.rate != 1.0:
-            return f"rate {self.rate:g} (as the experiment file sets it)"
+        if self.compute_ms is None:
+            return (f"rate {self.rate:g} (as the experiment file sets it)" if self.rate != 1.0
+                    else "real time (no model compute to dilate for)")
         if self.rate == 1.0:
             return "real time (the host's compute fits under the profile)"
         return (f"rate {self.rate:g} (time dilation x{self.factor:.2f}: compute "

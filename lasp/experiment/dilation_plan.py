@@ -12,7 +12,7 @@ import math
 from collections.abc import Callable
 from pathlib import Path
 
-from lasp.shared.profiles import load_profile
+from lasp.shared.profiles import NO_PROFILE, load_profile
 
 from .dilation import Dilation, choose_rate, host_compute_ms
 from .grid import Grid, Point
@@ -31,7 +31,7 @@ def missing_checkpoint(env: dict[str, str]) -> str | None:
 
 def target_fps(profile_arg: str) -> float | None:
     """The frame rate a profile asks for: its published FPS, else 1000 / its median."""
-    if profile_arg.lower() in ("", "none"):
+    if profile_arg.lower() in NO_PROFILE:
         return None
     p = load_profile(profile_arg)
     return p.fps if p.fps else 1000.0 / p.median_ms
@@ -50,16 +50,25 @@ class Dilations:
             return Dilation(float(self.grid.dilation), None, math.nan)
         if env.get("LASP_RATE"):  # the file chose this point's rate itself
             return Dilation(float(env["LASP_RATE"]), None, math.nan)
-        if point.profile_arg.lower() in ("", "none"):
-            return Dilation(1.0, None, math.nan)
-        profile = load_profile(point.profile_arg)
-        if env.get("LASP_DETECTOR", "lasp") != "lasp":
-            return choose_rate(profile, None)  # a stand-in: no compute to dilate for
-        ckpt = env.get("LASP_CHECKPOINT") or str(SHIPPED_CHECKPOINT)
-        if ckpt not in self._compute:
-            threads = max(1, math.ceil(point.cpus)) if point.cpus > 0 else 1
-            precision = env.get("LASP_PRECISION", "fp32")
-            self._compute[ckpt] = host_compute_ms(ckpt, threads, precision)
-            self.progress(f"host compute of {Path(ckpt).name}: p90 {self._compute[ckpt]:.0f} ms "
-                          "a frame (for the playback rate of faster profiles)")
-        return choose_rate(profile, self._compute[ckpt])
+        threads = max(1, math.ceil(point.cpus)) if point.cpus > 0 else 1
+        return auto_dilation(point.profile_arg, env, threads, self._compute, self.progress)
+
+
+def auto_dilation(
+    profile_arg: str, env: dict[str, str], threads: int, compute_ms: dict[str, float],
+    progress: Callable[[str], None] = print,
+) -> Dilation:
+    """The rate for a profile from the host's compute: the LASP checkpoint the compose
+    variables `env` name (LASP_DETECTOR, LASP_CHECKPOINT, LASP_PRECISION) is timed once
+    per file into `compute_ms`; no profile, or a stand-in detector, plays in real time."""
+    if profile_arg.lower() in NO_PROFILE:
+        return Dilation(1.0, None, math.nan)
+    profile = load_profile(profile_arg)
+    if env.get("LASP_DETECTOR", "lasp") != "lasp":
+        return choose_rate(profile, None)  # a stand-in: no compute to dilate for
+    ckpt = env.get("LASP_CHECKPOINT") or str(SHIPPED_CHECKPOINT)
+    if ckpt not in compute_ms:
+        compute_ms[ckpt] = host_compute_ms(ckpt, threads, env.get("LASP_PRECISION", "fp32"))
+        progress(f"host compute of {Path(ckpt).name}: p90 {compute_ms[ckpt]:.0f} ms a frame "
+                 "(for the playback rate of faster profiles)")
+    return choose_rate(profile, compute_ms[ckpt])

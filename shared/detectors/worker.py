@@ -229,7 +229,6 @@ class DetectionWorker:
         self.rate = float(getattr(args, "rate", 1.0) or 1.0)
         # the profile is in data time; played at `rate`, a data-time latency L takes L / rate
         # of wall time (time dilation), so the padding is drawn from the profile scaled so
-        self.data_profile = profile
         self.profile = profile.scaled(1.0 / self.rate) if profile and self.rate != 1.0 else profile
         self.runner = start_plugin(args)
         self.threads = self.runner.threads
