@@ -33,11 +33,16 @@ from pathlib import Path
 import numpy as np
 
 from lasp.shared.boxes import Boxes
+from lasp.shared.compensation.oracle import index_in, match_to_truth
 from lasp.shared.compensation.trajectory import TrajectoryCompensator
 from lasp.shared.data.errors import DatasetError
 from lasp.shared.data.reader import Dataset
-from lasp.shared.metrics.matching import devkit_rank, greedy_match
-from lasp.shared.scoring.deadlines import deadlines_of, queries_of, select_outputs
+from lasp.shared.scoring.deadlines import (
+    deadlines_of,
+    latest_detections,
+    queries_of,
+    select_outputs,
+)
 from lasp.shared.scoring.records import parse_records
 from lasp.shared.scoring.runlog import RunLogError, iter_log
 
@@ -69,48 +74,28 @@ def _gt(ds: Dataset, scene: str, t: int) -> tuple[Boxes, np.ndarray] | None:
     return gt.boxes, np.asarray(gt.instance, np.int64)
 
 
-def _match(gt: Boxes, boxes: Boxes) -> tuple[np.ndarray, np.ndarray]:
-    """(box index, GT index) of the greedy same-class pairs within MATCH_M."""
-    if len(gt) == 0 or len(boxes) == 0:
-        return np.zeros(0, np.int64), np.zeros(0, np.int64)
-    match, _ = greedy_match(gt.center[:, :2], gt.label, boxes.center[:, :2], boxes.label,
-                            devkit_rank(boxes.score), [MATCH_M])
-    pi = np.flatnonzero(match[0] >= 0)
-    return pi, match[0, pi]
-
-
-def _lookup(ids: np.ndarray, want: np.ndarray) -> np.ndarray:
-    """Index in `ids` of each of `want`, -1 where absent."""
-    order = np.argsort(ids, kind="stable")
-    pos = np.clip(np.searchsorted(ids[order], want), 0, max(len(ids) - 1, 0))
-    found = (ids[order][pos] == want) if len(ids) else np.zeros(len(want), bool)
-    return np.where(found, order[pos], -1)
-
-
 def collect(log: Path, ds: Dataset, grace_ms: float) -> dict[str, np.ndarray]:
     """One row per (query, matched detected box): speed, horizon and every method's error."""
     run = parse_records(iter_log(log))
     deadlines = deadlines_of(run)
     queries = queries_of(run)
     grace_us = grace_ms * 1e3
-    # the detections as a stream: the latest one by data time that had arrived by a deadline
-    as_stream = [(recv, _DetectionAnswer(d)) for recv, d in run.detections]
-    chosen = select_outputs(queries, as_stream, deadlines.offset_us, grace_us)
+    # the latest detection by data time that had arrived by each deadline (the oracle's rule)
+    chosen = latest_detections(queries, run.detections, deadlines.offset_us, grace_us)
     kalman = select_outputs(queries, run.streams.get("kalman", []), deadlines.offset_us,
                             grace_us)
     rows: dict[str, list] = {k: [] for k in ("speed", "tau", "chosen_is_best", "moved_m",
                                               "true_move_m", *METHODS)}
     traj_comp = TrajectoryCompensator()
-    for q, (det, _), (kal, _) in zip(queries, chosen, kalman, strict=True):
-        if det is None:
+    for q, d, (kal, _) in zip(queries, chosen, kalman, strict=True):
+        if d is None:
             continue
-        d = det.detections
         boxes = d.boxes.select(d.boxes.score >= SCORE_FLOOR)
         g0, gq = _gt(ds, d.scene, d.t0), _gt(ds, q.scene, q.t)
         if g0 is None or gq is None or len(boxes) == 0:
             continue
-        pi, gi = _match(g0[0], boxes)
-        qi = _lookup(gq[1], g0[1][gi])
+        pi, gi = match_to_truth(boxes, g0[0], MATCH_M)
+        qi = index_in(gq[1], g0[1][gi])
         keep = qi >= 0
         pi, gi, qi = pi[keep], gi[keep], qi[keep]
         if len(pi) == 0:
@@ -150,15 +135,6 @@ def collect(log: Path, ds: Dataset, grace_ms: float) -> dict[str, np.ndarray]:
     return {k: np.concatenate(v) if v else np.zeros(0) for k, v in rows.items()}
 
 
-class _DetectionAnswer:
-    """A detection seen through the deadline rule (which reads `.t` and `.scene`)."""
-
-    def __init__(self, d: object) -> None:
-        self.detections = d
-        self.scene = d.scene
-        self.t = d.t0
-
-
 def _kalman_errors(kal: Boxes | None, gq: tuple[Boxes, np.ndarray], qi: np.ndarray
                    ) -> np.ndarray:
     """The tracker's error on each object (GT index qi at t_q), NaN where no track of its
@@ -167,8 +143,8 @@ def _kalman_errors(kal: Boxes | None, gq: tuple[Boxes, np.ndarray], qi: np.ndarr
     if kal is None or len(kal) == 0:
         return out
     kal = kal.select(kal.score >= SCORE_FLOOR)
-    ki, gi = _match(gq[0], kal)
-    where = _lookup(gi, qi)
+    ki, gi = match_to_truth(kal, gq[0], MATCH_M)
+    where = index_in(gi, qi)
     hit = where >= 0
     out[hit] = np.linalg.norm(kal.center[ki[where[hit]], :2] - gq[0].center[qi[hit], :2],
                               axis=1)

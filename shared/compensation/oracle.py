@@ -54,19 +54,35 @@ def oracle_move(
     )
     if len(boxes) == 0 or len(from_boxes) == 0:
         return OracleMove(out, 0, 0)
-    # one sample: the group is the class alone
-    match, _ = greedy_match(from_boxes.center[:, :2], from_boxes.label, boxes.center[:, :2],
-                            boxes.label, devkit_rank(boxes.score), [match_m])
-    pi = np.flatnonzero(match[0] >= 0)
-    gi = match[0, pi]
-    # where each matched object is at the query time (instance ids are unique in a frame)
-    order = np.argsort(to_id, kind="stable")
-    pos = np.searchsorted(to_id[order], from_id[gi])
-    pos = np.minimum(pos, max(len(to_id) - 1, 0))
-    alive = (to_id[order][pos] == from_id[gi]) if len(to_id) else np.zeros(len(gi), bool)
-    pi, gi, ti = pi[alive], gi[alive], order[pos[alive]]
+    pi, gi = match_to_truth(boxes, from_boxes, match_m)
+    ti = index_in(to_id, from_id[gi])  # where each matched object is at the query time
+    alive = ti >= 0
+    pi, gi, ti = pi[alive], gi[alive], ti[alive]
     out.center[pi] += to_boxes.center[ti] - from_boxes.center[gi]
     out.yaw[pi] = wrap_angle(out.yaw[pi] + to_boxes.yaw[ti] - from_boxes.yaw[gi])
     v = to_boxes.velocity[ti]
     out.velocity[pi] = np.where(np.isfinite(v), v, out.velocity[pi])
     return OracleMove(out, len(alive), len(pi))
+
+
+def match_to_truth(boxes: Boxes, truth: Boxes, match_m: float = 2.0
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """(box index, truth index) of one frame's devkit-greedy pairs: same class, BEV centre
+    within `match_m`, by score."""
+    if len(boxes) == 0 or len(truth) == 0:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    # one sample: the group is the class alone
+    match, _ = greedy_match(truth.center[:, :2], truth.label, boxes.center[:, :2],
+                            boxes.label, devkit_rank(boxes.score), [match_m])
+    pi = np.flatnonzero(match[0] >= 0)
+    return pi, match[0, pi]
+
+
+def index_in(ids: np.ndarray, want: np.ndarray) -> np.ndarray:
+    """Index in `ids` (instance ids, unique within a frame) of each of `want`; -1 where
+    absent."""
+    if len(ids) == 0:
+        return np.full(len(want), -1, np.int64)
+    order = np.argsort(ids, kind="stable")
+    pos = np.minimum(np.searchsorted(ids[order], want), len(ids) - 1)
+    return np.where(ids[order][pos] == want, order[pos], -1)
