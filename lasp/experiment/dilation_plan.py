@@ -20,15 +20,6 @@ from .grid import Grid, Point
 SHIPPED_CHECKPOINT = Path(__file__).resolve().parents[2] / "deploy" / "models" / "lasp_small.pt"
 
 
-def missing_checkpoint(env: dict[str, str]) -> str | None:
-    """Why a point cannot run yet: the checkpoint it names does not exist (a model that
-    is still to be trained); None if it can."""
-    ckpt = env.get("LASP_CHECKPOINT")
-    if ckpt and not Path(ckpt).is_file():
-        return f"checkpoint {ckpt} does not exist (yet): train it first"
-    return None
-
-
 def target_fps(profile_arg: str) -> float | None:
     """The frame rate a profile asks for: its published FPS, else 1000 / its median."""
     if profile_arg.lower() in NO_PROFILE:

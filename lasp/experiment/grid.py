@@ -348,12 +348,19 @@ def checkpoint_path(value: str) -> Path:
     return path if path.is_absolute() else REPO / path
 
 
+def missing_checkpoint(env: dict[str, str]) -> Path | None:
+    """The checkpoint the compose variables `env` name, where it does not exist (a model
+    still to be trained, or a wrong path); None if it exists or none is named."""
+    ckpt = env.get("LASP_CHECKPOINT")
+    return None if not ckpt or checkpoint_path(ckpt).is_file() else checkpoint_path(ckpt)
+
+
 def check_prerequisites(grid: Grid) -> None:
     """Refuse a grid this machine cannot run faithfully, before any point runs: a missing
     checkpoint is refused unless its point is `optional` (a model still to be trained)."""
     for p in points(grid):
         ckpt = {**grid.env, **p.vary}.get("LASP_CHECKPOINT")
-        if ckpt and not checkpoint_path(ckpt).is_file() and not p.optional:
+        if missing_checkpoint({**grid.env, **p.vary}) and not p.optional:
             raise GridError(f"{p.id} ({p.label}): checkpoint {ckpt} does not exist; fix the "
                             "path, or mark the point optional: true if it is still to be trained")
     if grid.needs_hosts:

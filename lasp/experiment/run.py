@@ -18,8 +18,16 @@ import yaml
 from lasp.shared.compose import DEFAULT_COMPOSE, ComposeError, derive_compose
 from lasp.shared.netns import NetnsError, Placement, TwoHosts
 
-from .dilation_plan import Dilations, missing_checkpoint, target_fps
-from .grid import Grid, GridError, Point, check_prerequisites, checkpoint_path, points
+from .dilation_plan import Dilations, target_fps
+from .grid import (
+    Grid,
+    GridError,
+    Point,
+    check_prerequisites,
+    checkpoint_path,
+    missing_checkpoint,
+    points,
+)
 from .launcher import BenchConfig, run_bench
 from .provenance import provenance
 from .report import fmt, summarise, write
@@ -76,7 +84,8 @@ def run_point(
     env = point_env(grid, point)
     missing = missing_checkpoint(env)
     if missing:
-        rec["status"], rec["error"], rec["duration_s"] = "skipped", missing, 0.0
+        rec["status"], rec["duration_s"] = "skipped", 0.0
+        rec["error"] = f"checkpoint {missing} does not exist (yet): train it first"
         return rec
     chosen = (dilation or Dilations(grid)).for_point(point, env)
     env["LASP_RATE"] = f"{chosen.rate:g}"
