@@ -18,6 +18,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from lasp.shared.compensation.oracle import NAME as ORACLE  # the scorer's headroom row
+
 METRICS = {  # column key -> (header, where in a point's summary, digits)
     "fps": ("FPS (data time)", "fps", 2),
     "latency_ms": ("latency p50 (ms, data time)", "processing_ms_p50", 0),
@@ -32,7 +34,6 @@ METRICS = {  # column key -> (header, where in a point's summary, digits)
     "ratio": ("online / offline", "ratio", 3),
     "age_ms": ("detection age p50 (ms)", "detection_age_ms_p50", 0),
 }
-ORACLE = "oracle"  # the scorer's headroom row (ground truth; analysis only), in every run
 WORKER_KEYS = {"fps", "processing_ms_p50", "offline_mAP"}  # read from the point, not the method
 FIGURES = ("bars", "rate")
 
@@ -209,7 +210,7 @@ def plot_paper(result: dict, out: Path) -> Path | None:
         for i, (m, pts) in enumerate(series.items()):
             pts.sort()
             ax.plot([x for x, _ in pts], [y for _, y in pts], marker="osD^vP*X"[i % 8],
-                    label=m + (" (analysis only)" if m.startswith("oracle") else ""))
+                    label=m + (" (analysis only)" if m.startswith(ORACLE) else ""))
         if offline:
             xs = sorted(offline)
             ax.plot(xs, [offline[x] for x in xs], "k:", marker="x", label="offline")

@@ -10,6 +10,8 @@ import json
 import math
 from pathlib import Path
 
+from lasp.shared.compensation.oracle import NAME as ORACLE
+
 from .grid import LATENCY_AXES
 from .paper import paper_table, plot_paper
 from .plots import plot
@@ -77,13 +79,13 @@ def table(result: dict) -> str:
     """The experiment table (Markdown): one row per point; the headroom oracle (ground
     truth, analysis only) gets the last column where the runs have it."""
     methods = list(result["methods"])
-    if any("oracle" in (p.get("summary") or {}).get("methods", {}) for p in result["points"]):
-        methods.append("oracle")
+    if any(ORACLE in (p.get("summary") or {}).get("methods", {}) for p in result["points"]):
+        methods.append(ORACLE)
     head = (
         "| point | CPU share | profile | net | playback rate | detector latency p50 / p95 "
         "(ms) | end-to-end p50 (ms) | frame transport p50 (ms) | streaming FPS | drop rate | "
         "offline mAP | "
-        + " | ".join(f"{m}{' (analysis only)' if m == 'oracle' else ''}: online mAP / NDS / "
+        + " | ".join(f"{m}{' (analysis only)' if m == ORACLE else ''}: online mAP / NDS / "
                      "ratio" for m in methods)
         + " |"
     )
