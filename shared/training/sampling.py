@@ -11,6 +11,7 @@ the seed so a resumed run draws the very clips it would have drawn.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 
@@ -19,6 +20,7 @@ import numpy as np
 from ..config_fields import unknown_fields
 from ..data.frames import Frame
 from ..data.reader import Dataset
+from ..profiles import LatencyProfile, load_profile
 
 
 @dataclass(frozen=True)
@@ -52,9 +54,7 @@ class IntervalConfig:
 
     def draw_latency_ms(self, rng: np.random.Generator, n: int) -> np.ndarray:
         if self.profile:
-            from ..profiles import load_profile
-
-            return np.asarray(load_profile(self.profile).sample_ms(rng, n), np.float64)
+            return np.asarray(_profile(self.profile).sample_ms(rng, n), np.float64)
         return self.latency_ms * np.exp(self.sigma * rng.standard_normal(n))
 
     def longest_gap(self, frame_ms: float) -> int:
@@ -63,9 +63,7 @@ class IntervalConfig:
         if self.max_gap is not None:
             return self.max_gap
         if self.profile:
-            from ..profiles import load_profile
-
-            longest_ms = load_profile(self.profile).max_ms
+            longest_ms = _profile(self.profile).max_ms
         else:
             longest_ms = self.latency_ms * float(np.exp(3.0 * self.sigma))
         return max(self.min_gap, int(np.rint(longest_ms / frame_ms)))
@@ -74,6 +72,12 @@ class IntervalConfig:
         """n gaps in sweeps: the drawn latencies rounded to whole sweeps, clipped."""
         k = np.rint(self.draw_latency_ms(rng, n) / frame_ms).astype(np.int64)
         return np.clip(k, self.min_gap, self.longest_gap(frame_ms))
+
+
+@functools.cache
+def _profile(name: str) -> LatencyProfile:
+    """A platform profile, read once per process: every clip draws its gaps from it."""
+    return load_profile(name)
 
 
 def frame_period_ms(ds: Dataset) -> float:
