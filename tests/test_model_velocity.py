@@ -222,3 +222,32 @@ def test_low_score_entries_are_never_associated(world: Dataset) -> None:
             assert not candidates[scores[0] < min_score].any()
         else:
             assert candidates[scores[0] < 0.5].any()
+
+
+def test_at_orin_gaps_a_fast_object_is_associated_only_with_a_wider_reach() -> None:
+    # 10 m/s along x, seen one Orin frame (0.556 s) ago 5.56 m behind: beyond the 4 m bound
+    prev = torch.tensor([[[4.44, 0.0, 0.8]]])
+    cue = MotionCue(prev, torch.tensor([[[10.0, 0.0]]]), torch.tensor([[0.556]]),
+                    torch.ones(1, 1, dtype=torch.bool))
+    here = torch.tensor([[[10.0, 0.0]]])
+    assert not associate(here, cue, 1.0)[3].item()
+    head = VelocityFromMotion(16, max_dt_s=1.0, radius_max_m=8.0)
+    torch.nn.init.constant_(head.gate[-1].bias, 30.0)  # trust the observation
+    v = head(torch.zeros(1, 1, 16), torch.tensor([[[10.0, 0.0, 0.8]]]), torch.zeros(1, 1, 2),
+             cue)
+    assert torch.allclose(v[0, 0], torch.tensor([10.0, 0.0]), atol=1e-3)
+
+
+def test_gating_on_the_predicted_position_keeps_a_fast_object_off_a_standing_neighbour() -> None:
+    # an 8 m/s object's own entry 1.1 s old (8.8 m behind, its velocity known) and a
+    # standing neighbour's entry 2 m beside where the object is now
+    prev = torch.tensor([[[1.2, 0.0, 0.8], [10.0, 2.0, 0.8]]])
+    cue = MotionCue(prev, torch.tensor([[[8.0, 0.0], [0.0, 0.0]]]), torch.tensor([[1.1, 1.1]]),
+                    torch.ones(1, 2, dtype=torch.bool))
+    here = torch.tensor([[[10.0, 0.0]]])
+    plain_c, _, _, plain_found = associate(here, cue, 2.0, radius_max_m=12.0)
+    assert plain_found.item() and torch.allclose(plain_c[0, 0], torch.tensor([10.0, 2.0]))
+    own_c, own_v, _, found = associate(here, cue, 2.0, radius_max_m=12.0,
+                                       gate_on_prediction=True)
+    assert found.item() and torch.allclose(own_c[0, 0], torch.tensor([1.2, 0.0]))
+    assert torch.allclose(own_v[0, 0], torch.tensor([8.0, 0.0]))

@@ -69,6 +69,10 @@ class ModelConfig:
     velocity_cue_max_dt_s: float = 0.7  # oldest memory entry the cue may associate with
     # associate with the oldest entry in reach (longest baseline) instead of the nearest
     velocity_cue_prefer_longest: bool = False
+    # the reach of an association grows 12 m/s x Δt up to this bound (m; heads.associate)
+    velocity_cue_radius_max_m: float = 4.0
+    # gate each entry at where its own velocity puts it now, as a tracker does
+    velocity_cue_gate_predicted: bool = False
     velocity_residual_max: float = 0.0  # > 0: the cue's residual is bounded by tanh (m/s)
     # entries scoring below this are never associated: a low-score background query
     # beside a real object would otherwise lend it a neighbour's displacement

@@ -88,7 +88,8 @@ MOTION_CUE_DIMS = 7  # observed v (2), previous v (2), |difference| (1), dt (1),
 
 
 def associate(centre_xy: torch.Tensor, cue: MotionCue, max_dt_s: float | None = None,
-              prefer_longest: bool = False
+              prefer_longest: bool = False, radius_max_m: float | None = None,
+              gate_on_prediction: bool = False,
               ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
     """The memory entry (BEV) of each query centre (B, Q, 2) within its radius.
 
@@ -99,13 +100,24 @@ def associate(centre_xy: torch.Tensor, cue: MotionCue, max_dt_s: float | None = 
     moving object from taking a neighbour's older entry. `max_dt_s` defaults to
     MOTION_CUE_MAX_DT_S (read at call time, so a bench can widen the window).
 
+    The reach is ASSOCIATION_SPEED_MPS x Δt within ASSOCIATION_RADIUS_M, whose upper
+    bound `radius_max_m` replaces: at Orin's 556 ms gaps a 4 m bound loses every object
+    faster than ~7 m/s. With `gate_on_prediction` the distance is taken to where the
+    entry's own velocity puts it now (a tracker's gate), not to where it was, so a fast
+    object is near its own entry and far from a standing neighbour's; the displacement
+    the cue measures is still from where the entry was.
+
     Returns the entry's centre (B, Q, 2), velocity (B, Q, 2), Δt (B, Q) and whether one
     was found (B, Q).
     """
     max_dt = MOTION_CUE_MAX_DT_S if max_dt_s is None else max_dt_s
-    dist = torch.cdist(centre_xy.float(), cue.prev_center[..., :2].float())  # (B, Q, M)
     dt = cue.dt.float()
-    radius = (ASSOCIATION_SPEED_MPS * dt).clamp(*ASSOCIATION_RADIUS_M)
+    where = cue.prev_center[..., :2].float()
+    if gate_on_prediction:
+        where = where + cue.prev_velocity.float() * dt[..., None]
+    dist = torch.cdist(centre_xy.float(), where)  # (B, Q, M)
+    lo, hi = ASSOCIATION_RADIUS_M
+    radius = (ASSOCIATION_SPEED_MPS * dt).clamp(lo, hi if radius_max_m is None else radius_max_m)
     ok = (cue.valid & (dt >= MOTION_CUE_MIN_DT_S) & (dt <= max_dt))[:, None, :]
     ok = ok & (dist <= radius[:, None, :])
     cost = dist / radius[:, None, :] - dt[:, None, :] / max_dt if prefer_longest else dist
@@ -134,7 +146,8 @@ class VelocityFromMotion(nn.Module):
     """
 
     def __init__(self, dims: int, max_dt_s: float = MOTION_CUE_MAX_DT_S,
-                 prefer_longest: bool = False, residual_max: float = 0.0) -> None:
+                 prefer_longest: bool = False, residual_max: float = 0.0,
+                 radius_max_m: float | None = None, gate_on_prediction: bool = False) -> None:
         super().__init__()
         self.gate = mlp(dims + MOTION_CUE_DIMS, dims // 2, 1)
         nn.init.zeros_(self.gate[-1].weight)
@@ -142,11 +155,14 @@ class VelocityFromMotion(nn.Module):
         self.max_dt_s = max_dt_s
         self.prefer_longest = prefer_longest
         self.residual_max = residual_max
+        self.radius_max_m = radius_max_m
+        self.gate_on_prediction = gate_on_prediction
 
     def forward(self, x: torch.Tensor, centre: torch.Tensor, residual: torch.Tensor,
                 cue: MotionCue) -> torch.Tensor:
         c = centre.detach()[..., :2].float()
-        prev_c, prev_v, dt, found = associate(c, cue, self.max_dt_s, self.prefer_longest)
+        prev_c, prev_v, dt, found = associate(c, cue, self.max_dt_s, self.prefer_longest,
+                                              self.radius_max_m, self.gate_on_prediction)
         if self.residual_max > 0:  # a bounded correction: it cannot invent 26 m/s outliers
             residual = self.residual_max * torch.tanh(residual / self.residual_max)
         has = found[..., None].float()
@@ -171,7 +187,9 @@ class DetectionHead(nn.Module):
         self.attr = mlp(c, c, cfg.num_attributes)
         self.motion = (VelocityFromMotion(c, cfg.velocity_cue_max_dt_s,
                                           cfg.velocity_cue_prefer_longest,
-                                          cfg.velocity_residual_max)
+                                          cfg.velocity_residual_max,
+                                          cfg.velocity_cue_radius_max_m,
+                                          cfg.velocity_cue_gate_predicted)
                        if cfg.velocity_cue else None)
         nn.init.constant_(self.cls[-1].bias, PRIOR_BIAS)
 
