@@ -7,7 +7,7 @@ import threading
 import time
 
 import pytest
-from test_messages import make_frame
+from helpers.messages import make_frame
 from test_transport import det, tick
 from zenoh_helpers import connect_config, free_port, listen_config, wait_for
 

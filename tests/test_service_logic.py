@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
-from test_messages import make_boxes
+from helpers.messages import make_boxes
 from test_transport import T, det, tick
 
 from lasp.shared import messages as m
