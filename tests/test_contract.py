@@ -201,7 +201,7 @@ def test_compose_defaults_are_the_settings_table() -> None:
 
 
 def test_the_readme_shows_the_contract_as_it_is() -> None:
-    assert table_markdown() in (REPO / "README.md").read_text()
+    assert table_markdown() in (REPO / "docs" / "architecture.md").read_text()
 
 
 def test_the_architecture_page_shows_the_contract_as_it_is() -> None:
