@@ -82,7 +82,7 @@ def probe(endpoint: str, run: str, nice: int, out: str, how: str, late_s: float)
         subs += [session.declare_subscriber(k, stamp) for k in keys]
         close = session.close
     else:
-        from lasp.shared.transport import Bus, BusConfig
+        from lasp.shared.bus import Bus, BusConfig
 
         bus = _retry(lambda: Bus(BusConfig(mode="client", connect=(endpoint,),
                                            multicast_scouting=False), run), endpoint)

@@ -28,10 +28,10 @@ import time
 import numpy as np
 
 from lasp.shared.boxes import Boxes
+from lasp.shared.bus import Bus, BusConfig
 from lasp.shared.clock import now_us
 from lasp.shared.messages import Detections, Tick, encode
 from lasp.shared.ports import free_port
-from lasp.shared.transport import Bus, BusConfig
 
 RUN = "bench-route"
 WARMUP = 10  # first ticks while the links settle

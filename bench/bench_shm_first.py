@@ -23,8 +23,8 @@ import time
 
 import numpy as np
 
+from lasp.shared.bus import Bus, BusConfig
 from lasp.shared.ports import free_port
-from lasp.shared.transport import Bus, BusConfig
 
 RUN = "bench-shm"
 

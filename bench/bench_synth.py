@@ -18,11 +18,12 @@ import time
 import cv2
 import numpy as np
 
-from lasp.shared.synth.agents import populate, simulate
 from lasp.shared.synth.generate import FPS, SynthConfig, generate
+from lasp.shared.synth.population import populate
 from lasp.shared.synth.render import ObjectModel, Renderer
 from lasp.shared.synth.rig import make_rig
 from lasp.shared.synth.roads import generate_network, paint_ground
+from lasp.shared.synth.traffic import simulate
 
 
 def stages(duration: float, width: int, height: int) -> dict[str, float]:

@@ -9,7 +9,7 @@
 For each CPU share s in --shares (default 0.25 0.5 1 2), and unthrottled, a child
 process puts itself under the real throttle (``lasp.shared.throttle.limit_cpu``,
 with period --period-us) and runs a fixed workload on a
-``lasp.shared.throttle.ComputeThread`` with ⌈s⌉ torch threads — as the detector
+``lasp.shared.compute_thread.ComputeThread`` with ⌈s⌉ torch threads — as the detector
 worker runs its plugin — while, in the same process, a Zenoh subscriber (the
 project's ``Bus``, its pump thread decoding and validating) receives the ticks the
 parent publishes every --tick-ms on loopback, each stamped with its send wall
@@ -76,18 +76,15 @@ from pathlib import Path
 
 import numpy as np
 
+from lasp.shared.bus import Bus, BusConfig
 from lasp.shared.clock import now_us
 from lasp.shared.compute_process import ComputeProcess, compute_cpus, keep_off
+from lasp.shared.compute_thread import ComputeThread
+from lasp.shared.cpu_budget import DEFAULT_PERIOD_US, check_period
+from lasp.shared.cpu_meter import ShareMeter
 from lasp.shared.messages import Tick
 from lasp.shared.ports import free_port
-from lasp.shared.throttle import (
-    DEFAULT_PERIOD_US,
-    ComputeThread,
-    ShareMeter,
-    check_period,
-    limit_cpu,
-)
-from lasp.shared.transport import Bus, BusConfig
+from lasp.shared.throttle import limit_cpu
 
 RUN = "bench-throttle"
 SIZE = 384  # matmul side: ~0.1 GFLOP per op

@@ -59,10 +59,10 @@ import zenoh
 
 from lasp.shared import messages as m
 from lasp.shared import wire
+from lasp.shared.bus import Bus, BusClosed, BusConfig
 from lasp.shared.clock import now_us, sleep_until
 from lasp.shared.ports import free_port
 from lasp.shared.topics import Topics
-from lasp.shared.transport import Bus, BusClosed, BusConfig
 
 RUN = "bench"
 CB_RUN = "bench-cb"  # the callback path's frames: own key, so no other subscription decodes them
@@ -91,7 +91,7 @@ STAGES = (  # (label, from stamp, to stamp) over the stage path's stamps
     ("rx: payload.to_bytes", "t1b", "t2"),  # t1..t1b: reading the stamps (attachment)
     ("rx: msgpack + array ext", "t2", "t3"),
     ("rx: validate (from_wire)", "t3", "t4"),
-    ("rx: hand-off (_deliver)", "t4", "t5"),
+    ("rx: hand-off (put)", "t4", "t5"),
     ("rx: consumer wakes (recv)", "t5", "t6"),
     ("total: put -> consumer", "te", "t6"),
     ("total: build -> consumer", "tb", "t6"),
@@ -165,9 +165,10 @@ def receiver(port: int, shm: bool) -> None:
                         in_shm.append(False)
 
         # The stage path: the library's own steps (wire.unpack, Frame.from_wire, a real
-        # Inbox's _deliver and recv), each stamped; the pump is this loop instead of _pump.
+        # Inbox's put and recv), each stamped; the pump is this loop instead of the bus's.
         stage_sub = bus.session.declare_subscriber(STAGE_KEY, zenoh.handlers.RingChannel(1))
-        stage_box = bus.subscribe(Topics(STAGE_RUN).frames)
+        stage_slot = Topics(STAGE_RUN).frames  # latest wins, as the bus's frames inbox
+        stage_box = bus.subscribe(stage_slot)
         ns = time.time_ns
 
         def stage_pump() -> None:
@@ -185,10 +186,10 @@ def receiver(port: int, shm: bool) -> None:
                 t3 = ns()
                 msg = m.Frame.from_wire(d)
                 t4 = ns()
-                stage_box._deliver((msg, tb, te, t1, t1b, t2, t3, t4))
+                stage_box.put((msg, tb, te, t1, t1b, t2, t3, t4), stage_slot)
                 stages_t5[msg.index] = ns()
 
-        stages_t5: dict[int, int] = {}  # frame index -> after _deliver (pump side)
+        stages_t5: dict[int, int] = {}  # frame index -> after put (pump side)
 
         def stage_consumer() -> None:
             while True:
@@ -212,7 +213,7 @@ def receiver(port: int, shm: bool) -> None:
                 lat["lib"].append(now_us() - f.wall)
             elif f is not None and f.scene == "latency-pre":
                 lat["pre"].append(now_us() - f.wall)
-        # t5 (after _deliver) is stamped on the pump thread, maybe after the consumer took
+        # t5 (after put) is stamped on the pump thread, maybe after the consumer took
         # the item; the inbox is latest-wins, so pair by frame index, not by order.
         stages = [(*row[:8], stages_t5[row[0]], row[8]) for row in stages if row[0] in stages_t5]
         json.dump({"lat": lat, "in_shm": in_shm, "stages": stages}, sys.stdout)

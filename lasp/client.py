@@ -32,7 +32,6 @@ Boxes are in the *global* frame (see lasp/client_boxes.py for the dict form).
 
 from __future__ import annotations
 
-import argparse
 import logging
 import threading
 from collections.abc import Iterator, Mapping, Sequence
@@ -42,14 +41,13 @@ from typing import Any
 import numpy as np
 
 from lasp.shared.boxes import Boxes
+from lasp.shared.bus import BusConfig
 from lasp.shared.clock import now_us
-from lasp.shared.contract import NodeSpec
 from lasp.shared.detectors.worker import FrameAccount
 from lasp.shared.images import decode_jpeg
 from lasp.shared.messages import Detections, Frame
-from lasp.shared.node import Node
+from lasp.shared.node import Node, NodeConfig, node_spec
 from lasp.shared.topics import NAME
-from lasp.shared.transport import BusConfig
 
 from .client_boxes import BoxesError, as_boxes
 
@@ -59,8 +57,7 @@ log = logging.getLogger("lasp.client")
 
 # The detector service's declaration (services/detector.py), so the contract's checks
 # hold for a client exactly as for the built-in worker.
-SPEC = NodeSpec("detector", subscribes=("frames", "control", "clock", "alive"),
-                publishes=("detections", "control", "alive"))
+SPEC = node_spec("detector", subscribes=("frames", "clock"), publishes=("detections",))
 
 
 class ClientCamera:
@@ -202,8 +199,8 @@ class DetectorClient:
         self.bus_config = bus_config or BusConfig(
             mode="client", connect=endpoints, listen=(), multicast_scouting=False,
             shared_memory=shared_memory)
-        self._args = argparse.Namespace(run=run, metrics_port=0, log_level=log_level,
-                                        upstream_timeout=upstream_timeout)
+        self._config = NodeConfig(run=run, bus=self.bus_config, metrics_port=0,
+                                  log_level=log_level, upstream_timeout=upstream_timeout)
         self.frames_account = FrameAccount()
         self.clock_offset_us = 0  # to the replayer's clock, once measured
         self._node: Node | None = None
@@ -223,7 +220,7 @@ class DetectorClient:
         """Join the run: open the session, hold the liveliness token, subscribe to frames."""
         if self._node is not None:
             return
-        node = Node(self._args, self.name, SPEC, bus_config=self.bus_config)
+        node = Node(self._config, self.name, SPEC)
         if threading.current_thread() is threading.main_thread():
             node.__enter__()  # SIGINT/SIGTERM end frames() instead of killing the process
         try:

@@ -11,17 +11,16 @@ from __future__ import annotations
 import argparse
 import logging
 
+from lasp.arguments import add_node_arguments, node_config
 from lasp.shared.compensation.answerer import Answerer
 from lasp.shared.compensation.registry import available_methods, make_compensator
-from lasp.shared.contract import NodeSpec, compensator_name
-from lasp.shared.node import Node, add_node_arguments
+from lasp.shared.contract import compensator_name
+from lasp.shared.node import Node, node_spec
 from lasp.shared.settings import default
 
 log = logging.getLogger("lasp.services.compensator")
 
-SPEC = NodeSpec("compensator", subscribes=("ticks", "detections", "control", "alive",
-                                              "warmup"),
-                publishes=("stream", "control", "alive", "warmup"))
+SPEC = node_spec("compensator", subscribes=("ticks", "detections"), publishes=("stream",))
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -39,7 +38,7 @@ def run(args: argparse.Namespace) -> int:
     if args.method not in available_methods():
         log.error("--method must be one of %s, got %r", ", ".join(available_methods()), args.method)
         return 2
-    with Node(args, args.name or compensator_name(args.method), SPEC) as node:
+    with Node(node_config(args), args.name or compensator_name(args.method), SPEC) as node:
         node.subscribe("detections", args.worker)
         node.subscribe("ticks")
         out = node.publisher("stream", args.method)

@@ -13,21 +13,20 @@ from __future__ import annotations
 import argparse
 import logging
 
+from lasp.arguments import add_node_arguments, checked, node_config
 from lasp.shared.clock import now_us
 from lasp.shared.compute_process import ComputeProcessDied
-from lasp.shared.contract import NodeSpec
-from lasp.shared.detectors.worker import ISOLATIONS, DetectionWorker, profile_of
+from lasp.shared.cpu_budget import DEFAULT_PERIOD_US, check_period
+from lasp.shared.detectors.worker import ISOLATIONS, DetectionWorker, WorkerConfig, profile_of
 from lasp.shared.metrics.results_io import ResultsFormatError
-from lasp.shared.node import Node, add_node_arguments
-from lasp.shared.options import cpu_share, latency_profile, playback_rate
+from lasp.shared.node import Node, node_spec
+from lasp.shared.options import cpu_share, latency_profile, playback_rate, thread_count
 from lasp.shared.profiles import ProfileError
 from lasp.shared.settings import WORKER, default
-from lasp.shared.throttle import DEFAULT_PERIOD_US, check_period
 
 log = logging.getLogger("lasp.services.detector")
 
-SPEC = NodeSpec("detector", subscribes=("frames", "control", "clock", "alive", "warmup"),
-                publishes=("detections", "control", "alive", "warmup"))
+SPEC = node_spec("detector", subscribes=("frames", "clock"), publishes=("detections",))
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -38,15 +37,17 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--results", default=default("LASP_RESULTS"),
                    help="results file for the replay plugin (env LASP_RESULTS)")
     p.add_argument("--checkpoint", default=default("LASP_CHECKPOINT"), help="model checkpoint")
-    p.add_argument("--cpus", type=cpu_share, default=default("LASP_CPUS"),
+    p.add_argument("--cpus", type=checked(cpu_share), default=default("LASP_CPUS"),
                    help="CPU share (e.g. 0.5); 0 or unlimited = no limit (env LASP_CPUS)")
-    p.add_argument("--profile", type=latency_profile, default=default("LASP_PROFILE"),
+    p.add_argument("--profile", type=checked(latency_profile),
+                   default=default("LASP_PROFILE"),
                    help="latency profile name or file, e.g. orin; none = no padding "
                    "(env LASP_PROFILE)")
-    p.add_argument("--threads", type=_positive_int, default=default("LASP_THREADS"),
+    p.add_argument("--threads", type=checked(thread_count), default=default("LASP_THREADS"),
                    help="compute threads of the plugin; default ceil(--cpus) under a share, "
                    "else the plugin's own (env LASP_THREADS)")
-    p.add_argument("--cfs-period-us", type=_period, default=default("LASP_CFS_PERIOD_US"),
+    p.add_argument("--cfs-period-us", type=checked(check_period),
+                   default=default("LASP_CFS_PERIOD_US"),
                    help=f"CFS period of the CPU quota, 1000..1000000 us (default "
                    f"{DEFAULT_PERIOD_US}; env LASP_CFS_PERIOD_US)")
     p.add_argument("--precision", default=default("LASP_PRECISION"), choices=("fp32", "bf16"),
@@ -60,38 +61,30 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="keep the compute child on the last ceil(--cpus) CPUs, leaving the "
                    "first to receiving (default on; env LASP_PIN_COMPUTE=0 turns it off)")
     p.add_argument("--seed", type=int, default=0, help="seed of the latency profile draws")
-    p.add_argument("--rate", type=playback_rate, default=default("LASP_RATE") or 1.0,
+    p.add_argument("--rate", type=checked(playback_rate), default=default("LASP_RATE") or 1.0,
                    help="the replayer's playback rate (env LASP_RATE, default 1): profile "
                    "latencies are data time, so the worker pads to latency / rate of wall time "
                    "(time dilation: a platform faster than this host, played slower)")
 
 
-def _period(v: str | int) -> int:
-    try:
-        return check_period(v)
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(str(exc)) from None
-
-
-def _positive_int(v: str | int) -> int:
-    try:
-        n = int(v)
-    except ValueError:
-        n = 0
-    if n < 1:
-        raise argparse.ArgumentTypeError(f"threads must be a whole number >= 1, got {v!r}")
-    return n
+def worker_config(args: argparse.Namespace) -> WorkerConfig:
+    """The worker's options of :func:`add_arguments`, typed."""
+    return WorkerConfig(
+        name=args.name, detector=args.detector, results=args.results,
+        checkpoint=args.checkpoint, cpus=args.cpus, threads=args.threads,
+        cfs_period_us=args.cfs_period_us, precision=args.precision, isolation=args.isolation,
+        pin_compute=args.pin_compute, seed=args.seed, rate=args.rate)
 
 
 def run(args: argparse.Namespace) -> int:
     try:
-        worker = DetectionWorker(args, profile_of(args.profile))
+        worker = DetectionWorker(worker_config(args), profile_of(args.profile))
     except (ValueError, ProfileError, ResultsFormatError, OSError, ComputeProcessDied,
             TimeoutError) as exc:
         log.error("%s", exc)
         return 2
     try:
-        with Node(args, args.name, SPEC) as node:
+        with Node(node_config(args), args.name, SPEC) as node:
             tm = node.telemetry
             latency = tm.histogram("lasp_detector_latency_seconds",
                                    "Frame receipt to result sent (achieved)")

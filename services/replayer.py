@@ -14,8 +14,9 @@ import argparse
 import logging
 import time
 
+from lasp.arguments import add_node_arguments, checked, node_config
 from lasp.shared.clock import ClockServer, Epoch, now_us, sleep_until
-from lasp.shared.contract import REPLAYER, NodeSpec
+from lasp.shared.contract import REPLAYER
 from lasp.shared.data.errors import DatasetError
 from lasp.shared.data.playback import (
     PlaybackLog,
@@ -25,14 +26,13 @@ from lasp.shared.data.playback import (
     scene_sweeps,
 )
 from lasp.shared.data.reader import Dataset
-from lasp.shared.node import Node, add_node_arguments, wait_for_services
+from lasp.shared.node import Node, node_spec, wait_for_services
 from lasp.shared.options import playback_rate
 from lasp.shared.settings import default
 
 log = logging.getLogger("lasp.services.replayer")
 
-SPEC = NodeSpec("replayer", subscribes=("control", "alive", "warmup"),
-                publishes=("frames", "ticks", "clock", "control", "alive", "warmup"))
+SPEC = node_spec("replayer", publishes=("frames", "ticks", "clock"))
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -42,7 +42,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--split", default=default("LASP_SPLIT"),
                    help="scenes of this split in splits.json (env LASP_SPLIT)")
     p.add_argument("--scenes", default=None, help="comma-separated scene names")
-    p.add_argument("--rate", type=playback_rate, default=default("LASP_RATE"),
+    p.add_argument("--rate", type=checked(playback_rate), default=default("LASP_RATE"),
                    help="playback speed: 2 plays twice as fast as real time (env LASP_RATE)")
     p.add_argument("--start-offset", type=float, default=0.0, help="seconds skipped per scene")
     p.add_argument("--max-frames", type=int, default=0, help="frames per scene, 0 = all")
@@ -78,7 +78,7 @@ def run(args: argparse.Namespace) -> int:
         log.error("no scenes to play in %s", args.data)
         return 2
     log.info("niceness %d", raise_priority(args.nice))  # before the session: threads inherit
-    with Node(args, REPLAYER, SPEC) as node:
+    with Node(node_config(args), REPLAYER, SPEC) as node:
         tm = node.telemetry
         jitter = tm.histogram("lasp_replayer_publish_jitter_seconds",
                               "How late each frame was put after its scheduled wall time")

@@ -3,7 +3,7 @@
 No router binary is packaged on the registries this project uses, so containers
 and hosts connect to this one (`tcp/<host>:7447`). It sets the same short link
 lease as every service, so a hung service is noticed within about a second, and
-logs every service coming and going.
+logs every service coming and going (its event loop's only events) until stopped.
 """
 
 from __future__ import annotations
@@ -12,13 +12,13 @@ import argparse
 import dataclasses
 import logging
 
-from lasp.shared.contract import ROUTER, NodeSpec
-from lasp.shared.node import Node, add_node_arguments
-from lasp.shared.transport import BusConfig
+from lasp.arguments import add_node_arguments, bus_config, node_config
+from lasp.shared.contract import ROUTER
+from lasp.shared.node import Node, node_spec
 
 log = logging.getLogger("lasp.services.router")
 
-SPEC = NodeSpec("router", subscribes=("alive", "warmup"), publishes=("alive", "warmup"))
+SPEC = node_spec("router")
 DEFAULT_LISTEN = "tcp/0.0.0.0:7447"
 
 
@@ -29,12 +29,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    cfg = BusConfig.from_args(args)
+    cfg = bus_config(args)
     listen = tuple(args.listen or cfg.listen or (DEFAULT_LISTEN,))
     cfg = dataclasses.replace(cfg, mode="router", listen=listen)
-    with Node(args, ROUTER, SPEC, bus_config=cfg) as node:
+    with Node(node_config(args, bus=cfg), ROUTER, SPEC) as node:
         log.info("router listening on %s (%s)", ", ".join(listen), cfg)
-        node.on_alive(lambda svc, up: log.info("%s %s", svc, "up" if up else "gone"))
-        while not node.wait(0.5):
-            pass
+        node.subscribe("alive")
+        for ev in node.events():  # a router follows no run: it ends when told to stop
+            log.info("%s %s", ev.message.service, "up" if ev.message.up else "gone")
     return 0

@@ -1,8 +1,8 @@
 """`lasp serve scorer`: logs every message it receives, scores the run, writes the report.
 
-Ground truth comes from the dataroot, never from the bus. Each received payload
-is appended to the durable run log first (`<out>/run.log`), so a crash loses
-nothing and `lasp score --log` gives the same numbers. While the run plays,
+Ground truth comes from the dataroot, never from the bus. Its event loop appends
+each received payload, as it came, to the durable run log first (`<out>/run.log`),
+so `lasp score --log` gives the same numbers. While the run plays,
 Prometheus gauges show the online mAP/NDS per method; after the replayer's end
 of stream (or once it has been gone past `--upstream-timeout`) the scorer waits
 for the workers and compensators still alive to finish, then scores the log and
@@ -17,10 +17,11 @@ import logging
 import time
 from pathlib import Path
 
-from lasp.shared.contract import SCORER, NodeSpec
+from lasp.arguments import add_node_arguments, checked, node_config
+from lasp.shared.contract import SCORER
 from lasp.shared.data.errors import DatasetError
 from lasp.shared.data.reader import Dataset
-from lasp.shared.node import Node, add_node_arguments
+from lasp.shared.node import Event, Node, node_spec
 from lasp.shared.options import grace_ms
 from lasp.shared.scoring.live import LiveGauges
 from lasp.shared.scoring.outcome import COMPLETE, FAILED, PARTIAL
@@ -32,9 +33,7 @@ from lasp.shared.settings import default
 
 log = logging.getLogger("lasp.services.scorer")
 
-SPEC = NodeSpec("scorer", subscribes=("ticks", "detections", "stream", "control", "clock",
-                                      "alive", "warmup"),
-                publishes=("control", "alive", "warmup"))
+SPEC = node_spec("scorer", subscribes=("ticks", "detections", "stream", "clock"))
 RECORDED = ("ticks", "detections", "stream", "control")
 EXIT_CODES = {COMPLETE: 0, PARTIAL: 3, FAILED: 4}  # the run's outcome is the exit code
 
@@ -45,7 +44,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--version", default=None)
     p.add_argument("--out", default=default("LASP_OUT"),
                    help="run folder: run.log and the report (env LASP_OUT)")
-    p.add_argument("--grace-ms", type=grace_ms, default=default("LASP_GRACE_MS"),
+    p.add_argument("--grace-ms", type=checked(grace_ms), default=default("LASP_GRACE_MS"),
                    help="an answer counts for its query if it arrived by w(t_q) + grace "
                    "(env LASP_GRACE_MS)")
     p.add_argument("--finish-timeout", type=float, default=30.0,
@@ -67,7 +66,8 @@ def run(args: argparse.Namespace) -> int:
         return 2
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    with Node(args, SCORER, SPEC) as node, RunLogWriter(out / "run.log") as writer:
+    with (Node(node_config(args), SCORER, SPEC) as node,
+          RunLogWriter(out / "run.log") as writer):
         writer.append_meta({"run": args.run, "dataroot": str(Path(args.data).resolve()),
                             "grace_ms": args.grace_ms, "detector_label": args.detector_label,
                             "started_wall_us": time.time_ns() // 1000})
@@ -75,19 +75,21 @@ def run(args: argparse.Namespace) -> int:
             lambda c: writer.append_meta({"clock_offset_us": c.offset_us,
                                           "clock_delay_us": c.delay_us})))
         for fam in RECORDED:
-            node.record(fam, rec.on_sample)
-        node.on_alive(rec.on_alive)
+            node.record(fam)
+        node.on_alive(rec.on_alive)  # logged as the watcher sees it: outages are timed by it
         gauges = LiveGauges(node.telemetry)
         gauges.start(args.live_every, out / "run.log", args.data, args.version, args.grace_ms)
         log.info("scoring run %s into %s", args.run, out)
-        for _ in node.events():
-            pass  # the recorder does the work; the loop ends the run
+        for ev in node.events():  # until the replayer's end of stream (or its loss)
+            _record(rec, ev)
         gauges.stop()
         if node.lost.is_set():
             log.warning("the replayer vanished before its end of stream; scoring what arrived")
             writer.append_meta({"replayer_vanished": True})
         if not node.stop.is_set():
             _await_finish(node, rec, args.finish_timeout)
+        for ev in node.backlog():  # arrived before a stop: logged all the same
+            _record(rec, ev)
         alive = sorted(node.alive.alive) if node.alive else []
         writer.append_meta({"finished": sorted(rec.finished), "alive_at_end": alive})
         writer.sync()
@@ -100,12 +102,20 @@ def run(args: argparse.Namespace) -> int:
     return EXIT_CODES[report.status]
 
 
+def _record(rec: Recorder, ev: Event) -> None:
+    """Every payload into the run log first, as it came (node.record: a Raw)."""
+    rec.on_sample(ev.message.key, ev.message.payload, ev.arrival_us)
+
+
 def _await_finish(node: Node, rec: Recorder, timeout: float) -> None:
-    """Wait for every producer still alive to send its end of stream (or vanish)."""
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline and not node.stop.is_set():
-        if not rec.pending(node.alive.alive if node.alive else frozenset()):
-            return
-        time.sleep(0.1)
-    log.warning("finish timeout: still waiting for %s",
-                sorted(p for p in rec.producers if p not in rec.finished))
+    """Go on logging until every producer still alive has sent its end of stream (or
+    vanished: a liveliness change wakes the loop), at most `timeout` seconds."""
+
+    def finished() -> bool:
+        return not rec.pending(node.alive.alive if node.alive else frozenset())
+
+    for ev in node.events(drain_s=timeout, done=finished):
+        _record(rec, ev)
+    if not finished():
+        log.warning("finish timeout: still waiting for %s",
+                    sorted(p for p in rec.producers if p not in rec.finished))

@@ -34,7 +34,7 @@ from .messages import ClockProbe, ClockReply, MessageError, decode, encode
 from .topics import Topics
 
 if TYPE_CHECKING:
-    from .transport import Bus
+    from .bus import Bus
 
 log = logging.getLogger(__name__)
 
@@ -92,7 +92,7 @@ class OffsetEstimate:
 
 
 def _session(x: Any) -> Any:
-    """A :class:`~lasp.shared.transport.Bus` (its ``get``) or a bare zenoh session."""
+    """A :class:`~lasp.shared.bus.Bus` (its ``get``) or a bare zenoh session."""
     return x
 
 

@@ -1,68 +1,80 @@
 """The node loop every service runs: one bus, declared topics, typed events, a built-in stop.
 
-    with Node(args, "compensator-kalman", SPEC) as node:
+    with Node(NodeConfig(run="r1"), "compensator-kalman", SPEC) as node:
         node.subscribe("ticks"); node.subscribe("detections")
         out = node.publisher("stream", "kalman")
         for ev in node.events(drain_s=1.0):
             ...
         node.finish({"ticks": n})
 
-`events()` yields every valid message of the node's subscriptions in arrival
-order (latest-wins families, i.e. frames, keep only their newest and come when
-nothing else waits). It ends by itself when the node is told to stop (SIGTERM,
-SIGINT, a `shutdown` control) or, after `drain_s`, once the replayer's end of
-stream has arrived; `finish()` then sends this node's own end of stream and lets
-reliable messages leave before the session closes. A node may only subscribe to
-and publish on the families its :class:`NodeSpec` declares (shared/contract.py).
+`events()` yields the events of the node's subscriptions in arrival order from one
+:class:`~lasp.shared.bus.Inbox` (latest-wins families, i.e. frames, keep only their
+newest and come when nothing else waits). It ends by itself when the node is told
+to stop (SIGTERM, SIGINT, a `shutdown` control) or, after `drain_s`, once the
+replayer's end of stream has arrived; `finish()` then sends this node's own end of
+stream and lets reliable messages leave before the session closes.
+
+The harness families (control, liveliness, shared-memory warm-up) are the node's
+own: :func:`node_spec` adds them to what a service declares, the node subscribes
+to control and watches liveliness by itself. Beyond them a node may only use the
+families its :class:`NodeSpec` declares (shared/contract.py).
 """
 
 from __future__ import annotations
 
-import argparse
 import logging
 import signal
 import threading
 import time
-from collections import deque
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
+from .bus import AliveWatcher, Bus, BusClosed, BusConfig, Inbox, Sender, Subscription
 from .clock import ClockError, OffsetEstimate, measure_offset, now_us
-from .contract import CONTRACT, REPLAYER, NodeSpec
+from .contract import CONTRACT, REPLAYER, ContractError, NodeSpec
 from .messages import Control
-from .settings import default
+from .options import wait_seconds
+from .settings import SETTINGS
 from .telemetry import Telemetry
-from .transport import AliveWatcher, Bus, BusConfig, Sender, Subscription
 
 log = logging.getLogger("lasp.services")
 
 FLUSH_S = 0.2  # time for reliable messages to leave before a session closes
+HARNESS = ("control", "alive", "warmup")  # every node's own families, where its role has them
+FOLLOWERS = ("detector", "compensator", "scorer")  # roles whose run ends with the replayer's
 
 
-def add_node_arguments(parser: argparse.ArgumentParser) -> None:
-    """The options every service has (defaults from shared/settings.py and the environment)."""
-    parser.add_argument("--run", default=default("LASP_RUN"),
-                        help="run id: the key space lasp/<run>/... (env LASP_RUN)")
-    parser.add_argument("--metrics-port", type=int, default=int(default("LASP_METRICS_PORT")),
-                        help="Prometheus /metrics port, 0 = off (env LASP_METRICS_PORT)")
-    parser.add_argument("--log-level", default=default("LASP_LOG_LEVEL"))
-    parser.add_argument("--upstream-timeout", type=_non_negative,
-                        default=float(default("LASP_UPSTREAM_TIMEOUT")),
-                        help="seconds the replayer may be gone (its liveliness token) before "
-                        "this service ends its run; rides out a router restart "
-                        "(env LASP_UPSTREAM_TIMEOUT)")
-    BusConfig.add_arguments(parser)
+def node_spec(role: str, subscribes: tuple[str, ...] = (),
+              publishes: tuple[str, ...] = ()) -> NodeSpec:
+    """`role`'s declaration: its own families plus the harness families the contract
+    gives the role (so no service has to repeat them)."""
+
+    def plus(own: tuple[str, ...], side: str) -> tuple[str, ...]:
+        extra = (f for f in HARNESS if role in getattr(CONTRACT[f], side) and f not in own)
+        return (*own, *extra)
+
+    return NodeSpec(role, plus(subscribes, "subscribers"), plus(publishes, "publishers"))
 
 
-def _non_negative(v: str) -> float:
-    try:
-        x = float(v)
-    except ValueError:
-        x = -1.0
-    if not x >= 0:
-        raise argparse.ArgumentTypeError(f"must be a number of seconds >= 0, got {v!r}")
-    return x
+def _setting(env: str) -> str:
+    return SETTINGS[env].default
+
+
+@dataclass(frozen=True)
+class NodeConfig:
+    """What every node is started with; the defaults are shared/settings.py's."""
+
+    run: str = _setting("LASP_RUN")  # the key space lasp/<run>/...
+    bus: BusConfig = field(default_factory=BusConfig)
+    metrics_port: int = int(_setting("LASP_METRICS_PORT"))  # Prometheus /metrics, 0 = off
+    log_level: str = _setting("LASP_LOG_LEVEL")
+    # seconds the replayer may be gone (its liveliness token) before this node ends its
+    # run: long enough to ride out a router restart
+    upstream_timeout: float = float(_setting("LASP_UPSTREAM_TIMEOUT"))
+
+    def __post_init__(self) -> None:
+        wait_seconds(self.upstream_timeout)
 
 
 def setup_logging(level: str, service: str) -> None:
@@ -79,120 +91,88 @@ class Event:
     arrival_us: int
 
 
-class _Mailbox:
-    """Events of every subscription in arrival order; latest-wins families in one slot each.
+@dataclass(frozen=True, slots=True)
+class Raw:
+    """A recorded sample (:meth:`Node.record`), as it came: valid or not."""
 
-    Same hand-off as the transport's Inbox: a deque under a plain lock and a second
-    C-level lock as the "something may be waiting" signal, no Condition on the path.
-    """
+    key: str
+    payload: bytes
 
-    def __init__(self) -> None:
-        self._items: deque[Event] = deque()
-        self._latest: dict[str, Event] = {}
-        self.overwritten: dict[str, int] = {}
-        self._lock = threading.Lock()
-        self._ready = threading.Lock()
-        self._ready.acquire()
 
-    def _signal(self) -> None:
-        try:  # noqa: SIM105 (hot path: no contextlib)
-            self._ready.release()
-        except RuntimeError:
-            pass
+@dataclass(frozen=True, slots=True)
+class Liveliness:
+    """A service's liveliness token appeared (`up`) or vanished."""
 
-    def put(self, ev: Event, latest: bool) -> None:
-        with self._lock:
-            if latest:
-                if ev.family in self._latest:
-                    self.overwritten[ev.family] = self.overwritten.get(ev.family, 0) + 1
-                self._latest[ev.family] = ev
-            else:
-                self._items.append(ev)
-        self._signal()
-
-    def get(self, timeout: float) -> Event | None:
-        deadline = time.monotonic() + timeout
-        while True:
-            with self._lock:
-                if self._items:
-                    ev = self._items.popleft()
-                elif self._latest:
-                    ev = self._latest.pop(next(iter(self._latest)))
-                else:
-                    ev = None
-                more = bool(self._items or self._latest)
-            if ev is not None:
-                if more:
-                    self._signal()
-                return ev
-            remaining = deadline - time.monotonic()
-            if remaining <= 0 or not self._ready.acquire(timeout=remaining):
-                return None
-
-    def wake(self) -> None:
-        self._signal()
-
-    def __len__(self) -> int:
-        with self._lock:
-            return len(self._items) + len(self._latest)
+    service: str
+    up: bool
 
 
 class Node:
     """A running service: its metrics, its bus, its declared topics and its event loop."""
 
-    def __init__(self, args: argparse.Namespace, name: str, spec: NodeSpec, *,
-                 bus_config: BusConfig | None = None) -> None:
-        setup_logging(args.log_level, name)
-        self.name, self.spec, self.run = name, spec, args.run
+    def __init__(self, config: NodeConfig, name: str, spec: NodeSpec) -> None:
+        setup_logging(config.log_level, name)
+        self.name, self.run = name, config.run
+        self.spec = node_spec(spec.role, spec.subscribes, spec.publishes)
         self.stop = threading.Event()  # stop now: a signal or a shutdown control
         self.ended = threading.Event()  # the replayer's end of stream has arrived
         self.lost = threading.Event()  # the replayer was gone longer than upstream_timeout
-        self.upstream_timeout = float(getattr(args, "upstream_timeout", 5.0))
+        self.upstream_timeout = config.upstream_timeout
+        self._follows = spec.role in FOLLOWERS and name != REPLAYER
         self._gone_since: float | None = None
         self.alive: AliveWatcher | None = None
+        self._alive_lock = threading.Lock()  # the listeners, the events flag and _seen
         self._alive_listeners: list[Callable[[str, bool], None]] = []
+        self._alive_events = False
+        self._control_events = False
+        self._seen: set[str] = set()  # alive, as the listeners were told
         self.clock: OffsetEstimate | None = None
-        self._mail = _Mailbox()
+        self._inbox: Inbox[Event] = Inbox(f"node {name}")
         self._previous: dict[int, Any] = {}
-        self.telemetry = Telemetry(name, port=args.metrics_port or None)
+        self.telemetry = Telemetry(name, port=config.metrics_port or None)
         try:
             if self.telemetry.port:
                 log.info("metrics on :%d/metrics", self.telemetry.port)
-            self.bus = Bus(bus_config or BusConfig.from_args(args), args.run, name,
-                           telemetry=self.telemetry)
+            self.bus = Bus(config.bus, config.run, name, telemetry=self.telemetry)
         except BaseException:
             self.telemetry.close()
             raise
         self._subs: list[Subscription] = []
-        if "control" in spec.subscribes:
+        if "control" in self.spec.subscribes:
             self._subscribe_control()
-        if "alive" in spec.subscribes:
+        if "alive" in self.spec.subscribes:
             self.alive = self.bus.watch_alive(self._on_alive)
 
+    # -- liveliness
     def on_alive(self, fn: Callable[[str, bool], None]) -> None:
         """Also call `fn(service, up)` on every liveliness change (on the watcher's thread),
         starting with an `up` for each service alive now."""
-        self._alive_listeners.append(fn)
-        for service in sorted(self.alive.alive if self.alive else ()):
-            fn(service, True)
+        with self._alive_lock:
+            self._alive_listeners.append(fn)
+            for service in sorted(self._seen):
+                fn(service, True)
 
     def _on_alive(self, service: str, up: bool) -> None:
-        for fn in list(self._alive_listeners):
+        with self._alive_lock:
+            (self._seen.add if up else self._seen.discard)(service)
+            listeners = list(self._alive_listeners)
+            if self._alive_events:
+                self._inbox.put(Event("alive", Liveliness(service, up), now_us()))
+        for fn in listeners:
             try:
                 fn(service, up)
             except Exception:
                 log.exception("liveliness listener failed")
-        if service != REPLAYER or self.name == REPLAYER:
-            return
-        if up:
-            if self._gone_since is not None:
-                log.info("the replayer is back after %.1f s",
-                         time.monotonic() - self._gone_since)
-            self._gone_since = None
-        else:
-            self._gone_since = time.monotonic()
-            log.warning("the replayer is gone; waiting %.1f s for it", self.upstream_timeout)
-        self._mail.wake()
+        if service == REPLAYER and self._follows:
+            if up:
+                if self._gone_since is not None:
+                    log.info("the replayer is back after %.1f s",
+                             time.monotonic() - self._gone_since)
+                self._gone_since = None
+            else:
+                self._gone_since = time.monotonic()
+                log.warning("the replayer is gone; waiting %.1f s for it", self.upstream_timeout)
+        self._inbox.wake()
 
     def _upstream_lost(self) -> bool:
         """The replayer has been gone for longer than `upstream_timeout` (then `lost` is set)."""
@@ -215,11 +195,12 @@ class Node:
             signal.signal(s, h)
         self.bus.close()
         self.telemetry.close()
+        self._inbox.end()
 
     def _on_signal(self, signum: int, _frame: object) -> None:
         log.info("signal %d: stopping", signum)
         self.stop.set()
-        self._mail.wake()
+        self._inbox.wake()
 
     # -- topics
     def key(self, family: str, name: str = "*") -> str:
@@ -228,18 +209,28 @@ class Node:
         return attr(name) if callable(attr) else attr
 
     def subscribe(self, family: str, name: str = "*") -> None:
-        """Deliver `family`'s valid messages (of `name`, for per-name families) to events()."""
+        """Deliver `family`'s valid messages (of `name`, for per-name families) to events().
+
+        `control` delivers the control messages the node receives anyway; `alive` a
+        :class:`Liveliness` per change, starting with an `up` per service alive now.
+        """
         self.spec.check_subscribe(family)
         if family == "control":
-            return  # always subscribed: the loop needs it
-        self._subs.append(self._feed(family, name))
+            self._control_events = True
+        elif family == "alive":
+            with self._alive_lock:
+                self._alive_events = True
+                for service in sorted(self._seen):
+                    self._inbox.put(Event("alive", Liveliness(service, True), now_us()))
+        else:
+            self._subs.append(self._feed(family, name))
 
     def _feed(self, family: str, name: str) -> Subscription:
-        latest = CONTRACT[family].latest
-        put = self._mail.put
+        slot = family if CONTRACT[family].latest else None
+        put = self._inbox.put
 
         def deliver(arrival: int, msg: Any) -> None:
-            put(Event(family, msg, arrival), latest)
+            put(Event(family, msg, arrival), slot)
 
         return self.bus.on(self.key(family, name), deliver, stamped=True)
 
@@ -249,48 +240,66 @@ class Node:
                 self.stop.set()
             elif msg.op == "end_of_stream" and msg.sender == REPLAYER:
                 self.ended.set()
-            self._mail.put(Event("control", msg, arrival), False)
+            if self._control_events:
+                self._inbox.put(Event("control", msg, arrival))
+            else:
+                self._inbox.wake()  # the loop checks for its end
 
         self.bus.on(self.key("control"), deliver, stamped=True)
+
+    def record(self, family: str) -> None:
+        """Deliver every sample of `family` to events() as it came, valid or not: a
+        :class:`Raw` (a recorder keeps even malformed payloads)."""
+        self.spec.check_subscribe(family)
+        put = self._inbox.put
+
+        def deliver(key: str, payload: bytes, arrival: int) -> None:
+            put(Event(family, Raw(key, payload), arrival))
+
+        self._subs.append(self.bus.on_raw(self.key(family), deliver))
 
     def publisher(self, family: str, name: str | None = None) -> Sender:
         """The sender for `family` (per-name families need `name`)."""
         self.spec.check_publish(family)
         return self.bus.publisher(self.key(family, name) if name else self.key(family))
 
-    def watch_alive(self, on_change: Callable[[str, bool], None] | None = None) -> AliveWatcher:
-        """A watcher of the run's liveliness tokens of its own (callbacks on its thread)."""
-        self.spec.check_subscribe("alive")
-        return self.bus.watch_alive(on_change)
-
-    def record(self, family: str, fn: Callable[[str, bytes, int], Any]) -> None:
-        """Call `fn(key, payload, arrival µs)` for every sample of `family`, valid or not."""
-        self.spec.check_subscribe(family)
-        self._subs.append(self.bus.on_raw(self.key(family), fn))
-
     # -- the loop
-    def events(self, drain_s: float = 0.0, idle_s: float = 0.2) -> Iterator[Event]:
+    def events(self, drain_s: float = 0.0, idle_s: float = 0.2, *,
+               done: Callable[[], bool] | None = None) -> Iterator[Event]:
         """Every event until stopped, or until `drain_s` after the replayer's end of stream
-        (or after it was gone for longer than `upstream_timeout`)."""
+        (or after it was gone for longer than `upstream_timeout`); with `done`, as soon as
+        it holds after that end and no event waits."""
         end_at: float | None = None
+        inbox = self._inbox
         while not self.stop.is_set():
-            if (self.ended.is_set() or self._upstream_lost()) and end_at is None:
+            if end_at is None and (self.ended.is_set() or self._upstream_lost()):
                 end_at = time.monotonic() + drain_s
-            if end_at is not None and time.monotonic() >= end_at and not len(self._mail):
+            if end_at is not None and not len(inbox) and (
+                    time.monotonic() >= end_at or (done is not None and done())):
                 return
             wait = idle_s if end_at is None else max(0.0, min(idle_s, end_at - time.monotonic()))
-            ev = self._mail.get(wait)
+            try:
+                ev = inbox.recv(wait)
+            except BusClosed:
+                return
             if ev is not None:
                 yield ev
 
-    def wait(self, seconds: float) -> bool:
-        """Sleep up to `seconds`; True if the node was told to stop meanwhile."""
-        return self.stop.wait(seconds)
+    def backlog(self) -> Iterator[Event]:
+        """The events received and not yet taken, without waiting (after a stop)."""
+        while True:
+            try:
+                ev = self._inbox.recv(0)
+            except BusClosed:
+                return
+            if ev is None:
+                return
+            yield ev
 
     @property
     def overwritten(self) -> dict[str, int]:
         """Latest-wins messages replaced by newer ones before they were taken."""
-        return dict(self._mail.overwritten)
+        return dict(self._inbox.overwritten)
 
     def measure_clock_offset(self, on_done: Callable[[OffsetEstimate], None] | None = None
                              ) -> None:
@@ -321,20 +330,17 @@ def wait_for_services(node: Node, names: list[str], timeout: float) -> bool:
     timed out, the missing ones logged)."""
     if not names:
         return True
-    own = node.alive is None  # the node's own watcher serves when it has one
-    watcher = node.watch_alive() if own else node.alive
+    watcher = node.alive
+    if watcher is None:
+        raise ContractError(f"{node.spec.role} watches no liveliness tokens (contract)")
     deadline = time.monotonic() + timeout
-    try:
-        for name in names:
-            while not watcher.wait(name, True, timeout=0.5):
-                if node.stop.is_set():
-                    return False
-                if time.monotonic() > deadline:
-                    missing = sorted(set(names) - set(watcher.alive))
-                    log.error("services not up after %.0f s: %s", timeout, ", ".join(missing))
-                    return False
-        log.info("all up: %s", ", ".join(names))
-        return True
-    finally:
-        if own:
-            watcher.close()
+    for name in names:
+        while not watcher.wait(name, True, timeout=0.5):
+            if node.stop.is_set():
+                return False
+            if time.monotonic() > deadline:
+                missing = sorted(set(names) - set(watcher.alive))
+                log.error("services not up after %.0f s: %s", timeout, ", ".join(missing))
+                return False
+    log.info("all up: %s", ", ".join(names))
+    return True

@@ -1,15 +1,15 @@
 """Range checks of the values a run is configured with, one function per value.
 
-Each is an argparse `type=` (a bad value is refused where it is parsed, in one
-line, before anything starts) used by `lasp bench` and by the service that takes
-the value; the launcher's pre-flight (lasp/experiment/preflight.py) applies the
-same functions to the values a topology hands its services, so a compose file,
-an `--env` or a grid cannot slip past them.
+Each takes the value as given (a string from a command line or a variable) and
+returns it parsed, or raises ValueError saying why not, in one line. The CLI uses
+them as argparse types (lasp/arguments.py), so a bad value is refused where it is
+parsed, before anything starts; the launcher's pre-flight
+(lasp/experiment/preflight.py) applies the same functions to the values a topology
+hands its services, so a compose file, an `--env` or a grid cannot slip past them.
 """
 
 from __future__ import annotations
 
-import argparse
 import math
 
 from .profiles import NO_PROFILE, ProfileError, load_profile
@@ -22,9 +22,9 @@ def _number(v: str | float, what: str) -> float:
     try:
         x = float(v)
     except (TypeError, ValueError):
-        raise argparse.ArgumentTypeError(f"{what} must be a number, got {v!r}") from None
+        raise ValueError(f"{what} must be a number, got {v!r}") from None
     if not math.isfinite(x):
-        raise argparse.ArgumentTypeError(f"{what} must be finite, got {v!r}")
+        raise ValueError(f"{what} must be finite, got {v!r}")
     return x
 
 
@@ -34,7 +34,7 @@ def cpu_share(v: str | float) -> float:
         return 0.0
     x = _number(v, "the CPU share")
     if x < 0:
-        raise argparse.ArgumentTypeError(
+        raise ValueError(
             f"the CPU share must be > 0 (cores), or {UNLIMITED} / 0 for no limit, got {v!r}")
     return x
 
@@ -43,7 +43,7 @@ def playback_rate(v: str | float) -> float:
     """A playback speed: 0 < rate <= MAX_RATE (1 = real time)."""
     x = _number(v, "the playback rate")
     if not 0 < x <= MAX_RATE:
-        raise argparse.ArgumentTypeError(
+        raise ValueError(
             f"the playback rate must be > 0 and <= {MAX_RATE:g} (1 = real time), got {v!r}")
     return x
 
@@ -52,7 +52,7 @@ def grace_ms(v: str | float) -> float:
     """A scoring grace in milliseconds, >= 0."""
     x = _number(v, "the grace")
     if x < 0:
-        raise argparse.ArgumentTypeError(f"the grace must be >= 0 ms, got {v!r}")
+        raise ValueError(f"the grace must be >= 0 ms, got {v!r}")
     return x
 
 
@@ -60,8 +60,30 @@ def seconds(v: str | float) -> float:
     """A duration in seconds, > 0."""
     x = _number(v, "the duration")
     if x <= 0:
-        raise argparse.ArgumentTypeError(f"the duration must be > 0 s, got {v!r}")
+        raise ValueError(f"the duration must be > 0 s, got {v!r}")
     return x
+
+
+def wait_seconds(v: str | float) -> float:
+    """A time to wait in seconds, >= 0 (0: not at all)."""
+    try:
+        x = float(v)
+    except (TypeError, ValueError):
+        x = -1.0
+    if not x >= 0:
+        raise ValueError(f"must be a number of seconds >= 0, got {v!r}")
+    return x
+
+
+def thread_count(v: str | int) -> int:
+    """A number of compute threads, >= 1."""
+    try:
+        n = int(v)
+    except (TypeError, ValueError):
+        n = 0
+    if n < 1:
+        raise ValueError(f"threads must be a whole number >= 1, got {v!r}")
+    return n
 
 
 def latency_profile(v: str) -> str:
@@ -71,5 +93,5 @@ def latency_profile(v: str) -> str:
     try:
         load_profile(v)
     except ProfileError as exc:
-        raise argparse.ArgumentTypeError(str(exc)) from None
+        raise ValueError(str(exc)) from None
     return v

@@ -22,8 +22,13 @@ def short_name(name: str) -> str:
     return short[:_LIMIT]
 
 
-def name_os_thread(name: str) -> None:
-    """Give the calling thread `short_name(name)` in the kernel (Linux; elsewhere nothing)."""
+def name_os_thread(name: str, *, shorten: bool = True) -> None:
+    """Give the calling thread `short_name(name)` in the kernel (Linux; elsewhere nothing).
+
+    `shorten=False` keeps a name chosen short already (its first 15 bytes), e.g. the
+    compute thread's `lasp-compute`, which the threads it creates inherit.
+    """
     if _libc is None:
         return
-    _libc.prctl(_PR_SET_NAME, short_name(name).encode(), 0, 0, 0)
+    kernel_name = short_name(name) if shorten else name
+    _libc.prctl(_PR_SET_NAME, kernel_name.encode()[:_LIMIT], 0, 0, 0)

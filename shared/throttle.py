@@ -1,11 +1,12 @@
-"""Limiting a worker to a CPU share, as compose's `cpus:` does, and measuring what it got.
+"""Limiting a worker to a CPU share, as compose's `cpus:` does.
 
 Preferred: the kernel's CFS bandwidth control. The process makes its own cgroup
 (cgroup v2 `cpu.max`, or v1 `cpu.cfs_period_us` + `cpu.cfs_quota_us`) with
 quota = share x period — possible as root, or where the cgroup tree is
 delegated. The period is short (default 10 ms, not the kernel's 100 ms). The
 kernel takes periods of 1 ms .. 1 s and quotas of at least 1 ms; a share too
-small for its period's 1 ms quota gets a longer period (stated in `describe()`).
+small for its period's 1 ms quota gets a longer period (stated in `describe()`;
+the arithmetic is :mod:`lasp.shared.cpu_budget`'s).
 The quota is a cap; under contention the cgroup competes by its weight, and a
 cgroup weighs as much as one task however many threads it runs, so its weight is
 set to that of ceil(share) tasks (`cpu.shares` / `cpu.weight`, best effort): two
@@ -15,16 +16,16 @@ Where the quota goes:
 
 * **per thread** (`limit_cpu(..., per_thread=True)`, the detector worker's
   choice): only the compute thread(s) are under the quota. A
-  :class:`ComputeThread` enters the quota cgroup by its own TID before it runs
-  anything, so every thread it creates afterwards — torch's OpenMP pool, which
-  libgomp keeps per thread that opens a parallel region and creates on the first
-  one — is created inside and inherits it. All torch work (the plugin's
-  construction included) must run on that thread. The receiving threads (Zenoh's,
-  the inbox pumps) and the main thread stay outside: a spent quota slows the
-  detector like slower hardware and does not freeze the receiver. cgroup v1 moves
-  a thread by its `tasks` file; v2 needs a threaded subtree (the process in a
-  threaded domain `lasp-<name>-<pid>`, the quota in its threaded child `quota`,
-  threads moved by `cgroup.threads`). `describe()` says e.g.
+  :class:`~lasp.shared.compute_thread.ComputeThread` enters the quota cgroup by
+  its own TID before it runs anything, so every thread it creates afterwards —
+  torch's OpenMP pool, which libgomp keeps per thread that opens a parallel region
+  and creates on the first one — is created inside and inherits it. All torch work
+  (the plugin's construction included) must run on that thread. The receiving
+  threads (Zenoh's, the inbox pumps) and the main thread stay outside: a spent
+  quota slows the detector like slower hardware and does not freeze the receiver.
+  cgroup v1 moves a thread by its `tasks` file; v2 needs a threaded subtree (the
+  process in a threaded domain `lasp-<name>-<pid>`, the quota in its threaded
+  child `quota`, threads moved by `cgroup.threads`). `describe()` says e.g.
   `cfs-v1-thread:0.5 period 10 ms`. Caveat, measured in bench/bench_throttle.py:
   the threads share CPython's GIL, and a compute thread throttled while it holds
   the GIL holds up every Python thread (the receiver's callbacks included) until
@@ -46,75 +47,30 @@ report a share it did not get. It covers the whole container, the receiving thre
 Fallback, stated in every report: a duty cycle — after each frame the worker
 idles (compute time) x (1/share - 1), which gives the same average throughput
 but not the kernel's preemption inside a frame.
+
+What the worker got is measured apart from the limit, in :mod:`lasp.shared.cpu_meter`.
 """
 
 from __future__ import annotations
 
 import contextlib
-import ctypes
 import logging
-import math
 import os
 import threading
 import time
 from collections.abc import Callable, Iterator
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, TypeVar
+
+from .cpu_budget import DEFAULT_PERIOD_US, cfs_budget, default_threads
+from .cpu_meter import ThreadsCpuClock
 
 log = logging.getLogger(__name__)
 
-DEFAULT_PERIOD_US = 10_000
-MIN_PERIOD_US = 1_000  # the kernel's bounds on cpu.cfs_period_us / cpu.max
-MAX_PERIOD_US = 1_000_000
-MIN_QUOTA_US = 1_000
 V1_TASK_WEIGHT = 1024  # cpu.shares of one nice-0 task (v1); cpu.weight 100 on v2
 V2_TASK_WEIGHT = 100
 CGROUP_ROOT = Path("/sys/fs/cgroup")
 PROC_SELF = Path("/proc/self")
-
-T = TypeVar("T")
-
-
-def check_period(period_us: object) -> int:
-    """A CFS period in µs the kernel accepts (1 ms .. 1 s), or a ValueError saying why not."""
-    try:
-        value = float(str(period_us).strip())
-    except ValueError:
-        raise ValueError(f"CFS period {period_us!r} is not a number of microseconds") from None
-    if not math.isfinite(value) or not value.is_integer():
-        raise ValueError(f"CFS period {period_us!r} is not a whole number of microseconds")
-    if not MIN_PERIOD_US <= value <= MAX_PERIOD_US:
-        raise ValueError(
-            f"CFS period {period_us!r} us is outside the kernel's "
-            f"{MIN_PERIOD_US}..{MAX_PERIOD_US} us (1 ms .. 1 s); default {DEFAULT_PERIOD_US}"
-        )
-    return int(value)
-
-
-def default_threads(share: float | None) -> int | None:
-    """Compute threads for a CPU share: ceil(share), at least 1; None when unlimited."""
-    if share is None or share <= 0:
-        return None
-    return max(1, math.ceil(round(share, 6)))
-
-
-def cfs_budget(share: float | None, period_us: object = DEFAULT_PERIOD_US
-               ) -> tuple[int, int] | None:
-    """(period, quota) in µs for `share` CPUs, None when unlimited (share None or <= 0).
-
-    The period is `period_us` (checked by :func:`check_period`) unless the share's
-    quota would be under the kernel's 1 ms minimum: then the shortest period that
-    allows it. The same numbers go into compose's `cpu_period`/`cpu_quota`
-    (shared/compose.py), so a container and a local run get the same throttle.
-    """
-    period = check_period(period_us)
-    if share is None or share <= 0:
-        return None
-    if share * period < MIN_QUOTA_US:
-        period = min(MAX_PERIOD_US, math.ceil(MIN_QUOTA_US / share))
-    return period, max(MIN_QUOTA_US, round(share * period))
 
 
 def inherited_budget(root: Path | None = None) -> tuple[int, int] | None:
@@ -163,8 +119,7 @@ class Throttle:
     root: Path | None = None  # the mount of the cgroup hierarchy `path` is in
     origin: Path | None = None  # the cgroup the process came from (it returns there)
     outer: Path | None = None  # v2 per-thread: the threaded domain holding the process
-    _seen: dict[int, int] = field(default_factory=dict, repr=False, compare=False)
-    _retired_ns: int = field(default=0, repr=False, compare=False)
+    _cpu: ThreadsCpuClock = field(default_factory=ThreadsCpuClock, repr=False, compare=False)
 
     @property
     def per_thread(self) -> bool:
@@ -229,15 +184,7 @@ class Throttle:
         """
         if not self.per_thread or self.path is None:
             return time.process_time()
-        for tid in self.members():
-            ns = _thread_cpu_ns(tid)
-            if ns is None:
-                continue
-            prev = self._seen.get(tid)
-            if prev is not None and ns < prev:  # a TID reused by a new thread
-                self._retired_ns += prev
-            self._seen[tid] = ns
-        return (self._retired_ns + sum(self._seen.values())) / 1e9
+        return self._cpu.seconds(self.members())
 
     @contextlib.contextmanager
     def lifted(self) -> Iterator[None]:
@@ -287,62 +234,17 @@ class Throttle:
         self.path = self.outer = None
 
 
-class ComputeThread:
-    """The one thread that runs a plugin's work, inside the throttle's quota when per thread.
-
-    Its thread is started on the first :meth:`call` and enters the quota cgroup
-    (its own TID) before anything else, so the threads it creates afterwards —
-    torch's intra-op (OpenMP) pool above all — are created inside. Run all torch
-    work through :meth:`call`, constructing the plugin included: a pool made by
-    another thread (e.g. the main thread loading a model) is that thread's and
-    stays where it is. The OS thread is named `name` (its pool inherits the name).
-    With a whole-process quota or no throttle it is simply a worker thread.
-    """
-
-    def __init__(self, throttle: Throttle, name: str = "lasp-compute") -> None:
-        self.throttle = throttle
-        self.name = name
-        self.tid: int | None = None
-        self._refused: OSError | None = None
-        self._pool = ThreadPoolExecutor(1, thread_name_prefix=name, initializer=self._start)
-
-    def _start(self) -> None:
-        _name_os_thread(self.name)
-        self.tid = threading.get_native_id()
-        try:
-            self.throttle.enter()
-        except OSError as exc:  # every call raises it: nothing runs outside the quota
-            self._refused = exc
-
-    def _run(self, fn: Callable[..., T], args: tuple, kwargs: dict) -> T:
-        if self._refused is not None:
-            raise OSError(f"the compute thread cannot enter the CPU quota: {self._refused}")
-        return fn(*args, **kwargs)
-
-    def call(self, fn: Callable[..., T], *args: Any, **kwargs: Any) -> T:
-        """`fn(*args, **kwargs)` on the compute thread; its result, or its exception raised here."""
-        return self._pool.submit(self._run, fn, args, kwargs).result()
-
-    def close(self) -> None:
-        self._pool.shutdown(wait=True)
-
-    def __enter__(self) -> ComputeThread:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
-
-
 def limit_cpu(
     share: float | None, name: str, period_us: int = DEFAULT_PERIOD_US, per_thread: bool = False
 ) -> Throttle:
     """Put this process (or, `per_thread`, the threads that enter) under a quota of `share` CPUs.
 
-    `period_us` is the CFS period (checked by :func:`check_period`); a share whose
-    quota would be under the kernel's 1 ms minimum gets the shortest period that
-    allows it. With `per_thread` nothing is under the quota until a thread calls
-    :meth:`Throttle.enter` (a :class:`ComputeThread` does); where the kernel refuses
-    per-thread placement, the whole process goes under it (stated in `describe()`).
+    `period_us` is the CFS period (checked by :func:`~lasp.shared.cpu_budget.check_period`);
+    a share whose quota would be under the kernel's 1 ms minimum gets the shortest
+    period that allows it. With `per_thread` nothing is under the quota until a thread
+    calls :meth:`Throttle.enter` (a :class:`~lasp.shared.compute_thread.ComputeThread`
+    does); where the kernel refuses per-thread placement, the whole process goes under
+    it (stated in `describe()`).
     """
     budget = cfs_budget(share, period_us)
     if budget is None:
@@ -517,57 +419,3 @@ def _own_cgroup(root: Path, v2: bool) -> Path:
     except OSError:
         where = None
     return where if where is not None and where.is_dir() else root
-
-
-def _thread_cpu_ns(tid: int) -> int | None:
-    task = PROC_SELF / "task" / str(tid)
-    try:
-        return int((task / "schedstat").read_text().split()[0])
-    except (OSError, ValueError, IndexError):
-        pass
-    try:  # utime + stime in clock ticks, after the parenthesised name
-        fields = (task / "stat").read_text().rsplit(")", 1)[1].split()
-        return (int(fields[11]) + int(fields[12])) * 1_000_000_000 // os.sysconf("SC_CLK_TCK")
-    except (OSError, ValueError, IndexError):
-        return None
-
-
-def _name_os_thread(name: str) -> None:
-    """The calling thread's name as the kernel shows it (/proc/.../comm), best effort."""
-    with contextlib.suppress(Exception):
-        libc = ctypes.CDLL(None, use_errno=True)
-        libc.prctl(15, name.encode()[:15], 0, 0, 0)  # PR_SET_NAME
-
-
-class ShareMeter:
-    """CPU time over wall time during the measured sections.
-
-    `cpu_time` is the clock of what is throttled (default the whole process;
-    :meth:`Throttle.cpu_time` for per-thread quotas, the child's for a compute
-    process); `process_time` the clock of everything (`process_share`: the
-    throttled threads plus the harness's).
-    """
-
-    def __init__(self, cpu_time: Callable[[], float] = time.process_time,
-                 process_time: Callable[[], float] = time.process_time) -> None:
-        self._clock = cpu_time
-        self._process_clock = process_time
-        self.cpu = 0.0
-        self.process_cpu = 0.0
-        self.wall = 0.0
-
-    @contextlib.contextmanager
-    def measure(self):
-        c0, p0, w0 = self._clock(), self._process_clock(), time.perf_counter()
-        yield
-        self.cpu += self._clock() - c0
-        self.process_cpu += self._process_clock() - p0
-        self.wall += time.perf_counter() - w0
-
-    @property
-    def share(self) -> float | None:
-        return self.cpu / self.wall if self.wall > 0 else None
-
-    @property
-    def process_share(self) -> float | None:
-        return self.process_cpu / self.wall if self.wall > 0 else None

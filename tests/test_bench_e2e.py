@@ -72,7 +72,7 @@ _GARBAGE = textwrap.dedent("""
     import os, sys, time
     sys.path.insert(0, {tests!r})
     from zenoh_helpers import connect_config
-    from lasp.shared.transport import Bus
+    from lasp.shared.bus import Bus
     bus = Bus(connect_config({port}), {run!r})
     keys = [bus.topics.frames, bus.topics.ticks, bus.topics.detections("detector-0"),
             bus.topics.stream("zero-hold"), bus.topics.control]

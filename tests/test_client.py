@@ -15,9 +15,9 @@ from synth_world import make_world
 from zenoh_helpers import free_port, wait_for
 
 from lasp.client import BoxesError, ClientFrame, DetectorClient, as_boxes
+from lasp.experiment.compose import REPO, ComposeError, load_compose, local_plan, without_detector
 from lasp.experiment.launcher import BenchConfig, BenchResult, run_bench
 from lasp.shared.boxes import Boxes
-from lasp.shared.compose import REPO, ComposeError, load_compose, local_plan, without_detector
 from lasp.shared.messages import Frame
 
 EXAMPLE = REPO / "examples" / "noisy_gt_client.py"

@@ -6,6 +6,7 @@ import pytest
 from zenoh_helpers import connect_config, free_port, listen_config
 
 from lasp.shared import messages as m
+from lasp.shared.bus import Bus
 from lasp.shared.clock import (
     ClockError,
     ClockServer,
@@ -17,7 +18,6 @@ from lasp.shared.clock import (
     probe,
     sleep_until,
 )
-from lasp.shared.transport import Bus
 
 RUN = "clk"
 T0 = 1_533_151_603_547_590

@@ -25,7 +25,7 @@ import pytest
 from report_checks import compensator_rows
 from synth_world import make_world
 
-from lasp.shared.compose import REPO
+from lasp.experiment.compose import REPO
 
 COMPOSE = REPO / "docker-compose.yml"
 METHODS = {"zero-hold", "constant-velocity", "kalman", "trajectory"}

@@ -18,12 +18,12 @@ import yaml
 import zenoh
 
 from lasp.services import compensator, detector, replayer, router, scorer
+from lasp.shared.bus import KIND_OF, QOS
 from lasp.shared.contract import CONTRACT, ROLES, ContractError, NodeSpec, table_markdown
 from lasp.shared.messages import KINDS
 from lasp.shared.profiles import PROFILE_DIR, load_profile
 from lasp.shared.settings import SETTINGS
 from lasp.shared.topics import FAMILIES, Topics
-from lasp.shared.transport import KIND_OF, QOS
 
 REPO = Path(__file__).resolve().parents[1]
 ARCHITECTURE = REPO / "docs" / "architecture.md"

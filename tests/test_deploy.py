@@ -38,8 +38,8 @@ import yaml
 from synth_world import make_world
 from zenoh_helpers import connect_config, free_port, wait_for
 
+from lasp.experiment.compose import REPO, load_compose
 from lasp.experiment.launcher import BenchConfig, BenchResult, run_bench
-from lasp.shared.compose import REPO, load_compose
 
 COMPOSE = REPO / "docker-compose.yml"
 DEPLOY = REPO / "deploy"
@@ -389,7 +389,7 @@ def test_dashboard_queries_are_valid_promql(tmp_path: Path) -> None:
 
 def _garbage(port: int, run: str, seconds: float) -> int:
     """Undecodable samples on the validated topics, so the malformed-message panel has data."""
-    from lasp.shared.transport import Bus
+    from lasp.shared.bus import Bus
 
     bus = Bus(connect_config(port), run)
     try:

@@ -15,7 +15,7 @@ from synth_world import make_world
 from zenoh_helpers import connect_config, free_port, listen_config, wait_for
 
 from lasp.experiment.launcher import BenchConfig, BenchResult, run_bench
-from lasp.shared.transport import Bus, BusConfig, BusError
+from lasp.shared.bus import Bus, BusConfig, BusError
 
 SHM = Path("/dev/shm")
 
@@ -89,7 +89,7 @@ def test_zenoh_authentication_admits_only_listed_credentials(tmp_path: Path) -> 
     port = free_port()
     with _router(port, users, user="lasp", password="s3cret") as router:
         with Bus(_client(port, user="lasp", password="s3cret"), "auth", "friend"):
-            assert wait_for(lambda: "friend" in router.alive_now(0.5), 10)
+            assert router.watch_alive().wait("friend", True, 10)
         for kw in ({"user": "lasp", "password": "wrong"}, {"user": "eve", "password": "s3cret"},
                    {}):
             with pytest.raises(BusError, match="Unable to connect"):

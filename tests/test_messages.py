@@ -13,6 +13,8 @@ from helpers.messages import T, W, all_messages, make_boxes, make_detections, ma
 from lasp.shared import messages as m
 from lasp.shared import wire
 from lasp.shared.boxes import Boxes
+from lasp.shared.boxes_wire import boxes_from_wire, boxes_to_wire
+from lasp.shared.frame_message import MAX_CAMERAS
 
 
 def assert_same(a, b) -> None:
@@ -292,17 +294,17 @@ def test_insane_other_values():
 
 def test_boxes_wire_helpers():
     b = make_boxes(4, traj=True)
-    w = m.boxes_to_wire(b)
+    w = boxes_to_wire(b)
     assert set(w) >= {"center", "traj", "traj_prob", "traj_times"}
-    back = m.boxes_from_wire(wire.unpack(wire.pack(w)))
+    back = boxes_from_wire(wire.unpack(wire.pack(w)))
     np.testing.assert_array_equal(back.traj, b.traj)
     # float32 / int32 inputs are cast on the way out
     b32 = dataclasses.replace(b, center=b.center.astype(np.float32), label=b.label.astype(np.int32))
-    assert m.boxes_to_wire(b32)["label"].dtype == np.int64
+    assert boxes_to_wire(b32)["label"].dtype == np.int64
     with pytest.raises(m.MessageError):
-        m.boxes_from_wire({"center": np.zeros((1, 3))})
+        boxes_from_wire({"center": np.zeros((1, 3))})
     with_extra = dataclasses.replace(b, extra={"track_id": np.arange(4)})
-    got = m.boxes_from_wire(wire.unpack(wire.pack(m.boxes_to_wire(with_extra))))
+    got = boxes_from_wire(wire.unpack(wire.pack(boxes_to_wire(with_extra))))
     np.testing.assert_array_equal(got.extra["track_id"], np.arange(4))
 
 
@@ -390,10 +392,10 @@ def test_frame_values_the_full_checks_normalise():
     back = m.decode(m.encode(odd), m.Frame)
     np.testing.assert_array_equal(back.intrinsic, f.intrinsic)
     np.testing.assert_array_equal(back.ego_to_global, f.ego_to_global)
-    many = make_frame(cams=m.MAX_CAMERAS)
+    many = make_frame(cams=MAX_CAMERAS)
     assert m.decode(m.encode(many), m.Frame)._plainly_valid()
     with pytest.raises(m.MessageError, match="cameras"):
-        make_frame(cams=m.MAX_CAMERAS + 1)
+        make_frame(cams=MAX_CAMERAS + 1)
 
 
 def test_frame_wire_conversion_matches_the_generic_one():

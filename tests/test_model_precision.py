@@ -85,7 +85,7 @@ def test_the_worker_passes_the_precision_to_plugins_that_take_one() -> None:
             for k, v in (env or {}).items():
                 mp.setenv(k, v)
             detector.add_arguments(p)
-            return plugin_options(p.parse_args(argv))
+            return plugin_options(detector.worker_config(p.parse_args(argv)))
 
     ck = ["--detector", "lasp", "--checkpoint", "m.pt"]
     assert options(ck)["precision"] == "fp32"

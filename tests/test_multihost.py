@@ -1,7 +1,7 @@
 """Services on separate hosts: the detector worker in one network namespace, the rest in
 another, a veth pair between them, the link constrained with tc.
 
-The test hosts are built here (lasp.shared.netns: 10.203.0.1/30 and 10.203.0.2/30,
+The test hosts are built here (lasp.experiment.netns: 10.203.0.1/30 and 10.203.0.2/30,
 nothing routed beyond them; Zenoh scouting off, so only those addresses and loopback
 are ever dialled). Each run is the compose topology (`run_bench` with a placement),
 every service started with `ip netns exec` and shared memory off, so frames really
@@ -22,9 +22,9 @@ from report_checks import assert_every_tick_answered, compensator_rows
 from synth_world import make_world
 from zenoh_helpers import free_port, wait_for
 
+from lasp.experiment.compose import REPO, derive_compose
 from lasp.experiment.launcher import BenchConfig, BenchResult, run_bench
-from lasp.shared.compose import REPO, derive_compose
-from lasp.shared.netns import (
+from lasp.experiment.netns import (
     LinkShape,
     Placement,
     TwoHosts,
@@ -205,7 +205,7 @@ def test_netem_delay_between_hosts(
 
 _STRANGER = """
 import sys
-from lasp.shared.transport import Bus, BusConfig, BusError
+from lasp.shared.bus import Bus, BusConfig, BusError
 user, password = sys.argv[2] or None, sys.argv[3] or None
 cfg = BusConfig(mode="client", connect=(sys.argv[1],), multicast_scouting=False,
                 shared_memory=False, user=user, password=password)

@@ -2,29 +2,23 @@
 
 from __future__ import annotations
 
-import argparse
 import threading
 import time
 
 import pytest
 from helpers.messages import make_frame
 from test_transport import det, tick
-from zenoh_helpers import connect_config, free_port, listen_config, wait_for
+from zenoh_helpers import connect_config, endpoint, free_port, listen_config, wait_for
 
 from lasp.shared import messages as m
+from lasp.shared.bus import Bus, BusConfig
 from lasp.shared.clock import now_us
 from lasp.shared.contract import ContractError, NodeSpec
-from lasp.shared.node import Node
-from lasp.shared.transport import Bus
+from lasp.shared.node import Node, NodeConfig, node_spec
 
 RUN = "t1"
-COMP = NodeSpec("compensator", subscribes=("ticks", "detections", "control"),
-                publishes=("stream", "control"))
-DET = NodeSpec("detector", subscribes=("frames", "control"), publishes=("detections", "control"))
-
-
-def _args() -> argparse.Namespace:
-    return argparse.Namespace(log_level="WARNING", run=RUN, metrics_port=0)
+COMP = node_spec("compensator", subscribes=("ticks", "detections"), publishes=("stream",))
+DET = node_spec("detector", subscribes=("frames",), publishes=("detections",))
 
 
 @pytest.fixture
@@ -36,7 +30,7 @@ def world():
 
 
 def _node(port: int, name: str, spec: NodeSpec) -> Node:
-    return Node(_args(), name, spec, bus_config=connect_config(port))
+    return Node(NodeConfig(run=RUN, bus=connect_config(port), log_level="WARNING"), name, spec)
 
 
 def _eos(sender: str = "replayer") -> m.Control:
@@ -54,6 +48,7 @@ def test_events_come_in_order_and_end_after_the_replayers_end_and_drain(world) -
     with _node(port, "compensator-x", COMP) as node:
         node.subscribe("ticks")
         node.subscribe("detections")
+        node.subscribe("control")
         got: list = []
         th = _collect(node, got, drain_s=0.3)
         assert node.bus.session is not None
@@ -124,3 +119,101 @@ def test_undeclared_topics_are_refused(world) -> None:
             node.publisher("stream", "x")
         with pytest.raises(ContractError, match="did not declare"):
             node.subscribe("ticks")
+
+
+def test_the_harness_families_are_the_nodes_own() -> None:
+    assert set(DET.subscribes) == {"frames", "control", "alive", "warmup"}
+    assert set(DET.publishes) == {"detections", "control", "alive", "warmup"}
+    router = node_spec("router")  # no control in the router's row of the contract
+    assert set(router.subscribes) == set(router.publishes) == {"alive", "warmup"}
+    assert node_spec("detector", ("frames", "control")).subscribes.count("control") == 1
+    with pytest.raises(ValueError, match="seconds >= 0"):
+        NodeConfig(upstream_timeout=-1)
+
+
+def test_a_bare_spec_still_gets_control_and_liveliness(world) -> None:
+    bus, port = world
+    bare = NodeSpec("compensator", subscribes=("ticks",), publishes=("stream",))
+    with _node(port, "compensator-x", bare) as node:
+        assert node.alive is not None and node.alive.wait("replayer", True, 10)
+        got: list = []
+        th = _collect(node, got)
+        pub = bus.publisher(bus.topics.control)
+        assert wait_for(lambda: pub.matched, 10)
+        pub.put(_eos())
+        th.join(5)
+        assert not th.is_alive() and node.ended.is_set()
+        assert got == []  # control not subscribed: it ends the loop, it is no event
+
+
+def test_liveliness_changes_are_events_starting_with_who_is_up() -> None:
+    port = free_port()
+    router = BusConfig(mode="router", listen=(endpoint(port),), connect=(),
+                       multicast_scouting=False)
+    client = BusConfig(mode="client", connect=(endpoint(port),), multicast_scouting=False)
+    config = NodeConfig(run=RUN, bus=client, log_level="WARNING")
+    with Bus(router, RUN, "replayer"), Node(config, "compensator-x", COMP) as node:
+        assert node.alive.wait("replayer", True, 10)
+        node.subscribe("alive")
+        got: list = []
+        th = _collect(node, got)
+
+        def seen(up: bool) -> set[str]:
+            return {e.message.service for e in list(got) if e.message.up == up}
+
+        assert wait_for(lambda: {"replayer", "compensator-x"} <= seen(True), 10), got
+        with Bus(client, RUN, "other"):
+            assert wait_for(lambda: "other" in seen(True), 10), got
+        assert wait_for(lambda: "other" in seen(False), 10), got
+        assert {e.family for e in got} == {"alive"}
+        node.stop.set()
+        th.join(5)
+        assert not th.is_alive()
+
+
+def test_recorded_families_come_as_raw_samples_malformed_ones_too(world) -> None:
+    bus, port = world
+    scorer = node_spec("scorer", subscribes=("ticks",))
+    with _node(port, "scorer", scorer) as node:
+        node.record("ticks")
+        got: list = []
+        th = _collect(node, got)
+        pub = bus.publisher(bus.topics.ticks)
+        assert wait_for(lambda: pub.matched, 10)
+        pub.put(tick(0))
+        pub.put_bytes(b"garbage")
+        assert wait_for(lambda: len(got) == 2, 10), got
+        assert [e.family for e in got] == ["ticks", "ticks"]
+        assert got[0].message.key == bus.topics.ticks
+        assert m.decode(got[0].message.payload).index == 0
+        assert got[1].message.payload == b"garbage" and got[1].arrival_us > 0
+        node.stop.set()
+        th.join(5)
+
+
+def test_done_ends_the_loop_before_the_drain(world) -> None:
+    bus, port = world
+    with _node(port, "compensator-x", COMP) as node:
+        node.subscribe("ticks")
+        pub = bus.publisher(bus.topics.control)
+        assert wait_for(lambda: pub.matched, 10)
+        pub.put(_eos())
+        assert wait_for(node.ended.is_set, 10)
+        start = time.monotonic()
+        assert list(node.events(drain_s=30.0, done=lambda: True)) == []
+        assert time.monotonic() - start < 5
+
+
+def test_a_stopped_loop_leaves_its_backlog(world) -> None:
+    bus, port = world
+    with _node(port, "compensator-x", COMP) as node:
+        node.subscribe("ticks")
+        pub = bus.publisher(bus.topics.ticks)
+        assert wait_for(lambda: pub.matched, 10)
+        node.stop.set()
+        for i in range(3):
+            pub.put(tick(i))
+        assert list(node.events()) == []
+        assert wait_for(lambda: len(node._inbox) == 3, 10)
+        assert [e.message.index for e in node.backlog()] == [0, 1, 2]
+        assert list(node.backlog()) == []

@@ -4,7 +4,6 @@ corrupt image is named by file and frame time."""
 
 from __future__ import annotations
 
-import argparse
 import json
 import shutil
 import subprocess
@@ -15,9 +14,9 @@ import pytest
 from synth_world import make_world
 from zenoh_helpers import free_port
 
+from lasp.experiment.compose import REPO, load_compose, local_plan
 from lasp.experiment.preflight import PreflightError, preflight
 from lasp.shared import options
-from lasp.shared.compose import REPO, load_compose, local_plan
 from lasp.shared.data.errors import DatasetError
 from lasp.shared.data.playback import encode_sweep, result_key
 from lasp.shared.data.reader import Dataset
@@ -40,7 +39,7 @@ def test_range_checks() -> None:
                        (options.playback_rate, "11"), (options.playback_rate, "-2"),
                        (options.grace_ms, "-5"), (options.grace_ms, "inf"),
                        (options.seconds, "0"), (options.latency_profile, "nosuch")]:
-        with pytest.raises(argparse.ArgumentTypeError):
+        with pytest.raises(ValueError):
             check(bad)
 
 

@@ -21,9 +21,9 @@ import yaml
 from synth_world import fixed_profile, make_world
 from zenoh_helpers import free_port, wait_for
 
+from lasp.experiment.compose import REPO
 from lasp.experiment.launcher import BenchResult
 from lasp.experiment.report import summarise, table
-from lasp.shared.compose import REPO
 
 
 @pytest.fixture(scope="module")

@@ -14,12 +14,13 @@ from synth_world import make_world
 from lasp.shared.classes import CAMERAS, CLASS_INDEX
 from lasp.shared.data.reader import Dataset
 from lasp.shared.geometry import box_corners, invert_pose
-from lasp.shared.synth.agents import populate, simulate
 from lasp.shared.synth.generate import SynthConfig
+from lasp.shared.synth.population import populate
 from lasp.shared.synth.render import ObjectModel, Renderer
 from lasp.shared.synth.rig import make_rig
 from lasp.shared.synth.roads import generate_network, paint_ground
 from lasp.shared.synth.tables import token
+from lasp.shared.synth.traffic import simulate
 
 
 def _digest(root: Path) -> dict[str, str]:
@@ -186,3 +187,15 @@ def test_bad_configuration_is_refused() -> None:
         SynthConfig(out="x", scenes=0).validate()
     with pytest.raises(ValueError, match="--width"):
         SynthConfig(out="x", width=4).validate()
+
+
+def test_the_curve_look_ahead_is_scipys_forward_minimum_filter() -> None:
+    from scipy.ndimage import minimum_filter1d
+
+    from lasp.shared.synth.traffic import min_ahead
+
+    rng = np.random.default_rng(3)
+    for n, size in ((1, 70), (50, 70), (200, 70), (71, 7), (10, 1)):
+        x = rng.normal(size=n)
+        ref = minimum_filter1d(x, size=size, origin=-(size // 2), mode="nearest")
+        assert np.array_equal(min_ahead(x, size), ref)

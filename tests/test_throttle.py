@@ -11,7 +11,8 @@ import pytest
 
 _CHILD = textwrap.dedent("""
     import json, time
-    from lasp.shared.throttle import ShareMeter, limit_cpu
+    from lasp.shared.cpu_meter import ShareMeter
+    from lasp.shared.throttle import limit_cpu
     th = limit_cpu({share}, "test")
     meter = ShareMeter()
     for _ in range(6):
@@ -98,7 +99,8 @@ def test_the_period_is_written_to_the_cgroup() -> None:
     "bad", [0, -10_000, 999, 1_000_001, 10**9, "abc", "", 1500.5, float("inf"), float("nan")]
 )
 def test_bad_periods_are_refused(bad: object) -> None:
-    from lasp.shared.throttle import check_period, limit_cpu
+    from lasp.shared.cpu_budget import check_period
+    from lasp.shared.throttle import limit_cpu
 
     with pytest.raises(ValueError, match="CFS period"):
         check_period(bad)
@@ -107,7 +109,7 @@ def test_bad_periods_are_refused(bad: object) -> None:
 
 
 def test_good_periods_pass() -> None:
-    from lasp.shared.throttle import DEFAULT_PERIOD_US, check_period
+    from lasp.shared.cpu_budget import DEFAULT_PERIOD_US, check_period
 
     assert DEFAULT_PERIOD_US == 10_000
     assert [check_period(p) for p in (1000, "10000", 1_000_000, 5000.0)] == [
@@ -119,13 +121,13 @@ def test_good_periods_pass() -> None:
     ("share", "threads"), [(0.25, 1), (0.5, 1), (1.0, 1), (1.5, 2), (2.0, 2), (3.2, 4)]
 )
 def test_default_threads_is_ceil_of_the_share(share: float, threads: int) -> None:
-    from lasp.shared.throttle import default_threads
+    from lasp.shared.cpu_budget import default_threads
 
     assert default_threads(share) == threads
 
 
 def test_no_share_means_no_thread_default() -> None:
-    from lasp.shared.throttle import default_threads
+    from lasp.shared.cpu_budget import default_threads
 
     assert default_threads(None) is None and default_threads(0) is None
 
@@ -142,7 +144,7 @@ def _worker_args(argv: list[str], env: dict[str, str] | None = None):
         for k, v in (env or {}).items():
             mp.setenv(k, v)
         detector.add_arguments(p)
-        return p.parse_args(argv)
+        return detector.worker_config(p.parse_args(argv))
 
 
 def test_worker_period_option_and_env(capsys: pytest.CaptureFixture[str]) -> None:
@@ -182,7 +184,7 @@ _BUILD_CHILD = textwrap.dedent("""
     from lasp.shared.detectors.worker import build_detector
     p = argparse.ArgumentParser()
     detector.add_arguments(p)
-    det, threads = build_detector(p.parse_args(sys.argv[1:]))
+    det, threads = build_detector(detector.worker_config(p.parse_args(sys.argv[1:])))
     print(json.dumps({"plugin": det.threads, "reported": threads,
                       "torch": torch.get_num_threads()}))
 """)
@@ -209,8 +211,9 @@ def test_worker_builds_the_lasp_plugin_on_ceil_share_threads() -> None:
 _PLACEMENT_CHILD = textwrap.dedent("""
     import json, os, socket, threading
     import torch
-    from lasp.shared.throttle import ComputeThread, limit_cpu
-    from lasp.shared.transport import Bus, BusConfig
+    from lasp.shared.compute_thread import ComputeThread
+    from lasp.shared.throttle import limit_cpu
+    from lasp.shared.bus import Bus, BusConfig
 
     def tids():
         return {int(t) for t in os.listdir("/proc/self/task")}
@@ -291,7 +294,9 @@ def test_per_thread_quota_holds_the_compute_thread_and_torchs_pool_not_the_recei
 
 _SHARE_THREAD_CHILD = textwrap.dedent("""
     import json, time
-    from lasp.shared.throttle import ComputeThread, ShareMeter, limit_cpu
+    from lasp.shared.compute_thread import ComputeThread
+    from lasp.shared.cpu_meter import ShareMeter
+    from lasp.shared.throttle import limit_cpu
     th = limit_cpu({share}, "test-thread-share", per_thread=True)
     worker = ComputeThread(th)
 
@@ -325,6 +330,7 @@ def test_the_compute_thread_gets_the_quota(share: float) -> None:
 _FALLBACK_CHILD = textwrap.dedent("""
     import json
     from lasp.shared import throttle as T
+    from lasp.shared.compute_thread import ComputeThread
 
     def refuse(self, tid=None):
         if self.per_thread:
@@ -332,7 +338,7 @@ _FALLBACK_CHILD = textwrap.dedent("""
 
     T.Throttle.enter = refuse
     th = T.limit_cpu(0.5, "test-fallback", per_thread=True)
-    worker = T.ComputeThread(th)
+    worker = ComputeThread(th)
     procs = (th.path / "cgroup.procs").read_text().split() if th.path else []
     import os
     out = {"mechanism": th.mechanism, "describe": th.describe(),
@@ -359,11 +365,12 @@ def test_no_cgroup_means_the_duty_cycle_and_the_compute_thread_still_runs(
     tmp_path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     from lasp.shared import throttle as T
+    from lasp.shared.compute_thread import ComputeThread
 
     monkeypatch.setattr(T, "CGROUP_ROOT", tmp_path)  # no cgroup hierarchy at all
     th = T.limit_cpu(0.5, "x", per_thread=True)
     assert th.mechanism == "duty-cycle" and th.describe() == "duty-cycle:0.5"
-    with T.ComputeThread(th) as worker, th.lifted():
+    with ComputeThread(th) as worker, th.lifted():
         assert worker.call(lambda a, b=0: a + b, 40, b=2) == 42
         with pytest.raises(ZeroDivisionError):  # the plugin's exception, raised in the caller
             worker.call(lambda: 1 / 0)
@@ -419,9 +426,10 @@ def test_a_container_quota_is_the_throttle_if_it_is_the_share_asked_for(
 
 def test_a_refused_enter_fails_every_call(tmp_path, monkeypatch: pytest.MonkeyPatch) -> None:
     from lasp.shared import throttle as T
+    from lasp.shared.compute_thread import ComputeThread
 
     th = T.Throttle(0.5, "cfs-v1-thread", tmp_path / "gone", 10_000, 5_000)
-    with T.ComputeThread(th) as worker, pytest.raises(OSError, match="cannot enter the CPU quota"):
+    with ComputeThread(th) as worker, pytest.raises(OSError, match="cannot enter the CPU quota"):
         worker.call(lambda: 42)  # never runs outside the quota it was meant for
 
 
@@ -480,7 +488,7 @@ _WORKER_CHILD = textwrap.dedent("""
     p = argparse.ArgumentParser()
     detector.add_arguments(p)
     args = p.parse_args(sys.argv[1:])
-    runner = start_plugin(args)
+    runner = start_plugin(detector.worker_config(args))
     rng = np.random.default_rng(0)
     img = rng.integers(0, 255, (90, 160, 3), dtype=np.uint8)
     jpeg = cv2.imencode(".jpg", img)[1].tobytes()

@@ -22,8 +22,8 @@ from zenoh_helpers import PYTHON, connect_config, free_port, listen_config, wait
 
 from lasp.shared import messages as m
 from lasp.shared.boxes import Boxes
+from lasp.shared.bus import QOS, Bus, BusClosed, BusConfig, BusError, Inbox
 from lasp.shared.clock import now_us
-from lasp.shared.transport import QOS, Bus, BusClosed, BusConfig, BusError
 
 RUN = "t1"
 T = 1_533_151_603_547_590
@@ -52,7 +52,7 @@ def child(code: str, port: int, *extra: str) -> subprocess.Popen:
     """A real process that uses the library; it prints 'ready' once its bus is open."""
     prelude = textwrap.dedent(f"""
         import sys, time
-        from lasp.shared.transport import Bus, BusConfig
+        from lasp.shared.bus import Bus, BusConfig
         CFG = BusConfig(listen=(), connect=("tcp/127.0.0.1:{port}",), multicast_scouting=False)
     """)
     return subprocess.Popen([PYTHON, "-c", prelude + textwrap.dedent(code), *extra],
@@ -88,10 +88,12 @@ def test_config_from_env_and_args():
     assert not cfg.multicast_scouting and not cfg.shared_memory and cfg.lease_ms == 1500
     assert cfg.connect is None
     import argparse
+
+    from lasp.arguments import add_bus_arguments, bus_config
     parser = argparse.ArgumentParser()
-    BusConfig.add_arguments(parser)
+    add_bus_arguments(parser)
     ns = parser.parse_args(["--zenoh-connect", "tcp/r:7447", "--no-shm", "--zenoh-mode", "client"])
-    cfg = BusConfig.from_args(ns, env={})
+    cfg = bus_config(ns, env={})
     assert cfg.connect == ("tcp/r:7447",) and cfg.mode == "client" and not cfg.shared_memory
     with pytest.raises(ValueError):
         BusConfig(mode="server")
@@ -172,17 +174,19 @@ def test_reliable_topics_lose_nothing(pair):
 def test_frames_are_latest_wins_behind_a_slow_consumer(pair):
     a, b, _ = pair
     latest = b.subscribe(b.topics.frames)
-    assert latest.latest
     pub = a.publisher(a.topics.frames)
     assert pub.wait_matched(10)
     n = 40
     for i in range(n):  # the consumer is "busy": nobody calls recv meanwhile
         pub.put(make_frame(run=RUN, index=i, jpeg_size=500))
         time.sleep(0.002)
-    assert wait_for(lambda: (p := latest.peek()) is not None and p.index == n - 1, 10)
-    assert latest.recv(timeout=1).index == n - 1
-    assert latest.try_recv() is None and len(latest) == 0
-    assert latest.overwritten > 0  # older frames were replaced, not queued
+    assert wait_for(lambda: latest.overwritten.get(b.topics.frames, 0) > 0, 10)
+    assert len(latest) == 1  # older frames were replaced, not queued
+    taken: list[int] = []
+    while not taken or taken[-1] != n - 1:  # the newest each time, never an older one
+        taken.append(latest.recv(timeout=10).index)
+    assert taken == sorted(set(taken)) and len(taken) <= n // 2, taken
+    assert latest.recv(timeout=0) is None and len(latest) == 0
 
 
 def test_stamped_inbox_keeps_the_arrival_time_not_the_take_time(pair):
@@ -268,7 +272,6 @@ def test_receive_loop_survives_garbage_and_counts_it(pair):
     value = b.telemetry.value("lasp_messages_malformed_total", topic="ticks")
     assert wait_for(lambda: b.telemetry.value("lasp_messages_malformed_total", topic="ticks")
                     == 2 * n_bad, 10), value
-    assert inbox.malformed == n_bad
 
 
 def test_callback_errors_are_counted_and_delivery_goes_on(pair):
@@ -327,12 +330,38 @@ def test_recv_waits_out_its_timeout_after_a_stale_signal(pair):
     assert pub.wait_matched(10)
     pub.put(tick(0))
     assert wait_for(lambda: len(inbox) == 1, 10)
-    assert inbox.try_recv().index == 0  # taken without recv: the wake-up signal is still up
+    assert inbox.recv(timeout=0).index == 0  # taken without a wait: the signal is still up
     start = time.monotonic()
     assert inbox.recv(timeout=0.3) is None
     assert 0.25 <= time.monotonic() - start < 5
     pub.put(tick(1))
     assert inbox.recv(timeout=10).index == 1
+
+
+def test_inbox_slots_keep_their_newest_and_wait_behind_ordered_items():
+    inbox: Inbox = Inbox()
+    inbox.put("f1", "frames")
+    inbox.put("t1")
+    inbox.put("f2", "frames")
+    inbox.put("t2")
+    assert len(inbox) == 3 and inbox.overwritten == {"frames": 1}
+    assert [inbox.recv(0) for _ in range(3)] == ["t1", "t2", "f2"]
+    assert inbox.recv(0) is None
+    inbox.put("t3")
+    inbox.end()
+    assert inbox.recv(0) == "t3"  # what waits is still taken after the end
+    with pytest.raises(BusClosed):
+        inbox.recv(0)
+
+
+def test_closing_an_inbox_undeclares_its_subscription(pair):
+    a, b, _ = pair
+    inbox = b.subscribe(b.topics.ticks)
+    pub = a.publisher(a.topics.ticks)
+    assert pub.wait_matched(10)
+    inbox.close()
+    assert wait_for(lambda: not pub.matched, 10)
+    assert list(inbox) == []
 
 
 def test_close_wakes_a_blocked_recv():
@@ -379,7 +408,7 @@ def test_token_vanishes_when_a_child_dies_or_hangs(how):
         try:
             wait_ready(proc)
             assert watcher.wait("child", True, 10)
-            assert "child" in bus.alive_now()
+            assert "child" in watcher.alive
             os.kill(proc.pid, signal.SIGKILL if how == "kill" else signal.SIGSTOP)
             # A hung process is only noticed by its link lease (1 s here, 10 s by default),
             # so 5 s separates the mechanism working from not working.

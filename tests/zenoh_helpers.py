@@ -12,8 +12,8 @@ import sys
 import time
 from collections.abc import Callable
 
+from lasp.shared.bus import BusConfig
 from lasp.shared.ports import free_port  # noqa: F401  (the tests' port source)
-from lasp.shared.transport import BusConfig
 
 
 def endpoint(port: int) -> str:

@@ -15,6 +15,7 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from lasp.arguments import checked
 from lasp.shared.options import (
     MAX_RATE,
     cpu_share,
@@ -36,18 +37,18 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--runs", default="runs", help="folder of run folders")
     p.add_argument("--run", default=None, help="run id (default bench-<time>)")
     p.add_argument("--compose", default=None, help="compose file (default: the repo's)")
-    p.add_argument("--cpus", type=cpu_share, default=None,
+    p.add_argument("--cpus", type=checked(cpu_share), default=None,
                    help="detector CPU share in cores, > 0; unlimited (or 0) = no limit "
                    "(LASP_CPUS, default 1)")
-    p.add_argument("--profile", type=latency_profile, default=None,
+    p.add_argument("--profile", type=checked(latency_profile), default=None,
                    help="latency profile (LASP_PROFILE): a name in deploy/profiles, e.g. orin, "
                    "a file, or none")
-    p.add_argument("--rate", type=_rate_or_auto, default=None,
+    p.add_argument("--rate", type=checked(_rate_or_auto), default=None,
                    help=f"playback rate, > 0 and <= {MAX_RATE:g} (LASP_RATE, default 1), or "
                    "auto: slower than real time where the profile is faster than this host's "
                    "measured compute (time dilation; latencies stay the profile's in data time)")
     p.add_argument("--split", default=None, help="scenes to play (LASP_SPLIT, default val)")
-    p.add_argument("--grace-ms", type=grace_ms, default=None,
+    p.add_argument("--grace-ms", type=checked(grace_ms), default=None,
                    help="scoring grace in ms, >= 0 (LASP_GRACE_MS)")
     p.add_argument("--detector", default=None,
                    help="detector plugin (LASP_DETECTOR): lasp (default) or replay")
@@ -62,7 +63,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--env", action="append", default=[], metavar="KEY=VALUE", help="any other compose variable"
     )
-    p.add_argument("--timeout", type=seconds, default=900.0, help="seconds before giving up")
+    p.add_argument("--timeout", type=checked(seconds), default=900.0,
+                   help="seconds before giving up")
     p.set_defaults(func=_bench)
 
 
@@ -84,9 +86,9 @@ def _auto_rate(args: argparse.Namespace) -> float:
 
 
 def _bench(args: argparse.Namespace) -> int:
+    from lasp.experiment.compose import DEFAULT_COMPOSE, ComposeError
     from lasp.experiment.launcher import BenchConfig, run_bench
     from lasp.experiment.signals import Interrupted, owned_signals
-    from lasp.shared.compose import DEFAULT_COMPOSE, ComposeError
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s bench %(message)s")
     data = Path(args.data)

@@ -11,6 +11,6 @@ The five services live in lasp.services; this package runs them, from outside:
 
 Methods are not a run axis: the compensators run side by side on the one detector
 stream of a point (DESIGN section 2), so a grid's `methods` chooses which of them are
-started (the others are dropped from the topology, lasp.shared.compose.derive_compose,
+started (the others are dropped from the topology, lasp.experiment.compose.derive_compose,
 which frees CPU) and reported.
 """

@@ -12,7 +12,7 @@ service that exits has failed the start-up (the replayer would wait for it), so
 the run is stopped at once with that service's last log line as the reason. A stop
 signal to the launcher stops every service in order (processes.py, signals.py).
 
-A run with a `placement` (lasp.shared.netns) puts services on separate test hosts
+A run with a `placement` (lasp.experiment.netns) puts services on separate test hosts
 (network namespaces): each is started with `ip netns exec`, dials the router at its
 host's address, and has shared memory off (hosts do not share memory, and Zenoh
 would otherwise pass frames through /dev/shm, which namespaces share, around the link).
@@ -32,7 +32,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from lasp.shared.compose import (
+from lasp.shared.ports import free_port
+
+from .compose import (
     DEFAULT_COMPOSE,
     ComposeError,
     LocalService,
@@ -40,15 +42,13 @@ from lasp.shared.compose import (
     local_plan,
     without_detector,
 )
-from lasp.shared.ports import free_port
-
 from .preflight import preflight
 from .processes import ProcessGroup, last_line
 from .shm import Segments
 from .signals import Interrupted
 
 if TYPE_CHECKING:
-    from lasp.shared.netns import Placement
+    from .netns import Placement
 
 log = logging.getLogger("lasp.bench")
 

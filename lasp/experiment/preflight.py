@@ -12,14 +12,14 @@ counted (they would be scored as empty detections) and reported, in
 
 from __future__ import annotations
 
-import argparse
 import json
 import logging
 from collections.abc import Callable
 from pathlib import Path
 
-from lasp.shared.compose import ComposeError, LocalService
 from lasp.shared.options import cpu_share, grace_ms, latency_profile, playback_rate
+
+from .compose import ComposeError, LocalService
 
 log = logging.getLogger("lasp.bench")
 
@@ -68,7 +68,7 @@ def _check_values(svc: LocalService) -> None:
 def _apply(check: Callable[[str], object], value: str, where: str) -> None:
     try:
         check(value)
-    except argparse.ArgumentTypeError as exc:
+    except ValueError as exc:
         raise PreflightError(f"{where}: {exc}") from None
 
 

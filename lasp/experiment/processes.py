@@ -19,8 +19,7 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-from lasp.shared.compose import REPO, LocalService
-
+from .compose import REPO, LocalService
 from .signals import deferred
 
 LAST = ("scorer", "router")  # stopped after the rest, in this order

@@ -15,9 +15,7 @@ from pathlib import Path
 
 import yaml
 
-from lasp.shared.compose import DEFAULT_COMPOSE, ComposeError, derive_compose
-from lasp.shared.netns import NetnsError, Placement, TwoHosts
-
+from .compose import DEFAULT_COMPOSE, ComposeError, derive_compose
 from .dilation_plan import Dilations, target_fps
 from .grid import (
     Grid,
@@ -29,6 +27,7 @@ from .grid import (
     points,
 )
 from .launcher import BenchConfig, run_bench
+from .netns import NetnsError, Placement, TwoHosts
 from .provenance import provenance
 from .report import fmt, summarise, write
 from .signals import Interrupted

@@ -14,7 +14,6 @@ unless told otherwise. Frames the worker never took
 
 from __future__ import annotations
 
-import argparse
 import logging
 import sys
 import time
@@ -25,43 +24,65 @@ import numpy as np
 from ..boxes import Boxes
 from ..clock import now_us
 from ..compute_process import ComputeProcess, ComputeProcessDied, compute_cpus, keep_off
+from ..compute_thread import ComputeThread
+from ..cpu_budget import DEFAULT_PERIOD_US, default_threads
+from ..cpu_meter import ShareMeter
 from ..messages import Detections, Frame
 from ..profiles import NO_PROFILE, LatencyProfile, load_profile
-from ..throttle import ComputeThread, ShareMeter, default_threads, limit_cpu
+from ..settings import DETECTOR, WORKER
+from ..throttle import limit_cpu
 from .base import CameraInput, FrameInput
 from .registry import detector_accepts, make_detector
 
 log = logging.getLogger("lasp.services.detector")
 
+ISOLATIONS = ("process", "thread")
 
 
-def plugin_options(args: argparse.Namespace) -> dict:
+@dataclass(frozen=True)
+class WorkerConfig:
+    """What a detector worker runs and how (the detector service's options, typed)."""
+
+    name: str = WORKER
+    detector: str = DETECTOR  # plugin name
+    results: str | None = None  # the replay plugin's results file
+    checkpoint: str | None = None
+    cpus: float = 0.0  # CPU share in cores, 0 = no limit
+    threads: int | None = None  # compute threads; None: ceil(cpus) under a share
+    cfs_period_us: int = DEFAULT_PERIOD_US
+    precision: str = "fp32"
+    isolation: str = "process"  # where the plugin runs under the quota (ISOLATIONS)
+    pin_compute: bool = True  # the compute child on the last ceil(cpus) CPUs only
+    seed: int = 0  # of the latency profile's draws
+    rate: float = 1.0  # the replayer's playback rate: profile latencies are data time
+
+
+def plugin_options(cfg: WorkerConfig) -> dict:
     """The plugin's keyword options; `threads` = --threads or ceil(--cpus) if it takes one."""
-    if args.detector == "replay":
-        if not args.results:
+    if cfg.detector == "replay":
+        if not cfg.results:
             raise ValueError("the replay detector needs --results FILE (or LASP_RESULTS)")
-        opts: dict = {"results": args.results}
+        opts: dict = {"results": cfg.results}
     else:
-        opts = {"checkpoint": args.checkpoint} if args.checkpoint else {}
-    if detector_accepts(args.detector, "threads"):
-        threads = args.threads or default_threads(args.cpus or None)
+        opts = {"checkpoint": cfg.checkpoint} if cfg.checkpoint else {}
+    if detector_accepts(cfg.detector, "threads"):
+        threads = cfg.threads or default_threads(cfg.cpus or None)
         if threads:
             opts["threads"] = threads
-    elif args.threads:
-        raise ValueError(f"the {args.detector} detector takes no threads option (--threads)")
-    precision = getattr(args, "precision", "fp32")
-    if detector_accepts(args.detector, "precision"):
-        opts["precision"] = precision
-    elif precision != "fp32":
-        raise ValueError(f"the {args.detector} detector runs in one precision only "
-                         f"(--precision {precision})")
+    elif cfg.threads:
+        raise ValueError(f"the {cfg.detector} detector takes no threads option (--threads)")
+    if detector_accepts(cfg.detector, "precision"):
+        opts["precision"] = cfg.precision
+    elif cfg.precision != "fp32":
+        raise ValueError(f"the {cfg.detector} detector runs in one precision only "
+                         f"(--precision {cfg.precision})")
     return opts
 
 
-def build_detector(args: argparse.Namespace) -> tuple[object, int]:
+def build_detector(cfg: WorkerConfig) -> tuple[object, int]:
     """The plugin (given its threads, see `plugin_options`) and its compute thread count."""
-    detector = make_detector(args.detector, **plugin_options(args))
-    return detector, _compute_threads(detector, args.threads or default_threads(args.cpus or None))
+    detector = make_detector(cfg.detector, **plugin_options(cfg))
+    return detector, _compute_threads(detector, cfg.threads or default_threads(cfg.cpus or None))
 
 
 def _compute_threads(detector: object, wanted: int | None) -> int:
@@ -74,9 +95,6 @@ def _compute_threads(detector: object, wanted: int | None) -> int:
     return int(getattr(detector, "threads", None) or 1)
 
 
-ISOLATIONS = ("process", "thread")
-
-
 class ThreadRunner:
     """The plugin on a :class:`ComputeThread` of this process under a per-thread quota.
 
@@ -84,13 +102,13 @@ class ThreadRunner:
     shared/compute_process.py): kept for hosts that cannot spawn a child.
     """
 
-    def __init__(self, args: argparse.Namespace) -> None:
-        self.throttle = limit_cpu(args.cpus or None, args.name, args.cfs_period_us,
+    def __init__(self, cfg: WorkerConfig) -> None:
+        self.throttle = limit_cpu(cfg.cpus or None, cfg.name, cfg.cfs_period_us,
                                   per_thread=True)
         self.thread = ComputeThread(self.throttle)
         try:
             with self.throttle.lifted():
-                self.detector, self.threads = self.thread.call(build_detector, args)
+                self.detector, self.threads = self.thread.call(build_detector, cfg)
         except BaseException:
             self.close()
             raise
@@ -142,11 +160,11 @@ class ProcessRunner:
     wait for a throttled plugin (shared/compute_process.py).
     """
 
-    def __init__(self, args: argparse.Namespace) -> None:
-        share = args.cpus or None
-        cpus = compute_cpus(share) if getattr(args, "pin_compute", True) else None
-        self.child = ComputeProcess(build_detector, (args,), share=share,
-                                    name=args.name, period_us=args.cfs_period_us,
+    def __init__(self, cfg: WorkerConfig) -> None:
+        share = cfg.cpus or None
+        cpus = compute_cpus(share) if cfg.pin_compute else None
+        self.child = ComputeProcess(build_detector, (cfg,), share=share,
+                                    name=cfg.name, period_us=cfg.cfs_period_us,
                                     describe=_describe_plugin, cpus=cpus)
         # this process (the bus session it opens next: receiving, publishing) stays off
         # the child's CPUs, so the child's refilled quota never lands on the receiver
@@ -172,13 +190,13 @@ class ProcessRunner:
         self.child.close()
 
 
-def start_plugin(args: argparse.Namespace) -> ThreadRunner | ProcessRunner:
+def start_plugin(cfg: WorkerConfig) -> ThreadRunner | ProcessRunner:
     """The plugin built where it will run, with the quota lifted meanwhile (start-up is not
     what is measured); on an error everything is released and raised."""
-    isolation = getattr(args, "isolation", "process") or "process"
+    isolation = cfg.isolation or "process"
     if isolation not in ISOLATIONS:
         raise ValueError(f"isolation must be one of {ISOLATIONS}, not {isolation!r}")
-    return ProcessRunner(args) if isolation == "process" else ThreadRunner(args)
+    return ProcessRunner(cfg) if isolation == "process" else ThreadRunner(cfg)
 
 
 def detect_timed(detector, frame: FrameInput) -> tuple[Boxes, float]:
@@ -224,16 +242,16 @@ class FrameAccount:
 class DetectionWorker:
     """The plugin on its compute thread, under its throttle, padded to its profile."""
 
-    def __init__(self, args: argparse.Namespace, profile: LatencyProfile | None) -> None:
-        self.name = args.name
-        self.rate = float(getattr(args, "rate", 1.0) or 1.0)
+    def __init__(self, cfg: WorkerConfig, profile: LatencyProfile | None) -> None:
+        self.name = cfg.name
+        self.rate = float(cfg.rate or 1.0)
         # the profile is in data time; played at `rate`, a data-time latency L takes L / rate
         # of wall time (time dilation), so the padding is drawn from the profile scaled so
         self.profile = profile.scaled(1.0 / self.rate) if profile and self.rate != 1.0 else profile
-        self.runner = start_plugin(args)
+        self.runner = start_plugin(cfg)
         self.threads = self.runner.threads
         self.description = self.runner.description
-        self.rng = np.random.default_rng(args.seed)
+        self.rng = np.random.default_rng(cfg.seed)
         self.meter = ShareMeter(self.runner.cpu_time, self.runner.process_cpu_time)
         self.frames = FrameAccount()
         self.clock_offset_us = 0

@@ -15,7 +15,6 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
-from scipy.cluster.vq import kmeans2
 from torch import nn
 
 from ..classes import DETECTION_CLASSES
@@ -41,6 +40,8 @@ def kmeans(points: np.ndarray, k: int, seed: int, iters: int = 100) -> np.ndarra
     if len(distinct) <= k:
         reps = np.resize(np.arange(len(distinct)), k)
         return distinct[reps]
+    from scipy.cluster.vq import kmeans2  # only a run from scratch needs it (not gpu.sh's)
+
     with warnings.catch_warnings():
         # a centre left without points keeps its place, which is what we want
         warnings.filterwarnings("ignore", "One of the clusters is empty")

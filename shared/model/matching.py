@@ -1,4 +1,4 @@
-"""Hungarian matching of queries to ground truth (scipy), on a vectorised cost matrix.
+"""Hungarian matching of queries to ground truth, on a vectorised cost matrix.
 
 Cost = focal classification cost (as the focal loss would change by calling the
 pair a match) + weighted L1 between box codes, velocity excluded (PETR: an
@@ -8,7 +8,8 @@ unobservable-at-first quantity should not decide who matches whom).
 from __future__ import annotations
 
 import torch
-from scipy.optimize import linear_sum_assignment
+
+from .assignment import solve_assignment
 
 INVALID_COST = 1e6
 
@@ -57,7 +58,7 @@ def hungarian_match(
     if valid is not None:
         cost = cost.masked_fill(~valid[:, None], INVALID_COST)
     cost = torch.nan_to_num(cost, nan=INVALID_COST, posinf=INVALID_COST)
-    rows, cols = linear_sum_assignment(cost.cpu().numpy())
+    rows, cols = solve_assignment(cost.cpu().numpy())
     rows_t = torch.as_tensor(rows, dtype=torch.long, device=dev)
     cols_t = torch.as_tensor(cols, dtype=torch.long, device=dev)
     if valid is not None:

@@ -33,9 +33,9 @@ from pathlib import Path
 from typing import Any
 
 from ..compute_process import ComputeProcess, ComputeProcessDied
+from ..cpu_budget import DEFAULT_PERIOD_US
 from ..data.reader import Dataset
 from ..telemetry import Telemetry
-from ..throttle import DEFAULT_PERIOD_US
 from .records import parse_records
 from .run_report import RunReport
 from .runlog import META_TOPIC, LogRecord, LogTail

@@ -10,17 +10,19 @@ import time
 from collections import Counter
 from dataclasses import asdict, dataclass
 from pathlib import Path as FsPath
+from typing import Any
 
 import cv2
 import numpy as np
-from tqdm import tqdm
 
 from ..classes import ATTRIBUTE_INDEX, CAMERAS
-from .agents import SimResult, populate, simulate
+from ..progress import progress_bar
+from .population import populate
 from .render import DRAW_RANGE, ObjectModel, Renderer
 from .rig import make_rig
 from .roads import generate_network, paint_ground
 from .tables import SceneRecord, TableSet
+from .traffic import SimResult, simulate
 
 FPS = 12.0
 ANNOTATION_RANGE = DRAW_RANGE  # every agent that may be drawn is annotated (visible or not)
@@ -93,7 +95,7 @@ def _render_frame(f: int) -> tuple[int, np.ndarray, np.ndarray]:
     return f, visible[1:], solo
 
 
-def generate_scene(cfg: SynthConfig, k: int, tables: TableSet, bar: tqdm | None) -> dict:
+def generate_scene(cfg: SynthConfig, k: int, tables: TableSet, bar: Any) -> dict:
     """Simulate, render and tabulate scene k; returns its statistics."""
     rng = np.random.default_rng([cfg.seed, k])
     n_frames = round(cfg.duration * FPS)
@@ -154,7 +156,7 @@ def generate_scene(cfg: SynthConfig, k: int, tables: TableSet, bar: tqdm | None)
     return {"name": name, "frames": n_frames, "agents": len(sim.classes)}
 
 
-def _collect(results, record: SceneRecord, bar: tqdm | None) -> None:
+def _collect(results, record: SceneRecord, bar: Any) -> None:
     for f, visible, solo in results:
         record.visible_pixels[:, f] = visible
         record.visible_fraction[:, f] = np.where(solo > 0, visible / np.maximum(solo, 1), 0.0)
@@ -179,7 +181,7 @@ def generate(cfg: SynthConfig, progress: bool = True) -> dict:
     n_frames = round(cfg.duration * FPS)
     t_start = time.perf_counter()
     scene_times = []
-    with tqdm(
+    with progress_bar(
         total=cfg.scenes * n_frames,
         unit="frame",
         desc="synth",

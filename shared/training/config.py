@@ -48,6 +48,12 @@ class TrainConfig:
     # batch norm in the image encoder fixed at its running statistics (Backbone.
     # freeze_batch_norm): for stages that start from trained weights
     frozen_bn: bool = False
+    # where the model trains: "cpu", "cuda" / "cuda:N", or "auto" (a CUDA GPU if one is
+    # usable, else the CPU); data loading and checkpoints stay on the CPU either way
+    device: str = "cpu"
+    # > 0: stop after the step that ends past this many seconds of the run (the schedule
+    # stays that of `steps`; model.pt is written at the step reached): a fixed device slot
+    time_budget_s: float = 0.0
 
     def __post_init__(self) -> None:
         problems = []
@@ -61,6 +67,10 @@ class TrainConfig:
             problems.append("warmup_steps must be >= 0 and min_lr_ratio in [0, 1]")
         if self.checkpoint_every < 1 or self.threads < 1 or self.intention_stride < 1:
             problems.append("checkpoint_every, threads and intention_stride must be >= 1")
+        if not (self.device in ("cpu", "auto", "cuda") or self.device.startswith("cuda:")):
+            problems.append(f"device must be cpu, cuda, cuda:N or auto, not {self.device!r}")
+        if not self.time_budget_s >= 0:
+            problems.append("time_budget_s must be >= 0")
         if not 0 <= self.class_balance <= 1:
             problems.append("class_balance must be in [0, 1]")
         if self.precision not in PRECISIONS:

@@ -36,6 +36,7 @@ from ..model import (
 )
 from ..model.losses import LASPCriterion
 from ..model.precision import compute_precision, outputs_to_float
+from ..progress import progress_bar
 from .class_balance import class_annotation_counts, class_balanced_weights
 from .config import TrainConfig, TrainConfigError
 from .sampling import Clip, ClipSampler, clip_frames, step_rng
@@ -126,15 +127,25 @@ def init_from_checkpoint(model: LASPDetector, path: str | Path, reinit: tuple[st
     return sorted({k.rsplit(".", 1)[0] for k in ours if k not in keep})
 
 
+def resolve_device(name: str) -> torch.device:
+    """The training device a config names; "auto" takes a CUDA GPU when one is usable."""
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    device = torch.device(name)
+    if device.type == "cuda" and not torch.cuda.is_available():
+        raise TrainConfigError(f"device {name!r}: this torch build sees no CUDA GPU")
+    return device
+
+
 def training_step(
     model: LASPDetector, criterion: LASPCriterion, opt: torch.optim.Optimizer, frames: list,
-    targets: list, precision: str, grad_clip: float,
+    targets: list, precision: str, grad_clip: float, device: torch.device | str = "cpu",
 ) -> tuple[dict[str, torch.Tensor], float, bool]:
     """Forward (in `precision`), fp32 loss, clipped update; (losses, grad norm, finite).
 
     A non-finite loss skips the update: it would poison AdamW's moments.
     """
-    with compute_precision(precision):
+    with compute_precision(precision, device):
         outputs, _ = model.forward_clip(frames, targets)
     losses = criterion.clip([outputs_to_float(o) for o in outputs], targets)
     opt.zero_grad(set_to_none=True)
@@ -195,6 +206,8 @@ def train(
             points = compute_intention_points(ds, mcfg.num_modes, mcfg.traj_horizon_s,
                                               seed=cfg.seed, frame_stride=cfg.intention_stride)
             model = LASPDetector(mcfg, intention_points=points)
+    device = resolve_device(cfg.device)
+    model.to(device)
     if cfg.frozen_bn:
         model.backbone.freeze_batch_norm()
     model.train()
@@ -217,15 +230,14 @@ def train(
             base |= {"optimizer": opt.state_dict(), "torch_rng": torch.get_rng_state()}
         return base
 
-    from tqdm import tqdm
-
     stop = cfg.steps if until is None else min(cfg.steps, until)
     if stop <= start:
         raise TrainConfigError(f"nothing to do: the run is at step {start}, asked to stop at "
                                f"{stop}")
-    bar = tqdm(total=stop, initial=start, disable=not progress, unit="step",
-               dynamic_ncols=True)
+    bar = progress_bar(total=stop, initial=start, disable=not progress, unit="step",
+                       dynamic_ncols=True)
     record: dict = {}
+    run_t0 = time.perf_counter()
     skipped = 0
     timed: list[float] = []
     with (out / LOG).open("a") as log:
@@ -238,8 +250,11 @@ def train(
                 group["lr"] = lr
             clips = sampler.batch(step_rng(cfg.seed, step), cfg.batch_size)
             frames, targets = clip_tensors(ds, clips, mcfg)
+            if device.type != "cpu":
+                frames = [f.to(device) for f in frames]
+                targets = [[t.to(device) for t in row] for row in targets]
             losses, grad_norm, finite = training_step(model, criterion, opt, frames, targets,
-                                                      cfg.precision, cfg.grad_clip)
+                                                      cfg.precision, cfg.grad_clip, device)
             skipped += not finite
             dt = time.perf_counter() - t0
             elapsed += dt
@@ -254,8 +269,15 @@ def train(
             bar.update(1)
             if on_step is not None:
                 on_step(record)
+            out_of_time = 0 < cfg.time_budget_s <= time.perf_counter() - run_t0
+            if out_of_time:
+                stop = step + 1
             if (step + 1) % cfg.checkpoint_every == 0 or step + 1 == stop:
                 save_checkpoint(last, model, extra_state(step + 1, full=True))
+            if out_of_time:
+                print(f"time budget of {cfg.time_budget_s:.0f} s spent: stopped after step "
+                      f"{stop} of {cfg.steps}", file=sys.stderr)
+                break
     bar.close()
     save_checkpoint(out / MODEL, model, extra_state(stop, full=False), half=True)
     return {

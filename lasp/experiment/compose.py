@@ -21,7 +21,6 @@ a detector run by someone else (lasp.client) joins the run as worker NAME.
 
 from __future__ import annotations
 
-import argparse
 import copy
 import os
 import re
@@ -31,13 +30,13 @@ from pathlib import Path
 
 import yaml
 
-from .options import cpu_share
-from .ports import free_port
-from .settings import WORKER
-from .throttle import DEFAULT_PERIOD_US, cfs_budget, check_period
-from .topics import NAME
+from lasp.shared.cpu_budget import DEFAULT_PERIOD_US, cfs_budget, check_period
+from lasp.shared.options import cpu_share
+from lasp.shared.ports import free_port
+from lasp.shared.settings import WORKER
+from lasp.shared.topics import NAME
 
-REPO = Path(__file__).resolve().parents[1]  # shared/ and services/ sit side by side in it
+REPO = Path(__file__).resolve().parents[2]  # the checkout: lasp/, shared/, services/ in it
 DEFAULT_COMPOSE = REPO / "docker-compose.yml"
 LOOPBACK = "127.0.0.1"  # where a local run binds and dials
 _VAR = re.compile(
@@ -120,7 +119,7 @@ def cpu_budget(share: str, period: object = None, who: str = "detector") -> tupl
     period = period or DEFAULT_PERIOD_US
     try:
         budget = cfs_budget(cpu_share(share), period)  # checks the period too
-    except (ValueError, argparse.ArgumentTypeError) as exc:
+    except ValueError as exc:
         raise ComposeError(f"{who}: LASP_CPUS={share}: {exc}") from None
     return (check_period(period), NO_QUOTA) if budget is None else budget
 
