@@ -28,7 +28,7 @@ x-lasp-service: &lasp-service
     LASP_ZENOH_LEASE_MS: "1000"
     LASP_ZENOH_SHM: ${LASP_ZENOH_SHM:-true}
     # Zenoh's own authentication (empty = off): every session presents this user/password;
-    # the router admits only the credentials listed in LASP_ZENOH_AUTH_FILE (README, Deploy).
+    # the router admits only the credentials listed in LASP_ZENOH_AUTH_FILE (docs/deploy.md).
     LASP_ZENOH_USER: ${LASP_ZENOH_USER:-}
     LASP_ZENOH_PASSWORD: ${LASP_ZENOH_PASSWORD:-}
   volumes:

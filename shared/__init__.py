@@ -1,1 +1,1 @@
-"""Common library: messages, transport, clock, geometry, data, metrics, model."""
+"""Common library: the bus, the node loop, messages, clock, geometry, data, metrics, model."""

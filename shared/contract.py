@@ -4,7 +4,7 @@ DESIGN §2-§4 in code. A family's row says what travels (`message`), how
 (`reliable`: congestion control BLOCK, never dropped; else DROP; `latest`: a
 subscriber keeps only the newest; `priority`: Zenoh's queue priority; `express`:
 sent at once, not batched), and which service roles publish and subscribe. The
-transport takes its QoS from here, every service declares its own families in a
+bus takes its QoS from here (shared/bus/qos.py), every service declares its own families in a
 :class:`NodeSpec` that must agree with this table, and a test holds both against
 DESIGN §2.
 """
@@ -112,7 +112,8 @@ def _family(name: str) -> Family:
 
 
 def table_markdown() -> str:
-    """The contract as a Markdown table (README, closing notes)."""
+    """The contract as a Markdown table (shown in docs/architecture.md §4; tests/test_contract.py
+    checks that it appears there unchanged)."""
     rows = ["| family | key | message | delivery | priority | publishers | subscribers |",
             "|---|---|---|---|---|---|---|"]
     for f in CONTRACT.values():

@@ -1,6 +1,6 @@
 """Warm Zenoh's shared-memory path between every pair of a run's processes before it plays.
 
-Measured here (bench/bench_shm_first.py; README, the bus contract): the first two large
+Measured here (bench/bench_shm_first.py; docs/transport.md, the bus contract): the first two large
 messages one process sends another on this host arrive ~15-24 ms and ~4 ms late
 (shared memory off: ~1 ms) whatever their key, then ~1 ms: the receiver's first
 use of that sender's shared memory. In a run that is the first answers of every

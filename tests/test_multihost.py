@@ -220,7 +220,7 @@ except BusError:
 def test_an_authenticated_run_across_hosts_refuses_strangers(
     hosts: TwoHosts, world: Path, compose: Path, tmp_path: Path
 ) -> None:
-    """Zenoh's user-password authentication on (README, Deploy): every service of the run
+    """Zenoh's user-password authentication on (docs/deploy.md): every service of the run
     presents the run's credentials and the router admits only those; a session from the
     detector's host with a wrong password, or with none, is refused while the run goes on."""
     users = tmp_path / "zenoh_users.txt"

@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Builds the images of docker-compose.yml on a Docker host that reaches no image registry
-# (PyPI and Debian's apt reachable; README, Deploy): idempotent, prints what each step took.
+# (PyPI and Debian's apt reachable; docs/deploy.md): idempotent, prints what each step took.
 #   1. lasp-base:bookworm  a Debian bookworm minbase with python3 (mmdebstrap, docker import)
 #   2. prom/prometheus:... the compose file's Prometheus image, made from Debian's prometheus
 #   3. .cache/wheelhouse   every runtime wheel ([project].dependencies, CPU torch; no dev extra)

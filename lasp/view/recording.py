@@ -41,7 +41,7 @@ def _rerun() -> ModuleType:
 
 
 def entity_paths(methods: list[str], cameras: Iterable[str]) -> list[str]:
-    """Every entity path the recording logs to (for tests and the README)."""
+    """Every entity path the recording logs to (for tests and docs/view.md)."""
     paths = ["world", "world/ego", "world/gt", *(f"world/{m}" for m in methods)]
     paths += [f"cameras/{c}" for c in cameras]
     paths += ["metrics/gt/boxes"]
