@@ -9,6 +9,7 @@ also births and kills tracks), with 6 modes × 12 steps of trajectories.
 separately with perf_counter_ns; only the compensator's own work is measured.
 
     .venv/bin/python bench/bench_compensator.py [--ticks 3000] [--boxes 200] [--json]
+        [--record bench/results]
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ import time
 
 import numpy as np
 
+from lasp.experiment.records import bound, write_bench_record
 from lasp.shared.boxes import Boxes
 from lasp.shared.classes import DETECTION_CLASSES
 from lasp.shared.compensation import available_methods, make_compensator
@@ -117,14 +119,30 @@ def run(method: str, ticks: int, n_boxes: int, seed: int) -> dict:
             "update": stats(update_ns[warm:]), "mean_boxes_out": float(np.mean(sizes))}
 
 
+def record(results: list[dict], args: argparse.Namespace) -> None:
+    """bench/results/bench_compensator.json: each method's answer p99 beside the 5 ms goal."""
+    measured: dict = {"boxes": args.boxes, "ticks": args.ticks}
+    target = {}
+    for r in results:
+        key = f"{r['method']} predict p99 (ms)"
+        measured[key] = r["predict"]["p99_ms"]
+        measured[f"{r['method']} update p99 (ms)"] = r["update"]["p99_ms"]
+        target[key] = bound("<", 5.0, "the goal for a tick's answer, with 200 boxes")
+    write_bench_record("bench_compensator", measured, target, args.record)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--ticks", type=int, default=3000)
     ap.add_argument("--boxes", type=int, default=200)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--json", action="store_true", help="print the results as JSON")
+    ap.add_argument("--record", metavar="DIR", help="also write DIR/bench_compensator.json "
+                    "(bench/results: bench/README.md's table)")
     args = ap.parse_args()
     results = [run(m, args.ticks, args.boxes, args.seed) for m in available_methods()]
+    if args.record:
+        record(results, args)
     if args.json:
         print(json.dumps(results, indent=2))
         return

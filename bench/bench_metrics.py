@@ -6,6 +6,7 @@ every number the devkit reports (per-class APs per threshold, per-class TP
 errors, means, TP scores, mAP, NDS).
 
     .venv/bin/python bench/bench_metrics.py [--samples 5000] [--seed 7] [--repeat 3]
+        [--record bench/results]
 
 The devkit runs in its own venv (tests/devkit_env.py builds it on first use).
 Compared times: "metrics" = range / point filters + matching + curves + summaries
@@ -30,6 +31,7 @@ sys.path.insert(0, str(REPO / "tests"))
 from devkit_env import devkit_python, run_devkit_detection  # noqa: E402
 from metrics_synthetic import random_case  # noqa: E402
 
+from lasp.experiment.records import bound, write_bench_record  # noqa: E402
 from lasp.shared.metrics import evaluate_detection  # noqa: E402
 from lasp.shared.metrics.results_io import load_results, write_results  # noqa: E402
 
@@ -76,6 +78,8 @@ def main() -> int:
     ap.add_argument("--samples", type=int, default=5000)
     ap.add_argument("--seed", type=int, default=7)
     ap.add_argument("--repeat", type=int, default=3, help="runs of ours (median reported)")
+    ap.add_argument("--record", metavar="DIR", help="also write DIR/bench_metrics.json "
+                    "(bench/results: bench/README.md's table)")
     args = ap.parse_args()
 
     python, why = devkit_python()
@@ -116,6 +120,15 @@ def main() -> int:
           f"NaN mismatches: {nan_mismatch}")
     print(f"mAP {m.mAP:.6f}  NDS {m.NDS:.6f}  (devkit: {dk['metrics']['mean_ap']:.6f} "
           f"{dk['metrics']['nd_score']:.6f})")
+    if args.record:
+        measured = {"samples": args.samples,
+                    "devkit / ours, metrics": dk_eval / ours_eval,
+                    "devkit / ours, with loading": tot_d / tot_o,
+                    "ours, metrics (s)": ours_eval, "devkit, metrics (s)": dk_eval,
+                    "max abs diff": worst, "NaN mismatches": nan_mismatch}
+        target = {"max abs diff": bound("<", 1e-6, "the devkit's every number, to 1e-6"),
+                  "NaN mismatches": bound("<=", 0, "NaN exactly where the devkit has NaN")}
+        write_bench_record("bench_metrics", measured, target, args.record)
     return 0 if worst < 1e-6 and nan_mismatch == 0 else 1
 
 

@@ -9,7 +9,7 @@ perf_counter_ns. Reported: median / p90 ms, FPS and the ratio ode / mln (target
 within 10 %).
 
     .venv/bin/python bench/bench_model.py [--frames 60] [--threads 2] [--height 180]
-        [--width 320] [--config FILE] [--json]
+        [--width 320] [--config FILE] [--json] [--record bench/results]
     # the shipped model's config (with dense proposals):
     .venv/bin/python bench/bench_model.py --config deploy/train/lasp_small_stage2.json
 """
@@ -24,6 +24,7 @@ from dataclasses import replace
 import numpy as np
 import torch
 
+from lasp.experiment.records import bound, write_bench_record
 from lasp.shared.model import FrameBatch, LASPDetector, ModelConfig
 
 MODES = ("ode", "mln", "none")
@@ -86,6 +87,19 @@ def run(cfg: ModelConfig, frames: int, warmup: int, seed: int) -> dict:
     return out
 
 
+def record(res: dict, out_dir: str) -> None:
+    """bench/results/bench_model.json: the per-frame medians and ode / mln beside its bound."""
+    measured = {"frames": res["frames"], "threads": res["threads"],
+                "image": f"{res['image'][1]}x{res['image'][0]}", "cameras": res["cameras"],
+                "parameters": res["ode"]["params"],
+                **{f"{mode} median (ms)": res[mode]["median_ms"] for mode in MODES},
+                "ode / mln median": res["ratio_ode_mln"],
+                "ode / mln paired per frame": res["paired_ratio_ode_mln_median"],
+                "ode / none median": res["ratio_ode_none"]}
+    target = {"ode / mln median": bound("<=", 1.10, "ode within 10 % of mln")}
+    write_bench_record("bench_model", measured, target, out_dir)
+
+
 def load_model_config(path: str) -> ModelConfig:
     """A ModelConfig JSON, or the `model` of a training config (deploy/train/*.json)."""
     with open(path) as f:
@@ -104,6 +118,8 @@ def main() -> None:
                     help="ModelConfig or training config JSON (default: ModelConfig())")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--record", metavar="DIR",
+                    help="also write DIR/bench_model.json (bench/results: bench/README.md's table)")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     cfg = load_model_config(args.config) if args.config else ModelConfig()
@@ -112,6 +128,8 @@ def main() -> None:
     if args.width:
         cfg = replace(cfg, image_width=args.width)
     res = run(cfg, args.frames, args.warmup, args.seed)
+    if args.record:
+        record(res, args.record)
     if args.json:
         print(json.dumps(res, indent=1))
         return

@@ -1,7 +1,7 @@
 """What the router hop and a 12 Hz cadence cost: tick latency, sender to receiver process.
 
     .venv/bin/python bench/bench_route.py [--seconds 8] [--hz 12] \
-        [--message tick|detections] [--boxes 150] [--receivers 1 6]
+        [--message tick|detections] [--boxes 150] [--receivers 1 6] [--record bench/results]
 
 The benchmark's services are Zenoh clients of one router (docker-compose.yml), so
 every frame and detection crosses two links. This sends ticks (the smallest
@@ -14,7 +14,9 @@ with the other services for the two cores. `--message detections` sends a Detect
 of `--boxes` boxes with 6-mode trajectories instead (the LASP model's answers are ~50 KB),
 and `--receivers 1 6` repeats each route with that many receiving processes (the
 benchmark has five subscribers of detections, the four compensators and the scorer;
-six is that plus one more, as when bench_probe.py watches a run).
+six is that plus one more, as when bench_probe.py watches a run). The detections are held
+to the benchmark's detection-transport target, p95 <= 5 ms (docs/transport.md); ticks have
+none. `--record DIR` writes DIR/bench_route.json (ticks) or bench_route-detections.json.
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ import time
 
 import numpy as np
 
+from lasp.experiment.records import bound, write_bench_record
 from lasp.shared.boxes import Boxes
 from lasp.shared.bus import Bus, BusConfig
 from lasp.shared.clock import now_us
@@ -112,6 +115,8 @@ def main() -> None:
     p.add_argument("--boxes", type=int, default=150, help="boxes of each detections message")
     p.add_argument("--receivers", type=int, nargs="+", default=[1],
                    help="receiving processes (several values: one run each)")
+    p.add_argument("--record", metavar="DIR", help="also write DIR/bench_route[-detections].json "
+                   "(bench/results: bench/README.md's table)")
     p.add_argument("--receive", nargs=4, help=argparse.SUPPRESS)
     args = p.parse_args()
     if args.receive:
@@ -120,6 +125,10 @@ def main() -> None:
     size = len(encode(detections(0, args.boxes))) if args.message == "detections" else 0
     what = "ticks" if args.message == "tick" else f"detections ({size / 1e3:.1f} KB)"
     print(f"{what} at {args.hz:g} Hz for {args.seconds:g} s; receive delay (ms)")
+    measured: dict = {"hz": args.hz, "seconds": args.seconds}
+    if args.message == "detections":
+        measured["message (KB)"] = size / 1e3
+    target = {}
     for route, n in ((r, n) for n in args.receivers for r in ("router", "peer")):
         d = measure(route, args.seconds, args.hz, args.message, args.boxes, n)
         if len(d) == 0:
@@ -127,6 +136,14 @@ def main() -> None:
         print(f"  {route:<7} x{n}  n {len(d):>4}  p50 {np.percentile(d, 50):6.2f}  "
               f"p95 {np.percentile(d, 95):6.2f}  p99 {np.percentile(d, 99):6.2f}  "
               f"max {d.max():6.2f}")
+        for q in (50, 95, 99):
+            measured[f"{route}, {n} receiver(s), p{q} (ms)"] = float(np.percentile(d, q))
+        if args.message == "detections":
+            target[f"{route}, {n} receiver(s), p95 (ms)"] = bound(
+                "<=", 5.0, "the benchmark's detection-transport target (docs/transport.md)")
+    if args.record:
+        name = "bench_route" if args.message == "tick" else "bench_route-detections"
+        write_bench_record(name, measured, target or None, args.record)
 
 
 if __name__ == "__main__":

@@ -1,6 +1,7 @@
 """The first large messages of a process: what Zenoh's lazy shared-memory set-up costs.
 
     .venv/bin/python bench/bench_shm_first.py [--trials 6] [--puts 6] [--size 40000]
+        [--record bench/results]
 
 Each trial is a fresh process (the shared-memory subsystem is per process) holding a
 router and two client sessions, as the topology runs: the sender puts `--puts`
@@ -23,6 +24,7 @@ import time
 
 import numpy as np
 
+from lasp.experiment.records import write_bench_record
 from lasp.shared.bus import Bus, BusConfig
 from lasp.shared.ports import free_port
 
@@ -66,6 +68,8 @@ def main() -> int:
     p.add_argument("--trials", type=int, default=6, help="per mode")
     p.add_argument("--puts", type=int, default=6)
     p.add_argument("--size", type=int, default=40_000, help="payload bytes")
+    p.add_argument("--record", metavar="DIR", help="also write DIR/bench_shm_first.json "
+                   "(bench/results: bench/README.md's table)")
     p.add_argument("--trial", nargs=3, help=argparse.SUPPRESS)
     args = p.parse_args()
     if args.trial:
@@ -82,6 +86,7 @@ def main() -> int:
             rows[mode].append(json.loads(out.stdout.strip().splitlines()[-1]))
     print(f"{args.puts} puts of {args.size / 1e3:.0f} KB, 100 ms apart, client -> router -> "
           f"client; {args.trials} fresh processes per mode (ms)")
+    measured: dict = {"puts": args.puts, "size (bytes)": args.size, "trials": args.trials}
     for mode, rs in rows.items():
         worst = np.array([max(r["put_ms"]) for r in rs])
         worst_arrival = np.array([max(r["arrival_ms"]) if r["arrival_ms"] else np.nan
@@ -91,6 +96,12 @@ def main() -> int:
         print(f"  {mode:<5} slowest put per process: median {np.median(worst):7.2f}, max "
               f"{worst.max():7.2f}; slowest arrival median {np.nanmedian(worst_arrival):7.2f}; "
               f"other puts p50 {np.median(rest):5.2f}; sessions opened in {np.median(opened):5.1f}")
+        measured[f"{mode}: slowest put per process, median (ms)"] = float(np.median(worst))
+        measured[f"{mode}: slowest put per process, max (ms)"] = float(worst.max())
+        measured[f"{mode}: slowest arrival, median (ms)"] = float(np.nanmedian(worst_arrival))
+        measured[f"{mode}: other puts p50 (ms)"] = float(np.median(rest))
+    if args.record:  # no target: the figures say what `init` (BusConfig's choice) saves
+        write_bench_record("bench_shm_first", measured, None, args.record)
     return 0
 
 

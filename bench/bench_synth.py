@@ -1,6 +1,6 @@
 """Speed of `lasp data synth`: one scene at the default size, with a breakdown.
 
-    .venv/bin/python bench/bench_synth.py [--duration 20] [--workers 2]
+    .venv/bin/python bench/bench_synth.py [--duration 20] [--workers 2] [--record bench/results]
 
 Prints seconds per scene, frames (of six images) per second, and the time of each
 stage measured in the same run (road network + ground texture, simulation, one
@@ -18,6 +18,7 @@ import time
 import cv2
 import numpy as np
 
+from lasp.experiment.records import write_bench_record
 from lasp.shared.synth.generate import FPS, SynthConfig, generate
 from lasp.shared.synth.population import populate
 from lasp.shared.synth.render import ObjectModel, Renderer
@@ -62,6 +63,8 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--width", type=int, default=320)
     ap.add_argument("--height", type=int, default=180)
+    ap.add_argument("--record", metavar="DIR", help="also write DIR/bench_synth.json "
+                    "(bench/results: bench/README.md's table)")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         t = time.perf_counter()
@@ -76,6 +79,8 @@ def main() -> None:
               "annotations": sum(summary["annotations_per_category"].values()),
               **{k: round(v, 3) for k, v in stages(args.duration, args.width, args.height).items()}}
     print(json.dumps(result, indent=1))
+    if args.record:  # no target: how fast a world is made, with the stage that costs it
+        write_bench_record("bench_synth", result, None, args.record)
 
 
 if __name__ == "__main__":

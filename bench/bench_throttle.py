@@ -5,6 +5,7 @@
     .venv/bin/python bench/bench_throttle.py --compare-period 100000  # the old 100 ms beside
     .venv/bin/python bench/bench_throttle.py --workload model         # the shipped LASP model
     .venv/bin/python bench/bench_throttle.py --json out.json
+    .venv/bin/python bench/bench_throttle.py --record bench/results   # + the README's record
 
 For each CPU share s in --shares (default 0.25 0.5 1 2), and unthrottled, a child
 process puts itself under the real throttle (``lasp.shared.throttle.limit_cpu``,
@@ -76,6 +77,7 @@ from pathlib import Path
 
 import numpy as np
 
+from lasp.experiment.records import bound, write_bench_record
 from lasp.shared.bus import Bus, BusConfig
 from lasp.shared.clock import now_us
 from lasp.shared.compute_process import ComputeProcess, compute_cpus, keep_off
@@ -473,6 +475,35 @@ def table(res: dict) -> str:
     return "\n".join(lines)
 
 
+def record(res: dict, period_us: int, out_dir: str) -> None:
+    """bench/results/bench_throttle.json: the worker's default mode (`child`) at each share
+    beside the three targets of issue 10; the other modes' receive delay beside them."""
+    rows = [r for r in res["rows"] if r["period_us"] == period_us or r["share"] is None]
+    one = next(r for r in rows if r["share"] is None and r["threads"] == 1)
+    measured: dict = {"workload": res["work"]["workload"], "items": res["work"]["items"],
+                      "unthrottled, 1 thread: item p50 (ms)": one["proc_p50_ms"],
+                      "unthrottled, 1 thread: p99/p50": one["jitter"]}
+    target = {}
+    for r in rows:
+        if r.get("scope") != "child":
+            continue
+        s = f"child, {r['share']:g} CPU"
+        cells = (
+            (f"{s}: receive p99 (ms)", r["recv_p99_ms"],
+             bound("<=", TARGET_RECV_P99_MS, "receive delay p99 at every share")),
+            (f"{s}: p99/p50 over unthrottled", r["jitter_rel"],
+             bound("<=", TARGET_JITTER_REL, "the item times' p99/p50 within 1.2x unthrottled")),
+            (f"{s}: |item p50 x share / unthrottled - 1|", abs(r["ratio_1cpu"] * r["share"] - 1),
+             bound("<=", TARGET_SPEED_TOL, "item p50 within 20 % of 1/s x unthrottled")),
+        )
+        for key, value, b in cells:
+            measured[key], target[key] = value, b
+    for r in rows:
+        if r.get("scope") in ("child-free", "thread"):
+            measured[f"{r['scope']}, {r['share']:g} CPU: receive p99 (ms)"] = r["recv_p99_ms"]
+    write_bench_record("bench_throttle", measured, target, out_dir)
+
+
 def _period(v: str) -> int:
     try:
         return check_period(v)
@@ -505,6 +536,8 @@ def main() -> None:
     p.add_argument("--work-ms", type=float, default=40.0, help="unthrottled item time, 1 thread")
     p.add_argument("--tick-ms", type=float, default=2.0, help="receive probe interval")
     p.add_argument("--json", metavar="FILE", help="write the rows (with every item time) here")
+    p.add_argument("--record", metavar="DIR", help="also write DIR/bench_throttle.json "
+                   "(bench/results: bench/README.md's table)")
     p.add_argument("--child", help=argparse.SUPPRESS)
     p.add_argument("--calibrate", type=float, help=argparse.SUPPRESS)
     args = p.parse_args()
@@ -521,6 +554,8 @@ def main() -> None:
     if args.json:
         with open(args.json, "w") as f:
             json.dump(res, f, indent=1)
+    if args.record:
+        record(res, args.period_us, args.record)
 
 
 if __name__ == "__main__":

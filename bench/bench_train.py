@@ -10,10 +10,12 @@ Part 2 (`--loss-steps N`): N steps of real training per setting from the same
 initial weights on the same clips; prints the loss of each setting averaged over
 windows of 50 steps and their relative difference, and plots the curves.
 
+Target: the fastest setting trains at least 2x as fast as fp32-plain (bench/README.md).
+
     .venv/bin/python bench/bench_train.py --data data/train_s11 \
         --config deploy/train/lasp_small_stage4.json [--init deploy/models/lasp_small.pt] \
         [--steps 12] [--threads 2] [--settings fp32-plain fp32 bf16] [--loss-steps 300] \
-        [--plot docs/bench_train_loss.png] [--json FILE]
+        [--plot docs/bench_train_loss.png] [--json FILE] [--record bench/results]
 """
 
 from __future__ import annotations
@@ -28,6 +30,7 @@ from typing import NamedTuple
 import numpy as np
 import torch
 
+from lasp.experiment.records import bound, write_bench_record
 from lasp.shared.data.reader import Dataset
 from lasp.shared.model import LASPDetector
 from lasp.shared.model.losses import LASPCriterion
@@ -111,6 +114,8 @@ def main() -> None:
     ap.add_argument("--loss-steps", type=int, default=0)
     ap.add_argument("--plot", default=None)
     ap.add_argument("--json", default=None)
+    ap.add_argument("--record", metavar="DIR", help="also write DIR/bench_train.json "
+                    "(bench/results: bench/README.md's table)")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     cfg = TrainConfig.load(args.config)
@@ -139,6 +144,30 @@ def main() -> None:
     if args.json:
         with open(args.json, "w") as f:
             json.dump(result, f, indent=1)
+    if args.record:
+        record(result, base, args)
+
+
+def record(result: dict, base: str, args: argparse.Namespace) -> None:
+    """bench/results/bench_train.json: seconds per step and speed-up of each setting, the
+    fastest beside the 2x target, and the last loss window's relative difference."""
+    measured: dict = {"steps": args.steps, "threads": args.threads}
+    target = {}
+    speed = result["speed"]
+    for name, r in speed.items():
+        measured[f"{name} s/step p50"] = r["s_per_step_p50"]
+        measured[f"{name} vs {base}"] = r["speedup"]
+    if speed:
+        fastest = max(speed, key=lambda n: speed[n]["speedup"])
+        key = f"fastest ({fastest}) vs {base}"
+        measured[key] = speed[fastest]["speedup"]
+        if base == "fp32-plain":
+            target[key] = bound(">=", 2.0, "the fastest setting at least 2x fp32-plain")
+    windows = (result.get("loss") or {}).get("windows") or []
+    if windows:
+        measured[f"loss, last window, {args.settings[-1]} vs {args.settings[0]}"] = (
+            windows[-1]["rel_diff"])
+    write_bench_record("bench_train", measured, target or None, args.record)
 
 
 def print_speed(times: dict[str, list[float]], base: str, frames_per_step: int,

@@ -2,6 +2,7 @@
 
     .venv/bin/python bench/bench_transport.py            # ~2 minutes
     .venv/bin/python bench/bench_transport.py --quick    # ~30 s, fewer samples
+    .venv/bin/python bench/bench_transport.py --record bench/results  # + the README's record
 
 1. Latency of a 6-camera frame (6 x 15 kB JPEG bytes + calibration, 92 kB),
    publisher process to receiver process, over the paths of :data:`PATHS`,
@@ -57,6 +58,7 @@ import msgpack
 import numpy as np
 import zenoh
 
+from lasp.experiment.records import bound, write_bench_record
 from lasp.shared import messages as m
 from lasp.shared import wire
 from lasp.shared.bus import Bus, BusClosed, BusConfig
@@ -388,6 +390,8 @@ def main() -> None:
     ap.add_argument("--only", choices=("shm-cold", "cold"),
                     help="only the paced run with shared memory on, or only the paced runs")
     ap.add_argument("--json", help="also write the results here")
+    ap.add_argument("--record", metavar="DIR", help="also write DIR/bench_transport.json "
+                    "(bench/results: bench/README.md's table)")
     ap.add_argument("--receiver", nargs=2, metavar=("PORT", "SHM"), help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.receiver:
@@ -410,6 +414,36 @@ def main() -> None:
     if args.json:
         with open(args.json, "w") as fh:
             json.dump(results, fh, indent=1)
+    if args.record:
+        record(results, args.record)
+
+
+def record(results: list[dict], out_dir: str) -> None:
+    """bench/results/bench_transport.json: each run's library paths over bare Zenoh beside
+    the 1.5x goal (the callback and pre-encoded paths in the shared-memory runs), and the
+    12 Hz loop's lateness beside its 1 ms goal."""
+    measured: dict = {}
+    target = {}
+    ratio_goal = bound("<=", 1.5, "the library over a bare Zenoh put, at p50 and p99")
+    for r in results:
+        run = f"shm {'on' if r['shared_memory'] else 'off'}, {r['hz']:g} Hz"
+        paths, bare = r["paths_us"], r["paths_us"]["bare"]
+        if not bare.get("n"):
+            continue
+        measured[f"{run}: bare p50 (us)"] = bare["p50"]
+        for path in ("lib", "cb", "pre") if r["shared_memory"] else ("lib",):
+            if not paths[path].get("n"):
+                continue
+            for q in ("p50", "p99"):
+                key = f"{run}: {path} / bare {q}"
+                measured[key] = paths[path][q] / bare[q]
+                target[key] = ratio_goal
+        for strategy, j in r["jitter_us"].items():
+            key = f"{run}: 12 Hz loop [{strategy}] wake lateness p99 (us)"
+            measured[key] = j["wake"].get("p99")
+            if strategy == "pre-encode":  # the replayer's recipe; the others are its reasons
+                target[key] = bound("<", 1000.0, "the replayer's timer, p99 lateness")
+    write_bench_record("bench_transport", measured, target, out_dir)
 
 
 def report(r: dict, timer: str) -> None:

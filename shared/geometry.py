@@ -118,11 +118,6 @@ def invert_pose(pose: np.ndarray) -> np.ndarray:
     return out
 
 
-def transform_points(pose: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """Apply a 4x4 transform to points (..., 3)."""
-    return points @ pose[:3, :3].T + pose[:3, 3]
-
-
 def box_corners(center: np.ndarray, size: np.ndarray, yaw: np.ndarray) -> np.ndarray:
     """Corners (N, 8, 3) of yawed boxes; size is (w, l, h) as in nuScenes.
 

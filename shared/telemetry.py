@@ -137,10 +137,6 @@ class Telemetry:
 
     # -- lifecycle -----------------------------------------------------------------------
 
-    @property
-    def url(self) -> str | None:
-        return f"http://127.0.0.1:{self.port}/metrics" if self.port else None
-
     def close(self) -> None:
         """Stop the exporter (idempotent)."""
         if self._server is not None:

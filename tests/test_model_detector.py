@@ -12,7 +12,6 @@ import torch
 
 from lasp.shared.classes import CLASS_INDEX
 from lasp.shared.data.reader import Dataset
-from lasp.shared.geometry import transform_points
 from lasp.shared.model import (
     LASPDetector,
     compute_intention_points,
@@ -116,7 +115,8 @@ def test_streaming_steps_carry_memory_and_reset_on_request(world: Dataset) -> No
     assert boxes.traj.shape == (len(boxes), cfg.num_modes, cfg.traj_steps, 2)
     assert np.allclose(boxes.traj_prob.sum(1), 1.0) and np.all(np.diff(boxes.score) <= 0)
     ego = frames[2].ego_to_global
-    local = transform_points(np.linalg.inv(ego), boxes.center)
+    inv = np.linalg.inv(ego)
+    local = boxes.center @ inv[:3, :3].T + inv[:3, 3]
     assert np.all(np.abs(local[:, :2]) <= 51.2 + 1e-3)  # in range of the ego, in global frame
     assert np.abs(boxes.center[:, 0] - ego[0, 3]).max() < 52  # ego is ~150 m from the origin
     assert np.abs(ego[:2, 3]).max() > 60

@@ -158,19 +158,20 @@ def test_the_paper_table_puts_ours_beside_theirs_and_says_what_is_missing() -> N
 def test_results_are_published_from_the_experiment_files(tmp_path: Path) -> None:
     import json
 
-    from lasp.experiment.publish import PublishError, publish
+    from lasp.experiment.publish import PublishError, publish, render
 
     grid = load_grid(EXPERIMENTS / "paper_table3.yaml")
-    summary = {"methods": {"trajectory": {"online_mAP": 0.123, "online_mATE": 0.8}}}
+    summary = {"methods": {"trajectory": {"online_mAP": 0.123, "online_mATE": 0.8,
+                                          "by_speed": {"0-1": {"mAP": 0.5}}}}}
     folder = tmp_path / "paper_table3"
     folder.mkdir()
     (folder / "experiment.json").write_text(json.dumps({
         "name": grid.name, "description": "d", "grid_file": "g.yaml", "methods": grid.methods,
-        "paper": grid.paper,
+        "paper": grid.paper, "compose": "runs/x/compose.yml",
         "provenance": {"commit": "abcdef0123456", "dirty": False, "date": "2026-12-20",
                        "machine": "2 CPUs", "command": "lasp experiment g.yaml"},
         "points": [{"id": "p04", "name": "shipped", "status": "ok", "summary": summary,
-                    "axes": {"rate": 1.0}}]}))
+                    "axes": {"rate": 1.0}, "run_dir": "runs/x", "notes": ["long"]}]}))
     (folder / "paper.png").write_bytes(b"png")
     reading = tmp_path / "reading.md"
     reading.write_text("## Reading\n\nprose")
@@ -180,7 +181,17 @@ def test_results_are_published_from_the_experiment_files(tmp_path: Path) -> None
     assert "`lasp experiment g.yaml` — 2026-12-20, 2 CPUs, commit `abcdef0123`" in page
     assert "| shipped model (ODE, stage-8 recipe) | 0.123 |" in page
     assert "not run (not reached) (0.327)" in page  # the ablation rows, still to train
-    assert (tmp_path / "docs" / "results_paper_table3.png").read_bytes() == b"png"
+    records = tmp_path / "docs" / "results"
+    assert (records / "paper_table3.png").read_bytes() == b"png"
+    assert "![paper_table3](results/paper_table3.png)" in page
+    kept = json.loads((records / "paper_table3.json").read_text())
+    assert kept["plot"] == "paper_table3.png" and "compose" not in kept
+    point = kept["points"][0]
+    assert "run_dir" not in point and "notes" not in point
+    assert "by_speed" not in point["summary"]["methods"]["trajectory"]
     assert page.rstrip().endswith("prose")
+    # the page is the records' alone: rebuilt from them without the folder, it is the same
+    (folder / "experiment.json").unlink()
+    assert render(records, out, reading) == page
     with pytest.raises(PublishError, match="not an experiment"):
         publish([tmp_path / "nothing"], out)

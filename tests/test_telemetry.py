@@ -19,7 +19,7 @@ def scrape(url: str) -> str:
 def test_disabled_exporter_still_counts():
     for port in (None, 0):
         tm = Telemetry("svc", port=port)
-        assert tm.port is None and tm.url is None
+        assert tm.port is None
         tm.counter("lasp_things_total", "Things").inc(2)
         assert tm.value("lasp_things_total") == 2
         tm.close()
@@ -32,11 +32,11 @@ def test_http_endpoint_serves_metrics_with_the_service_label():
         tm.counter("lasp_messages_malformed_total", "Dropped", ["topic"]).labels("frames").inc()
         tm.histogram("lasp_answer_latency_seconds", "Tick to answer").observe(0.003)
         tm.gauge("lasp_detection_age_seconds", "Age of the detection in use").set(0.12)
-        text = scrape(tm.url)
+        text = scrape(f"http://127.0.0.1:{tm.port}/metrics")
         assert 'lasp_messages_malformed_total{service="comp-kalman",topic="frames"} 1.0' in text
         assert 'lasp_answer_latency_seconds_bucket{le="0.005",service="comp-kalman"} 1.0' in text
         assert 'lasp_detection_age_seconds{service="comp-kalman"} 0.12' in text
-        only = scrape(tm.url + "?name[]=lasp_detection_age_seconds")
+        only = scrape(f"http://127.0.0.1:{tm.port}/metrics?name[]=lasp_detection_age_seconds")
         assert "lasp_detection_age_seconds" in only and "malformed" not in only
     with pytest.raises(urllib.error.URLError):
         scrape(f"http://127.0.0.1:{port}/metrics")  # closed

@@ -24,7 +24,6 @@ from lasp.shared.data.frames import Frame
 from lasp.shared.data.reader import Dataset
 from lasp.shared.scoring.runlog import RunLogWriter
 from lasp.view.bev import BevLayout
-from lasp.view.recording import entity_paths
 from lasp.view.scored import query_states
 from lasp.view.source import open_run
 
@@ -37,6 +36,16 @@ GRACE_MS = 50.0
 HOLD = 3  # zero-hold's answer at sweep i comes from the detection of sweep i - HOLD
 LATE = 5  # zero-hold's answer for this sweep arrives after the deadline
 METHODS = ["trajectory", "zero-hold"]
+
+
+def entity_paths(methods: list[str], cameras: tuple[str, ...]) -> list[str]:
+    """Every entity path the recording must log to (docs/view.md lists them)."""
+    paths = ["world", "world/ego", "world/gt", *(f"world/{name}" for name in methods)]
+    paths += [f"cameras/{c}" for c in cameras]
+    paths += ["metrics/gt/boxes"]
+    for name in methods:
+        paths += [f"metrics/{name}/{k}" for k in ("age_ms", "boxes", "matched", "latency_ms")]
+    return paths
 
 
 @pytest.fixture(scope="module")

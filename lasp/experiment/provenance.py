@@ -32,14 +32,24 @@ def cpu_model() -> str:
     return platform.processor() or platform.machine()
 
 
+def git_state() -> tuple[str | None, bool | None]:
+    """The commit checked out and whether tracked files differ from it (None: no git)."""
+    status = _git("status", "--porcelain", "--untracked-files=no")
+    return _git("rev-parse", "HEAD"), bool(status) if status is not None else None
+
+
+def machine() -> str:
+    """The machine in one line: CPU count and model, operating system and kernel."""
+    return f"{os.cpu_count()} CPUs, {cpu_model()}, {platform.system()} {platform.release()}"
+
+
 def provenance() -> dict:
     """The commit (and whether the tree had uncommitted changes), machine, date, command."""
-    status = _git("status", "--porcelain", "--untracked-files=no")
+    commit, dirty = git_state()
     return {
-        "commit": _git("rev-parse", "HEAD"),
-        "dirty": bool(status) if status is not None else None,
+        "commit": commit,
+        "dirty": dirty,
         "date": time.strftime("%Y-%m-%d %H:%M:%S %Z"),
-        "machine": f"{os.cpu_count()} CPUs, {cpu_model()}, {platform.system()} "
-                   f"{platform.release()}",
+        "machine": machine(),
         "command": "lasp " + " ".join(sys.argv[1:]) if sys.argv else "",
     }

@@ -40,16 +40,6 @@ def _rerun() -> ModuleType:
     return rr
 
 
-def entity_paths(methods: list[str], cameras: Iterable[str]) -> list[str]:
-    """Every entity path the recording logs to (for tests and docs/view.md)."""
-    paths = ["world", "world/ego", "world/gt", *(f"world/{m}" for m in methods)]
-    paths += [f"cameras/{c}" for c in cameras]
-    paths += ["metrics/gt/boxes"]
-    for m in methods:
-        paths += [f"metrics/{m}/{k}" for k in ("age_ms", "boxes", "matched", "latency_ms")]
-    return paths
-
-
 def write_recording(states: Iterable[QueryState], path: Path, methods: list[str],
                     cameras: tuple[str, ...], run_name: str) -> int:
     """Write the recording to `path`; the number of query times logged."""
