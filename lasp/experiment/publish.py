@@ -17,6 +17,7 @@ import shutil
 from pathlib import Path
 
 from .paper import paper_table
+from .records import read_json_folder
 from .report import table
 
 # Per-run detail the page does not show and a committed copy need not carry: where the
@@ -82,16 +83,7 @@ def section(result: dict, plot_name: str | None) -> list[str]:
 
 def load_records(records: Path) -> list[dict]:
     """Every experiment record in the folder, by file name; none if it does not exist."""
-    out = []
-    for path in sorted(records.glob("*.json")):
-        try:
-            result = json.loads(path.read_text())
-        except (OSError, json.JSONDecodeError) as exc:
-            raise PublishError(f"{path}: not an experiment record ({exc})") from None
-        if not isinstance(result, dict) or "points" not in result or "name" not in result:
-            raise PublishError(f"{path}: not an experiment record (no name or points)")
-        out.append(result)
-    return out
+    return read_json_folder(records, {"name", "points"}, "an experiment record", PublishError)
 
 
 def render(records: Path, page: Path, reading: Path | None = None) -> str:

@@ -121,18 +121,26 @@ def write_bench_record(name: str, measured: dict, target: dict | None,
     return path
 
 
-def load_records(folder: Path) -> list[dict]:
-    """Every record in `folder`, by file name (the table's order); none if it does not exist."""
+def read_json_folder(folder: Path, required: set[str], what: str,
+                     error: type[ValueError]) -> list[dict]:
+    """Every JSON object in `folder` by file name, each holding the `required` keys; none if
+    the folder does not exist. A file that is not one raises `error` naming it."""
     records = []
     for path in sorted(folder.glob("*.json")):
         try:
             rec = json.loads(path.read_text())
         except (OSError, json.JSONDecodeError) as exc:
-            raise RecordError(f"{path}: not a result record ({exc})") from None
-        if not isinstance(rec, dict) or not {"name", "measured", "date"} <= set(rec):
-            raise RecordError(f"{path}: not a result record (no name, measured, date)")
+            raise error(f"{path}: not {what} ({exc})") from None
+        if not isinstance(rec, dict) or not required <= set(rec):
+            raise error(f"{path}: not {what} (no {', '.join(sorted(required))})")
         records.append(rec)
     return records
+
+
+def load_records(folder: Path) -> list[dict]:
+    """Every bench record in `folder`, by file name (the table's order)."""
+    return read_json_folder(folder, {"name", "measured", "date"}, "a result record",
+                            RecordError)
 
 
 def _num(x: object) -> str:
