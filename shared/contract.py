@@ -25,7 +25,7 @@ def compensator_name(method: str) -> str:
     return f"compensator-{method}"
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class Family:
     """One row of the contract."""
 
@@ -45,28 +45,36 @@ CONTRACT: dict[str, Family] = {
     f.name: f
     for f in (
         # Frames are bulky and droppable: a slow detector must see the newest one.
-        Family("frames", "lasp/<run>/frames", Frame, False, True, "DATA", True,
-               ("replayer",), ("detector",)),
+        Family(name="frames", key="lasp/<run>/frames", message=Frame, reliable=False,
+               latest=True, priority="DATA", express=True,
+               publishers=("replayer",), subscribers=("detector",)),
         # Ticks and control ahead of bulky frames in Zenoh's priority queues.
-        Family("ticks", "lasp/<run>/ticks", Tick, True, False, "INTERACTIVE_HIGH", True,
-               ("replayer",), ("compensator", "scorer")),
-        Family("detections", "lasp/<run>/detections/<worker>", Detections, True, False,
-               "DATA_HIGH", True, ("detector",), ("compensator", "scorer")),
-        Family("stream", "lasp/<run>/stream/<method>", Stream, True, False, "DATA_HIGH", True,
-               ("compensator",), ("scorer",)),
+        Family(name="ticks", key="lasp/<run>/ticks", message=Tick, reliable=True,
+               latest=False, priority="INTERACTIVE_HIGH", express=True,
+               publishers=("replayer",), subscribers=("compensator", "scorer")),
+        Family(name="detections", key="lasp/<run>/detections/<worker>", message=Detections,
+               reliable=True, latest=False, priority="DATA_HIGH", express=True,
+               publishers=("detector",), subscribers=("compensator", "scorer")),
+        Family(name="stream", key="lasp/<run>/stream/<method>", message=Stream, reliable=True,
+               latest=False, priority="DATA_HIGH", express=True,
+               publishers=("compensator",), subscribers=("scorer",)),
         # end_of_stream from every producer, shutdown from an operator.
-        Family("control", "lasp/<run>/control", Control, True, False, "INTERACTIVE_HIGH", True,
-               _ALL, _ALL),
+        Family(name="control", key="lasp/<run>/control", message=Control, reliable=True,
+               latest=False, priority="INTERACTIVE_HIGH", express=True,
+               publishers=_ALL, subscribers=_ALL),
         # The replayer's queryable (epoch and NTP-style probes); "subscribers" query it.
-        Family("clock", "lasp/<run>/clock", None, True, False, "INTERACTIVE_HIGH", True,
-               ("replayer",), ("detector", "scorer")),
+        Family(name="clock", key="lasp/<run>/clock", message=None, reliable=True,
+               latest=False, priority="INTERACTIVE_HIGH", express=True,
+               publishers=("replayer",), subscribers=("detector", "scorer")),
         # Liveliness tokens: every service holds one (the Bus declares it) and watches them.
-        Family("alive", "lasp/<run>/alive/<service>", None, True, False, "DATA", False,
-               ("router", *_ALL), ("router", *_ALL)),
+        Family(name="alive", key="lasp/<run>/alive/<service>", message=None, reliable=True,
+               latest=False, priority="DATA", express=False,
+               publishers=("router", *_ALL), subscribers=("router", *_ALL)),
         # Opaque bytes that set up shared memory between every pair before the run
         # plays (the Bus sends and sinks them; shared/shm_warmup.py); no data.
-        Family("warmup", "lasp/<run>/warmup/<service>", None, True, True, "BACKGROUND", True,
-               ("router", *_ALL), ("router", *_ALL)),
+        Family(name="warmup", key="lasp/<run>/warmup/<service>", message=None, reliable=True,
+               latest=True, priority="BACKGROUND", express=True,
+               publishers=("router", *_ALL), subscribers=("router", *_ALL)),
     )
 }
 
