@@ -14,8 +14,7 @@ import argparse
 from collections.abc import Callable, Mapping
 from typing import TYPE_CHECKING, Any, TypeVar
 
-from lasp.shared.options import wait_seconds
-from lasp.shared.settings import default
+from lasp.shared.settings import SETTINGS, default
 
 if TYPE_CHECKING:
     from lasp.shared.bus import BusConfig
@@ -35,6 +34,18 @@ def checked(check: Callable[[str], T]) -> Callable[[str], T]:
 
     parse.__name__ = check.__name__  # argparse names the type by it
     return parse
+
+
+def add_setting(parser: Any, env: str, **extra: Any) -> None:
+    """The flag of setting `env` (shared/settings.py): its default from the environment or
+    the table, its range check as the type, its help; `extra` adds argparse keywords."""
+    setting = SETTINGS[env]
+    if setting.flag is None:
+        raise KeyError(f"{env} has no command-line flag in shared/settings.py")
+    kwargs: dict[str, Any] = {"default": default(env), "help": f"{setting.help} (env {env})"}
+    if setting.check is not None:
+        kwargs["type"] = checked(setting.check)
+    parser.add_argument(setting.flag, **(kwargs | extra))
 
 
 def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
@@ -77,11 +88,7 @@ def add_node_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--metrics-port", type=int, default=int(default("LASP_METRICS_PORT")),
                         help="Prometheus /metrics port, 0 = off (env LASP_METRICS_PORT)")
     parser.add_argument("--log-level", default=default("LASP_LOG_LEVEL"))
-    parser.add_argument("--upstream-timeout", type=checked(wait_seconds),
-                        default=float(default("LASP_UPSTREAM_TIMEOUT")),
-                        help="seconds the replayer may be gone (its liveliness token) before "
-                        "this service ends its run; rides out a router restart "
-                        "(env LASP_UPSTREAM_TIMEOUT)")
+    add_setting(parser, "LASP_UPSTREAM_TIMEOUT")
     add_bus_arguments(parser)
 
 

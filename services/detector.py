@@ -13,14 +13,12 @@ from __future__ import annotations
 import argparse
 import logging
 
-from lasp.arguments import add_node_arguments, checked, node_config
+from lasp.arguments import add_node_arguments, add_setting, node_config
 from lasp.shared.clock import now_us
 from lasp.shared.compute_process import ComputeProcessDied
-from lasp.shared.cpu_budget import DEFAULT_PERIOD_US, check_period
 from lasp.shared.detectors.worker import ISOLATIONS, DetectionWorker, WorkerConfig, profile_of
 from lasp.shared.metrics.results_io import ResultsFormatError
 from lasp.shared.node import Node, node_spec
-from lasp.shared.options import cpu_share, latency_profile, playback_rate, thread_count
 from lasp.shared.profiles import ProfileError
 from lasp.shared.settings import WORKER, default
 
@@ -37,19 +35,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--results", default=default("LASP_RESULTS"),
                    help="results file for the replay plugin (env LASP_RESULTS)")
     p.add_argument("--checkpoint", default=default("LASP_CHECKPOINT"), help="model checkpoint")
-    p.add_argument("--cpus", type=checked(cpu_share), default=default("LASP_CPUS"),
-                   help="CPU share (e.g. 0.5); 0 or unlimited = no limit (env LASP_CPUS)")
-    p.add_argument("--profile", type=checked(latency_profile),
-                   default=default("LASP_PROFILE"),
-                   help="latency profile name or file, e.g. orin; none = no padding "
-                   "(env LASP_PROFILE)")
-    p.add_argument("--threads", type=checked(thread_count), default=default("LASP_THREADS"),
-                   help="compute threads of the plugin; default ceil(--cpus) under a share, "
-                   "else the plugin's own (env LASP_THREADS)")
-    p.add_argument("--cfs-period-us", type=checked(check_period),
-                   default=default("LASP_CFS_PERIOD_US"),
-                   help=f"CFS period of the CPU quota, 1000..1000000 us (default "
-                   f"{DEFAULT_PERIOD_US}; env LASP_CFS_PERIOD_US)")
+    add_setting(p, "LASP_CPUS")
+    add_setting(p, "LASP_PROFILE")
+    add_setting(p, "LASP_THREADS")
+    add_setting(p, "LASP_CFS_PERIOD_US")
     p.add_argument("--precision", default=default("LASP_PRECISION"), choices=("fp32", "bf16"),
                    help="inference precision of plugins that take one (lasp); bf16 is the "
                    "accelerated setting (env LASP_PRECISION)")
@@ -61,10 +50,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="keep the compute child on the last ceil(--cpus) CPUs, leaving the "
                    "first to receiving (default on; env LASP_PIN_COMPUTE=0 turns it off)")
     p.add_argument("--seed", type=int, default=0, help="seed of the latency profile draws")
-    p.add_argument("--rate", type=checked(playback_rate), default=default("LASP_RATE") or 1.0,
-                   help="the replayer's playback rate (env LASP_RATE, default 1): profile "
-                   "latencies are data time, so the worker pads to latency / rate of wall time "
-                   "(time dilation: a platform faster than this host, played slower)")
+    add_setting(p, "LASP_RATE")
 
 
 def worker_config(args: argparse.Namespace) -> WorkerConfig:

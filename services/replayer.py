@@ -14,7 +14,7 @@ import argparse
 import logging
 import time
 
-from lasp.arguments import add_node_arguments, checked, node_config
+from lasp.arguments import add_node_arguments, add_setting, node_config
 from lasp.shared.clock import ClockServer, Epoch, now_us, sleep_until
 from lasp.shared.contract import REPLAYER
 from lasp.shared.data.errors import DatasetError
@@ -27,7 +27,6 @@ from lasp.shared.data.playback import (
 )
 from lasp.shared.data.reader import Dataset
 from lasp.shared.node import Node, node_spec, wait_for_services
-from lasp.shared.options import playback_rate
 from lasp.shared.settings import default
 
 log = logging.getLogger("lasp.services.replayer")
@@ -42,8 +41,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--split", default=default("LASP_SPLIT"),
                    help="scenes of this split in splits.json (env LASP_SPLIT)")
     p.add_argument("--scenes", default=None, help="comma-separated scene names")
-    p.add_argument("--rate", type=checked(playback_rate), default=default("LASP_RATE"),
-                   help="playback speed: 2 plays twice as fast as real time (env LASP_RATE)")
+    add_setting(p, "LASP_RATE")
     p.add_argument("--start-offset", type=float, default=0.0, help="seconds skipped per scene")
     p.add_argument("--max-frames", type=int, default=0, help="frames per scene, 0 = all")
     p.add_argument("--loop", type=int, default=1, help="play the scene list this many times")

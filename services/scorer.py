@@ -17,12 +17,11 @@ import logging
 import time
 from pathlib import Path
 
-from lasp.arguments import add_node_arguments, checked, node_config
+from lasp.arguments import add_node_arguments, add_setting, node_config
 from lasp.shared.contract import SCORER
 from lasp.shared.data.errors import DatasetError
 from lasp.shared.data.reader import Dataset
 from lasp.shared.node import Event, Node, node_spec
-from lasp.shared.options import grace_ms
 from lasp.shared.scoring.live import LiveGauges
 from lasp.shared.scoring.outcome import COMPLETE, FAILED, PARTIAL
 from lasp.shared.scoring.recorder import Recorder
@@ -44,9 +43,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--version", default=None)
     p.add_argument("--out", default=default("LASP_OUT"),
                    help="run folder: run.log and the report (env LASP_OUT)")
-    p.add_argument("--grace-ms", type=checked(grace_ms), default=default("LASP_GRACE_MS"),
-                   help="an answer counts for its query if it arrived by w(t_q) + grace "
-                   "(env LASP_GRACE_MS)")
+    add_setting(p, "LASP_GRACE_MS")
     p.add_argument("--finish-timeout", type=float, default=30.0,
                    help="seconds to wait after end of stream for live services to finish")
     p.add_argument("--live-every", type=float, default=float(default("LASP_LIVE_EVERY")),

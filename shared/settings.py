@@ -10,8 +10,12 @@ choice stated in the `compose` column (a test holds the file to this table);
 from __future__ import annotations
 
 import os
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
+from typing import Any
+
+from .cpu_budget import check_period
+from .options import cpu_share, grace_ms, latency_profile, playback_rate, thread_count, wait_seconds
 
 
 @dataclass(frozen=True)
@@ -20,6 +24,11 @@ class Setting:
     default: str  # "" = unset (the option has no default value)
     help: str
     compose: str | None = None  # the topology's own choice where it differs (docker-compose.yml)
+    # the services' command-line flag and range check (shared/options.py) where the value
+    # has one: argparse (lasp/arguments.add_setting) and the launcher's pre-flight
+    # (lasp/experiment/preflight.py) both take them from here
+    flag: str | None = None
+    check: Callable[[str], Any] | None = None
 
 
 GRACE_MS = 50.0  # an answer counts for its query if it arrived by w(t_q) + grace
@@ -35,19 +44,23 @@ SETTINGS: dict[str, Setting] = {
         Setting("LASP_METRICS_ADDR", "0.0.0.0", "address the /metrics port binds (lasp bench: "
                 "127.0.0.1; compose: every interface of the container, for Prometheus)"),
         Setting("LASP_LOG_LEVEL", "INFO", "log level"),
-        Setting("LASP_UPSTREAM_TIMEOUT", "5", "seconds the replayer may be gone before a "
-                "service ends its run"),
+        Setting("LASP_UPSTREAM_TIMEOUT", "5", "seconds the replayer may be gone (its "
+                "liveliness token) before a service ends its run; rides out a router restart",
+                flag="--upstream-timeout", check=wait_seconds),
         Setting("LASP_DATA", "", "dataroot (nuScenes layout)"),
         Setting("LASP_SPLIT", "", "scenes of this split in splits.json (default: all)",
                 compose="val"),
-        Setting("LASP_RATE", "1.0", "playback speed: 2 plays twice as fast as real time"),
+        Setting("LASP_RATE", "1.0", "playback speed: 2 plays twice as fast as real time (the "
+                "detector pads to profile latency / rate of wall time: profile latencies are "
+                "data time)", flag="--rate", check=playback_rate),
         Setting("LASP_WAIT_FOR", "", "comma-separated services the replayer awaits"),
         Setting("LASP_REPLAYER_NICE", "-10", "scheduling niceness of the replayer"),
         Setting("LASP_REPLAYER_RT_PRIORITY", "10", "SCHED_FIFO priority of the replayer's "
                 "timer thread (0 = off)"),
         Setting("LASP_OUT", "runs/latest", "the scorer's run folder"),
         Setting("LASP_GRACE_MS", f"{GRACE_MS:g}",
-                "grace after w(t_q) an answer may arrive by (ms)"),
+                "grace after w(t_q) an answer may arrive by (ms)", flag="--grace-ms",
+                check=grace_ms),
         Setting("LASP_LIVE_EVERY", "5", "seconds between the scorer's live scores, 0 = off"),
         Setting("LASP_DETECTOR_LABEL", "", "what produced the detections (report)"),
         Setting("LASP_METHOD", "", "compensation method of a compensator"),
@@ -58,11 +71,15 @@ SETTINGS: dict[str, Setting] = {
                 compose="/runs/inputs/noisy_gt.json"),
         Setting("LASP_CHECKPOINT", "", "model checkpoint of the lasp plugin (default: shipped)",
                 compose="/models/lasp_small.pt"),
-        Setting("LASP_CPUS", "0", "CPU share of the detector worker, 0 = unlimited",
-                compose="1.0"),
-        Setting("LASP_PROFILE", PROFILE, "latency profile name or file; none = no padding"),
-        Setting("LASP_THREADS", "", "compute threads of the detector plugin"),
-        Setting("LASP_CFS_PERIOD_US", "10000", "CFS period of the CPU quota (us)"),
+        Setting("LASP_CPUS", "0", "CPU share of the detector worker (e.g. 0.5); 0 or "
+                "unlimited = no limit", compose="1.0", flag="--cpus", check=cpu_share),
+        Setting("LASP_PROFILE", PROFILE, "latency profile name or file, e.g. orin; none = no "
+                "padding", flag="--profile", check=latency_profile),
+        Setting("LASP_THREADS", "", "compute threads of the detector plugin; default "
+                "ceil(--cpus) under a share, else the plugin's own", flag="--threads",
+                check=thread_count),
+        Setting("LASP_CFS_PERIOD_US", "10000", "CFS period of the CPU quota, 1000..1000000 us",
+                flag="--cfs-period-us", check=check_period),
         Setting("LASP_PRECISION", "fp32", "inference precision: fp32 or bf16"),
         Setting("LASP_PIN_COMPUTE", "1", "1: the detector's compute child runs on the last "
                 "ceil(LASP_CPUS) CPUs only (0: anywhere)"),

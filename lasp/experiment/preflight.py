@@ -17,20 +17,17 @@ import logging
 from collections.abc import Callable
 from pathlib import Path
 
-from lasp.shared.options import cpu_share, grace_ms, latency_profile, playback_rate
+from lasp.shared.settings import SETTINGS
 
 from .compose import ComposeError, LocalService
 
 log = logging.getLogger("lasp.bench")
 
+# the checks the services' own parsers apply (one declaration: shared/settings.py)
 OPTIONS: dict[str, Callable[[str], object]] = {
-    "--cpus": cpu_share, "--rate": playback_rate, "--grace-ms": grace_ms,
-    "--profile": latency_profile,
-}
+    s.flag: s.check for s in SETTINGS.values() if s.flag and s.check}
 VARIABLES: dict[str, Callable[[str], object]] = {
-    "LASP_CPUS": cpu_share, "LASP_RATE": playback_rate, "LASP_GRACE_MS": grace_ms,
-    "LASP_PROFILE": latency_profile,
-}
+    s.env: s.check for s in SETTINGS.values() if s.check}
 
 
 class PreflightError(ComposeError):
