@@ -8,7 +8,7 @@ errors, means, TP scores, mAP, NDS).
     .venv/bin/python bench/bench_metrics.py [--samples 5000] [--seed 7] [--repeat 3]
         [--record bench/results]
 
-The devkit runs in its own venv (tests/devkit_env.py builds it on first use).
+The devkit runs in its own venv (tests/helpers/devkit.py builds it on first use).
 Compared times: "metrics" = range / point filters + matching + curves + summaries
 (devkit: filter_eval_boxes + DetectionEval.evaluate, ours: evaluate_detection);
 "with loading" adds parsing the two JSON files on each side.
@@ -28,8 +28,8 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "tests"))
 
-from devkit_env import devkit_python, run_devkit_detection  # noqa: E402
-from metrics_synthetic import random_case  # noqa: E402
+from helpers.devkit import devkit_python, run_devkit_detection  # noqa: E402
+from helpers.metrics_cases import random_case  # noqa: E402
 
 from lasp.experiment.records import bound, write_bench_record  # noqa: E402
 from lasp.shared.metrics import evaluate_detection  # noqa: E402

@@ -33,6 +33,7 @@ import torch
 from lasp.experiment.records import bound, write_bench_record
 from lasp.shared.data.reader import Dataset
 from lasp.shared.model import LASPDetector
+from lasp.shared.model.config import RECIPE_FIELDS
 from lasp.shared.model.losses import LASPCriterion
 from lasp.shared.training.config import TrainConfig
 from lasp.shared.training.loop import (
@@ -45,8 +46,9 @@ from lasp.shared.training.sampling import ClipSampler, step_rng
 
 
 class Setting(NamedTuple):
-    """How one setting trains: forward precision, image layout, ModelConfig overrides and
-    whether batch norm is frozen at its running statistics (TrainConfig.frozen_bn)."""
+    """How one setting trains: forward precision, image layout, ModelConfig / RecipeConfig
+    overrides (each key goes to the config that has it) and whether batch norm is frozen
+    at its running statistics (TrainConfig.frozen_bn)."""
 
     precision: str
     channels_last: bool
@@ -78,18 +80,21 @@ SETTINGS: dict[str, Setting] = {
 
 def build(cfg: TrainConfig, init: str | None, names: list[str]) -> dict[str, tuple]:
     torch.manual_seed(cfg.seed)
-    base = LASPDetector(cfg.model)
+    base = LASPDetector(cfg.model, recipe=cfg.recipe)
     if init:
         init_from_checkpoint(base, init)
     runs = {}
     for name in names:
         setting = SETTINGS[name]
         model = copy.deepcopy(base).train()
-        model.cfg = replace(model.cfg, **setting.model)
+        arch = {k: v for k, v in setting.model.items() if k not in RECIPE_FIELDS}
+        model.cfg = replace(model.cfg, **arch)
+        model.recipe = replace(model.recipe, **{k: v for k, v in setting.model.items()
+                                                if k in RECIPE_FIELDS})
         model.backbone.channels_last = setting.channels_last
         if setting.frozen_bn:
             model.backbone.freeze_batch_norm()
-        runs[name] = (model, LASPCriterion(model.cfg), make_optimizer(model, cfg),
+        runs[name] = (model, LASPCriterion(model.cfg, model.recipe), make_optimizer(model, cfg),
                       setting.precision)
     return runs
 

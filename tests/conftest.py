@@ -3,7 +3,7 @@
 from pathlib import Path
 
 import pytest
-from synth_world import make_world
+from helpers.world import make_world
 
 from lasp.shared.data.reader import Dataset
 

@@ -8,16 +8,16 @@ import signal
 import subprocess
 import sys
 import textwrap
-import threading
 import time
 from pathlib import Path
 
 import pytest
-from report_checks import assert_every_tick_answered
-from synth_world import fixed_profile, make_world
-from zenoh_helpers import free_port, wait_for
+from helpers.bench_run import failures, run_pids, start_bench
+from helpers.reports import assert_every_tick_answered
+from helpers.world import fixed_profile, make_world
+from helpers.zenoh import wait_for
 
-from lasp.experiment.launcher import BenchConfig, BenchResult, run_bench
+from lasp.experiment.launcher import BenchResult
 
 pytestmark = pytest.mark.slow
 
@@ -35,43 +35,10 @@ def world(tmp_path_factory: pytest.TempPathFactory) -> Path:
     )
 
 
-def _start(world: Path, tmp: Path, run: str, **env: str) -> tuple[threading.Thread, dict, int]:
-    port = free_port()
-    cfg = BenchConfig(
-        data=world,
-        runs=tmp / "runs",
-        run=run,
-        timeout_s=180,
-        env={"LASP_ROUTER_PORT": str(port), "LASP_DETECTOR": "replay", **env},
-    )
-    box: dict = {}
-    th = threading.Thread(target=lambda: box.setdefault("result", run_bench(cfg)), daemon=True)
-    th.start()
-    return th, box, port
-
-
-def _failures(result: BenchResult) -> str:
-    """The exit codes and, for every service that failed, the tail of its log."""
-    lines = [str(result.exit_codes)]
-    for name, code in result.exit_codes.items():
-        log = result.run_dir / "logs" / f"{name}.log"
-        if code not in (0, None) and log.is_file():
-            lines += [f"--- {name} ---", *log.read_text(errors="replace").splitlines()[-15:]]
-    return "\n".join(lines)
-
-
-def _pids(tmp: Path, run: str) -> dict:
-    path = tmp / "runs" / run / "pids.json"
-    try:
-        return json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError):
-        return {}
-
-
 _GARBAGE = textwrap.dedent("""
     import os, sys, time
     sys.path.insert(0, {tests!r})
-    from zenoh_helpers import connect_config
+    from helpers.zenoh import connect_config
     from lasp.shared.bus import Bus
     bus = Bus(connect_config({port}), {run!r})
     keys = [bus.topics.frames, bus.topics.ticks, bus.topics.detections("detector-0"),
@@ -90,8 +57,8 @@ _GARBAGE = textwrap.dedent("""
 
 def test_fixed_latency_run_garbage_and_rescore(world: Path, tmp_path: Path) -> None:
     profile = fixed_profile(tmp_path / "fixed.json", 250.0)
-    th, box, port = _start(world, tmp_path, "fixed", LASP_PROFILE=str(profile))
-    assert wait_for(lambda: "replayer" in _pids(tmp_path, "fixed"), 60)
+    th, box, port = start_bench(world, tmp_path, "fixed", LASP_PROFILE=str(profile))
+    assert wait_for(lambda: "replayer" in run_pids(tmp_path, "fixed"), 60)
     # the garbage must reach the slowest starter too (on a loaded CI host the detector was
     # ready only after a fixed 1.5 s + 3 s window had passed)
     log = tmp_path / "runs" / "fixed" / "logs" / "detector.log"
@@ -105,7 +72,7 @@ def test_fixed_latency_run_garbage_and_rescore(world: Path, tmp_path: Path) -> N
     result: BenchResult = box["result"]
     report = result.report
     assert report is not None, "no report"
-    assert all(code == 0 for code in result.exit_codes.values()), _failures(result)
+    assert all(code == 0 for code in result.exit_codes.values()), failures(result)
     m = report["methods"]
     zh, cv = m["zero-hold"], m["constant-velocity"]
     # a fixed 250 ms latency on moving traffic: extrapolating beats holding, online < offline
@@ -178,11 +145,11 @@ def test_under_time_dilation_the_data_time_latency_follows_the_profile(
     padded to 300 ms of wall time, so in data time (what is scored) the latency is 150 ms,
     and the report says it was dilated."""
     profile = fixed_profile(tmp_path / "fixed150.json", 150.0)
-    th, box, _ = _start(world, tmp_path, "dilated", LASP_PROFILE=str(profile), LASP_RATE="0.5")
+    th, box, _ = start_bench(world, tmp_path, "dilated", LASP_PROFILE=str(profile), LASP_RATE="0.5")
     th.join(240)
     result: BenchResult = box["result"]
     report = result.report
-    assert report is not None and not result.problems(), _failures(result)
+    assert report is not None and not result.problems(), failures(result)
     assert report["rate"] == pytest.approx(0.5, rel=0.01)
     w = report["workers"]["detector-0"]
     assert w["processing_ms"]["p50"] == pytest.approx(300.0, abs=20.0)  # wall
@@ -199,12 +166,12 @@ def test_under_time_dilation_the_data_time_latency_follows_the_profile(
 def test_killing_the_detector_mid_run_still_gives_a_complete_report(
     world: Path, tmp_path: Path
 ) -> None:
-    th, box, _ = _start(world, tmp_path, "kill", LASP_PROFILE="rtx3090")
-    assert wait_for(lambda: "replayer" in _pids(tmp_path, "kill"), 60)
+    th, box, _ = start_bench(world, tmp_path, "kill", LASP_PROFILE="rtx3090")
+    assert wait_for(lambda: "replayer" in run_pids(tmp_path, "kill"), 60)
     log = tmp_path / "runs" / "kill" / "logs" / "detector.log"
     assert wait_for(lambda: log.is_file() and "clock offset" in log.read_text(), 60)
     time.sleep(2.0)
-    os.kill(_pids(tmp_path, "kill")["detector"], signal.SIGKILL)
+    os.kill(run_pids(tmp_path, "kill")["detector"], signal.SIGKILL)
     th.join(180)
     result: BenchResult = box["result"]
     report = result.report
@@ -225,20 +192,33 @@ def test_the_default_detector_is_the_shipped_lasp_model_end_to_end(
     world: Path, tmp_path: Path
 ) -> None:
     """The compose default: the `lasp` plugin on deploy/models/lasp_small.pt, 1 CPU, Orin."""
-    th, box, _ = _start(world, tmp_path, "lasp", LASP_DETECTOR="lasp")
+    th, box, _ = start_bench(world, tmp_path, "lasp", LASP_DETECTOR="lasp")
     th.join(240)
     result: BenchResult = box["result"]
     report = result.report
     assert report is not None, "no report"
-    assert all(code == 0 for code in result.exit_codes.values()), _failures(result)
+    assert all(code == 0 for code in result.exit_codes.values()), failures(result)
     assert report["detector"].startswith("LASP (ode, ")
     assert report["detector"].endswith("lasp_small.pt)")
     w = report["workers"]["detector-0"]
     assert w["detector"] == "lasp" and w["frames_processed"] >= 3  # a 6 s scene, real compute
     assert w["processing_ms"]["p50"] >= 120.0  # the Orin profile's floor, or the model's own time
-    for method in ("zero-hold", "constant-velocity", "kalman", "trajectory"):
-        entry = report["methods"][method]
-        assert entry["answered"] > 0 and 0.0 <= entry["online"]["NDS"] <= 1.0, method
+    assert report["outcome"]["status"] == "complete", report["outcome"]
+    # The model detects, it does not merely answer: floors at about half of what this test's
+    # own run measured (3 runs, 2026-12-20, the 2-core dev machine otherwise idle, stage-9
+    # checkpoint; 12 of 72 frames processed): online mAP zero-hold 0.120-0.126,
+    # constant-velocity 0.132-0.140, kalman 0.137-0.149, trajectory 0.124-0.128; online NDS
+    # 0.190-0.195, 0.243-0.248, 0.245-0.251, 0.203-0.206; offline mAP 0.188-0.193. (Lower than
+    # docs/benchmark.md's bench-world figures, mAP ~0.19-0.22 / NDS ~0.33-0.39: this world
+    # is two 6 s scenes at 160x90.) A model that loads wrong or boxes in the wrong frame
+    # scores near 0.
+    floors = {"zero-hold": (0.06, 0.09), "constant-velocity": (0.06, 0.12),
+              "kalman": (0.06, 0.12), "trajectory": (0.06, 0.10)}
+    for method, (min_map, min_nds) in floors.items():
+        online = report["methods"][method]["online"]
+        assert online["mAP"] >= min_map and online["NDS"] >= min_nds, (method, online)
+    assert report["methods"]["zero-hold"]["offline"]["mAP"] >= 0.09, report["methods"]
+    assert_every_tick_answered(report)
     # the model's multimodal trajectories reached the scorer and were scored against GT futures
     assert report["trajectory"] is not None and report["trajectory"]["count"] > 0
     assert "detector failed" not in (result.run_dir / "logs" / "detector.log").read_text()

@@ -10,9 +10,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-from report_checks import compensator_rows
-from synth_world import make_world
-from zenoh_helpers import free_port, wait_for
+from helpers.reports import compensator_rows
+from helpers.world import make_world
+from helpers.zenoh import free_port, wait_for
 
 from lasp.client import BoxesError, ClientFrame, DetectorClient, as_boxes
 from lasp.experiment.compose import REPO, ComposeError, load_compose, local_plan, without_detector

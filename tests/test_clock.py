@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import pytest
-from zenoh_helpers import connect_config, free_port, listen_config
+from helpers.zenoh import connect_config, free_port, listen_config
 
 from lasp.shared import messages as m
 from lasp.shared.bus import Bus

@@ -22,8 +22,8 @@ import uuid
 from pathlib import Path
 
 import pytest
-from report_checks import compensator_rows
-from synth_world import make_world
+from helpers.reports import compensator_rows
+from helpers.world import make_world
 
 from lasp.experiment.compose import REPO
 

@@ -235,3 +235,13 @@ def test_the_outcome_table_is_the_scorers_exit_codes() -> None:
     rows = {next(iter(_names(r["outcome"]))): int(r["scorer exit code"])
             for r in _contract_table("outcomes")}
     assert rows == scorer.EXIT_CODES
+
+
+def test_lasp_contract_prints_the_table_the_docs_hold() -> None:
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-m", "lasp.cli", "contract"], capture_output=True,
+                         text=True, timeout=60, check=True).stdout
+    assert out.strip() == table_markdown().strip()
+    assert out.strip() in (REPO / "docs" / "architecture.md").read_text()

@@ -35,8 +35,8 @@ from pathlib import Path
 import jsonschema
 import pytest
 import yaml
-from synth_world import make_world
-from zenoh_helpers import connect_config, free_port, wait_for
+from helpers.world import make_world
+from helpers.zenoh import connect_config, free_port, wait_for
 
 from lasp.experiment.compose import REPO, load_compose
 from lasp.experiment.launcher import BenchConfig, BenchResult, run_bench

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from devkit_env import devkit_python
+from helpers.devkit import devkit_python
 
 from lasp.shared.data.reader import Dataset
 

@@ -9,8 +9,8 @@ from pathlib import Path
 
 import pytest
 import yaml
-from report_checks import compensator_rows
-from synth_world import fixed_profile, make_world
+from helpers.reports import compensator_rows
+from helpers.world import fixed_profile, make_world
 
 from lasp.experiment.compose import ComposeError, derive_compose
 from lasp.experiment.grid import GridError, load_grid, points

@@ -17,9 +17,9 @@ import time
 from pathlib import Path
 
 import pytest
-from synth_world import make_world
-from test_bench_e2e import _pids, _start
-from zenoh_helpers import wait_for
+from helpers.bench_run import run_pids, start_bench
+from helpers.world import make_world
+from helpers.zenoh import wait_for
 
 from lasp.experiment.launcher import BenchResult
 
@@ -40,7 +40,7 @@ def _playing(tmp: Path, run: str) -> dict:
     log = tmp / "runs" / run / "logs" / "replayer.log"
     assert wait_for(lambda: log.is_file() and "playing" in log.read_text(), 90), "never played"
     time.sleep(3.0)  # the first frame comes 1 s after "playing" (--lead)
-    return _pids(tmp, run)
+    return run_pids(tmp, run)
 
 
 def _finish(th, box: dict) -> BenchResult:
@@ -50,7 +50,7 @@ def _finish(th, box: dict) -> BenchResult:
 
 
 def test_a_router_restart_is_ridden_out_and_recorded(world: Path, tmp_path: Path) -> None:
-    th, box, port = _start(world, tmp_path, "router")
+    th, box, port = start_bench(world, tmp_path, "router")
     pids = _playing(tmp_path, "router")
     os.kill(pids["router"], signal.SIGKILL)
     time.sleep(2.0)
@@ -79,7 +79,7 @@ def test_a_router_restart_is_ridden_out_and_recorded(world: Path, tmp_path: Path
 
 def test_a_killed_compensator_is_marked_and_the_run_is_partial(world: Path,
                                                               tmp_path: Path) -> None:
-    th, box, _ = _start(world, tmp_path, "comp")
+    th, box, _ = start_bench(world, tmp_path, "comp")
     pids = _playing(tmp_path, "comp")
     os.kill(pids["compensator-kalman"], signal.SIGKILL)
     result = _finish(th, box)
@@ -100,7 +100,7 @@ def test_a_killed_compensator_is_marked_and_the_run_is_partial(world: Path,
 
 
 def test_a_stopped_detector_is_an_outage(world: Path, tmp_path: Path) -> None:
-    th, box, _ = _start(world, tmp_path, "stall")
+    th, box, _ = start_bench(world, tmp_path, "stall")
     pids = _playing(tmp_path, "stall")
     os.kill(pids["detector"], signal.SIGSTOP)
     time.sleep(5.0)
@@ -115,7 +115,7 @@ def test_a_stopped_detector_is_an_outage(world: Path, tmp_path: Path) -> None:
 
 
 def test_without_the_replayer_every_service_ends_by_itself(world: Path, tmp_path: Path) -> None:
-    th, box, _ = _start(world, tmp_path, "norep")
+    th, box, _ = start_bench(world, tmp_path, "norep")
     pids = _playing(tmp_path, "norep")
     t_kill = time.monotonic()
     os.kill(pids["replayer"], signal.SIGKILL)
@@ -146,7 +146,7 @@ def _running(pid: int) -> bool:
 
 def test_a_killed_scorers_log_with_garbage_appended_still_scores(world: Path,
                                                                  tmp_path: Path) -> None:
-    th, box, _ = _start(world, tmp_path, "scorer")
+    th, box, _ = start_bench(world, tmp_path, "scorer")
     pids = _playing(tmp_path, "scorer")
     time.sleep(2.0)
     os.kill(pids["scorer"], signal.SIGKILL)

@@ -11,8 +11,8 @@ import threading
 from pathlib import Path
 
 import pytest
-from synth_world import make_world
-from zenoh_helpers import connect_config, free_port, listen_config, wait_for
+from helpers.world import make_world
+from helpers.zenoh import connect_config, free_port, listen_config, wait_for
 
 from lasp.experiment.launcher import BenchConfig, BenchResult, run_bench
 from lasp.shared.bus import Bus, BusConfig, BusError

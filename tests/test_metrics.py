@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from metrics_synthetic import random_case
+from helpers.metrics_cases import random_case
 
 from lasp.shared.boxes import Boxes
 from lasp.shared.classes import ATTRIBUTE_INDEX, CLASS_INDEX, DETECTION_CLASSES

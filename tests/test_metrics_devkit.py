@@ -1,6 +1,6 @@
 """Agreement with the official nuscenes-devkit on random GT / prediction sets (|diff| < 1e-6).
 
-The devkit runs in its own venv (tests/devkit_env.py) on the same results files;
+The devkit runs in its own venv (tests/helpers/devkit.py) on the same results files;
 its own loaders, filters and DetectionEval.evaluate() score them.
 """
 
@@ -14,13 +14,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from metrics_synthetic import random_case
+from helpers.devkit import devkit_python, run_devkit_detection
+from helpers.metrics_cases import random_case
 
 from lasp.shared.metrics import evaluate_detection
 from lasp.shared.metrics.results_io import load_results, write_results
-
-sys.path.insert(0, str(Path(__file__).parent))
-from devkit_env import devkit_python, run_devkit_detection
 
 pytestmark = pytest.mark.slow
 TOL = 1e-6

@@ -3,6 +3,7 @@ intention points."""
 
 from __future__ import annotations
 
+import json
 from dataclasses import replace
 from pathlib import Path
 
@@ -14,14 +15,18 @@ from lasp.shared.classes import CLASS_INDEX
 from lasp.shared.data.reader import Dataset
 from lasp.shared.model import (
     LASPDetector,
+    ModelConfig,
+    RecipeConfig,
     compute_intention_points,
     decode_boxes,
     frame_targets,
     load_checkpoint,
     make_batch,
     save_checkpoint,
+    split_config,
     targets_from_boxes,
     tiny_config,
+    tiny_recipe,
 )
 from lasp.shared.model.intention import IntentionHead, default_intention_points, kmeans, to_ego
 from lasp.shared.model.losses import LASPCriterion
@@ -32,9 +37,9 @@ def world(model_world: Dataset) -> Dataset:
     return model_world
 
 
-def model_for(temporal: str = "ode", **cfg) -> LASPDetector:
+def model_for(temporal: str = "ode", recipe: dict | None = None, **cfg) -> LASPDetector:
     torch.manual_seed(0)
-    return LASPDetector(tiny_config(temporal=temporal, **cfg))
+    return LASPDetector(tiny_config(temporal=temporal, **cfg), recipe=tiny_recipe(**(recipe or {})))
 
 
 @pytest.mark.parametrize("proposals", [0, 8])
@@ -49,7 +54,7 @@ def test_two_training_steps_on_a_clip_give_finite_losses_and_gradients(
     tgts = [[frame_targets(world, f, cfg)] for f in clip]
     assert all(len(t[0]) > 0 for t in tgts)
     opt = torch.optim.AdamW(model.parameters(), lr=1e-3)
-    criterion = LASPCriterion(cfg)
+    criterion = LASPCriterion(cfg, model.recipe)
     for _ in range(2):
         outputs, memory = model.forward_clip(batches, tgts)
         losses = criterion.clip(outputs, tgts)
@@ -150,12 +155,14 @@ def test_decode_then_targets_round_trips_the_ego_frame(world: Dataset) -> None:
 def test_checkpoint_round_trip(world: Dataset, tmp_path: Path) -> None:
     pts = default_intention_points(10, 6, 2.0) + 0.5
     torch.manual_seed(0)
-    model = LASPDetector(tiny_config(temporal="mln"), intention_points=pts).eval()
+    model = LASPDetector(tiny_config(temporal="mln"), intention_points=pts,
+                         recipe=tiny_recipe(loss_traj=0.5, traj_train_topk=7)).eval()
     path = tmp_path / "m.pt"
     save_checkpoint(path, model, extra={"step": 7, "command": "lasp train ..."})
     loaded, extra = load_checkpoint(path)
     assert extra == {"step": 7, "command": "lasp train ..."}
     assert loaded.cfg == model.cfg and not loaded.training
+    assert loaded.recipe == model.recipe  # the recipe it was trained with comes back
     assert np.array_equal(loaded.intention_points, pts)
     batch = make_batch([world.frames[0]], model.cfg)
     a, _ = model.step(batch)
@@ -174,6 +181,71 @@ def test_checkpoint_round_trip(world: Dataset, tmp_path: Path) -> None:
     torch.save(raw, tmp_path / "old.pt")
     with pytest.raises(ValueError, match="version"):
         load_checkpoint(tmp_path / "old.pt")
+
+
+def _flat_form(path: Path, out: Path) -> dict:
+    """`path` rewritten as a checkpoint of before the recipe split: one flat `config`, no
+    `recipe`; returns the flat config."""
+    raw = torch.load(path, weights_only=True)
+    flat = json.loads(raw["config"]) | json.loads(raw.pop("recipe"))
+    raw["config"] = json.dumps(flat, indent=1, sort_keys=True)
+    torch.save(raw, out)
+    return flat
+
+
+def test_a_checkpoint_of_before_the_recipe_split_loads_the_same(world: Dataset,
+                                                                 tmp_path: Path) -> None:
+    torch.manual_seed(0)
+    recipe = tiny_recipe(loss_vel_moving=1.5, class_weights=(2.0,) * 10, forecast=True)
+    model = LASPDetector(tiny_config(velocity_cue=True), recipe=recipe).eval()
+    save_checkpoint(tmp_path / "new.pt", model, extra={"step": 3})
+    flat = _flat_form(tmp_path / "new.pt", tmp_path / "old.pt")
+    assert {"loss_vel_moving", "class_weights", "dn_groups", "embed_dims"} <= set(flat)
+    old, extra = load_checkpoint(tmp_path / "old.pt")
+    assert extra == {"step": 3}
+    assert old.cfg == model.cfg and old.recipe == recipe
+    batch = make_batch([world.frames[0]], model.cfg)
+    a, _ = model.step(batch)
+    b, _ = old.step(batch)
+    assert torch.equal(a.logits, b.logits) and torch.equal(a.code, b.code)
+    assert torch.equal(a.traj, b.traj)
+    save_checkpoint(tmp_path / "again.pt", old)  # written again: the split form
+    raw = torch.load(tmp_path / "again.pt", weights_only=True)
+    assert "loss_vel_moving" not in json.loads(raw["config"])
+    assert json.loads(raw["recipe"])["loss_vel_moving"] == 1.5
+
+
+SHIPPED = sorted((Path(__file__).resolve().parents[1] / "deploy" / "models").glob("*.pt"))
+
+
+@pytest.mark.parametrize("path", SHIPPED, ids=[p.name for p in SHIPPED])
+def test_every_shipped_checkpoint_loads_splits_and_round_trips(world: Dataset, path: Path,
+                                                               tmp_path: Path) -> None:
+    """The shipped checkpoints are of the flat form: every one of their fields lands in the
+    ModelConfig or the recipe with its value, and a copy written in the split form loads
+    into the same network, giving bit-identical outputs."""
+    raw = torch.load(path, weights_only=True)
+    flat = json.loads(raw["config"])
+    model, extra = load_checkpoint(path)
+    assert extra == raw["extra"]
+    split = model.cfg.to_dict() | model.recipe.to_dict()
+    assert set(flat) <= set(split)  # nothing dropped
+    assert json.loads(json.dumps(split)) == json.loads(json.dumps(split | flat))  # same values
+    assert ModelConfig.from_json(model.cfg.to_json()) == model.cfg
+    assert RecipeConfig.from_json(model.recipe.to_json()) == model.recipe
+    assert (model.cfg, model.recipe) == split_config(flat)
+    save_checkpoint(tmp_path / "split.pt", model, extra=extra, half=True)
+    again, _ = load_checkpoint(tmp_path / "split.pt")
+    assert again.cfg == model.cfg and again.recipe == model.recipe
+    mine, theirs = model.state_dict(), again.state_dict()
+    assert mine.keys() == theirs.keys() and all(torch.equal(mine[k], theirs[k]) for k in mine)
+    batch = make_batch([world.frames[0]], model.cfg)
+    a, mem_a = model.step(batch)
+    b, mem_b = again.step(batch)
+    a, _ = model.step(make_batch([world.frames[2]], model.cfg), mem_a)
+    b, _ = again.step(make_batch([world.frames[2]], model.cfg), mem_b)
+    for name in ("logits", "code", "attr", "traj", "traj_logits"):
+        assert torch.equal(getattr(a, name), getattr(b, name)), name
 
 
 def test_kmeans_is_deterministic_and_finds_clusters() -> None:
@@ -268,7 +340,7 @@ def test_trajectory_loss_is_winner_take_all_on_the_nearest_anchor(world: Dataset
     traj[:, 0, :n] = anchor + 10.0
     logits = torch.zeros_like(out.traj_logits)
     logits[:, 0, :n, 2] = 20.0
-    crit = LASPCriterion(cfg)
+    crit = LASPCriterion(cfg, model.recipe)
     right = traj.clone()
     right[:, 0, :n, 2] = gt
     anchors = out.traj_anchor.clone()
@@ -290,7 +362,7 @@ def test_every_temporal_mode_trains_and_streams(world: Dataset, temporal: str,
     clip = [world.frames[0], world.frames[2]]
     tg = [[frame_targets(world, f, cfg)] for f in clip]
     outs, _ = model.forward_clip([make_batch([f], cfg) for f in clip], tg)
-    loss = LASPCriterion(cfg).clip(outs, tg)["loss"]
+    loss = LASPCriterion(cfg, model.recipe).clip(outs, tg)["loss"]
     loss.backward()
     assert torch.isfinite(loss)
     model.eval()
@@ -311,7 +383,7 @@ def test_token_pooling_gives_the_decoder_a_quarter_of_the_keys_and_still_trains(
         clip = [world.frames[0], world.frames[2]]
         tg = [[frame_targets(world, f, cfg)] for f in clip]
         outs, _ = model.forward_clip([make_batch([f], cfg) for f in clip], tg)
-        loss = LASPCriterion(cfg).clip(outs, tg)["loss"]
+        loss = LASPCriterion(cfg, model.recipe).clip(outs, tg)["loss"]
         loss.backward()
         hook.remove()
         assert torch.isfinite(loss)
@@ -335,7 +407,7 @@ def test_frozen_batch_norm_keeps_its_statistics_and_affine_while_the_convs_train
     tg = [[frame_targets(world, f, cfg)] for f in clip]
     opt = torch.optim.AdamW([p for p in model.parameters() if p.requires_grad], lr=1e-2)
     outs, _ = model.forward_clip([make_batch([f], cfg) for f in clip], tg)
-    LASPCriterion(cfg).clip(outs, tg)["loss"].backward()
+    LASPCriterion(cfg, model.recipe).clip(outs, tg)["loss"].backward()
     opt.step()
     after = model.backbone.state_dict()
     bn_keys = [k for k in before if any(k.startswith(n + ".") for n, m in
@@ -354,7 +426,7 @@ def test_a_batch_with_an_empty_item_and_per_item_reset(world: Dataset) -> None:
     empty = replace(t, **{k: getattr(t, k)[:0] for k in t.__dataclass_fields__})
     batch = make_batch([f0, f1], cfg)
     out, memory = model.forward_frame(batch, None, [t, empty])
-    criterion = LASPCriterion(cfg)
+    criterion = LASPCriterion(cfg, model.recipe)
     losses = criterion(out, [t, empty])
     assert all(torch.isfinite(v) for v in losses.values()) and losses["box"] > 0
     losses["loss"].backward()
@@ -366,7 +438,7 @@ def test_a_batch_with_an_empty_item_and_per_item_reset(world: Dataset) -> None:
 
 
 def test_training_trajectories_for_the_top_queries_only(world: Dataset) -> None:
-    model = model_for(traj_train_topk=6).train()
+    model = model_for(recipe={"traj_train_topk": 6}).train()
     cfg = model.cfg
     f = world.frames[0]
     t = frame_targets(world, f, cfg)
@@ -375,7 +447,7 @@ def test_training_trajectories_for_the_top_queries_only(world: Dataset) -> None:
     top = out.scores().topk(6, dim=1).indices
     assert set(out.traj_index[0].tolist()) == set(top[0].tolist())
     # only matched queries among the six get a trajectory loss
-    losses = LASPCriterion(cfg)(out, [t])
+    losses = LASPCriterion(cfg, model.recipe)(out, [t])
     assert torch.isfinite(losses["traj"]) and torch.isfinite(losses["loss"])
     everyone = model_for().train().forward_frame(make_batch([f], cfg), None, [t])[0]
     assert everyone.traj_index.shape[1] == everyone.query_valid.shape[1]  # 0: every query

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import itertools
+import json
 import math
 from dataclasses import replace
 
@@ -12,7 +13,14 @@ import torch
 import torch.nn.functional as F
 
 from lasp.shared.model.backbone import Backbone
-from lasp.shared.model.config import ModelConfig, tiny_config
+from lasp.shared.model.config import (
+    RECIPE_FIELDS,
+    ModelConfig,
+    RecipeConfig,
+    split_config,
+    tiny_config,
+    tiny_recipe,
+)
 from lasp.shared.model.decoder import Decoder
 from lasp.shared.model.denoising import attention_allowed, make_denoising
 from lasp.shared.model.heads import DetectionHead, decode_code, encode_boxes
@@ -69,6 +77,36 @@ def test_config_json_round_trip_and_validation(tmp_path) -> None:
         ModelConfig(temporal="lstm")
     with pytest.raises(ValueError, match="unknown"):
         ModelConfig.from_dict({"no_such_field": 1})
+    recipe = RecipeConfig(loss_traj=0.5, code_weights=(1.0,) * 10, class_weights=(2.0,) * 10)
+    assert RecipeConfig.from_json(recipe.to_json()) == recipe
+    assert isinstance(RecipeConfig.from_json(recipe.to_json()).code_weights, tuple)
+    with pytest.raises(ValueError, match="unknown RecipeConfig"):
+        RecipeConfig.from_dict({"embed_dims": 8})
+    with pytest.raises(ValueError, match="code_weights"):
+        RecipeConfig(code_weights=(1.0,) * 9)
+
+
+def test_a_flat_config_splits_into_the_same_model_config_and_recipe_as_the_new_form() -> None:
+    """Configs and checkpoints of before the split hold the recipe's fields among the
+    model's (61 fields in one mapping): they give what the split form gives."""
+    cfg = tiny_config(temporal="mln", num_proposals=4, velocity_cue=True, extra={"seed": 3})
+    recipe = tiny_recipe(loss_vel_moving=1.5, traj_train_topk=100, forecast=True,
+                         forecast_tau_s=0.556, class_weights=(0.5,) * 10, detach_memory=False)
+    flat = json.loads(json.dumps(cfg.to_dict() | recipe.to_dict()))  # as a JSON file has it
+    assert len(flat) == len(cfg.to_dict()) + len(recipe.to_dict())
+    assert set(recipe.to_dict()) == RECIPE_FIELDS
+    assert split_config(flat) == (cfg, recipe)
+    assert split_config(cfg.to_dict(), recipe.to_dict()) == (cfg, recipe)
+    assert ModelConfig.from_dict(flat) == cfg  # the recipe's keys ignored ...
+    assert RecipeConfig.from_flat(flat) == recipe  # ... and picked out here
+    assert ModelConfig.from_json(json.dumps(flat)) == cfg
+    some = {k: v for k, v in flat.items() if k not in ("loss_cls", "dn_groups")}
+    assert split_config(some, {"loss_cls": 3.0}) == (cfg, replace(recipe, loss_cls=3.0,
+                                                                   dn_groups=3))
+    with pytest.raises(ValueError, match="both"):
+        split_config(flat, {"loss_traj": 0.2})
+    with pytest.raises(ValueError, match="embed_dimz"):
+        split_config(flat | {"embed_dimz": 3})
 
 
 @pytest.mark.parametrize("hw", [(90, 160), (96, 176), (180, 320)])
@@ -251,7 +289,7 @@ def test_class_weights_scale_the_class_column_and_the_box_loss_of_that_class() -
     valid = torch.ones(1, 5, dtype=torch.bool)
 
     def parts(w: tuple[float, ...], only: int) -> tuple[torch.Tensor, torch.Tensor]:
-        crit = LASPCriterion(replace(cfg, class_weights=w))
+        crit = LASPCriterion(cfg, tiny_recipe(class_weights=w))
         q = [idx[0][0][only:only + 1]]
         g = [idx[1][0][only:only + 1]]
         cls, box, _ = crit._set_losses(logits, code, None, q, g, [t], valid)
@@ -268,7 +306,9 @@ def test_class_weights_scale_the_class_column_and_the_box_loss_of_that_class() -
     cls_weighted = sigmoid_focal_loss(logits[0], onehot, class_weight=torch.tensor(weights))
     assert torch.allclose(cls_weighted, rest + 3.0 * col)
     with pytest.raises(ValueError, match="class_weights"):
-        replace(cfg, class_weights=(1.0, 2.0))
+        LASPCriterion(cfg, tiny_recipe(class_weights=(1.0, 2.0)))  # one per class
+    with pytest.raises(ValueError, match="class_weights"):
+        tiny_recipe(class_weights=(0.0,) * 10)
 
 
 def test_dense_targets_put_the_centre_peak_and_depth_where_the_box_projects() -> None:
@@ -290,9 +330,10 @@ def test_dense_targets_put_the_centre_peak_and_depth_where_the_box_projects() ->
 
 
 def test_denoising_noise_bounds_and_attention_rules() -> None:
-    cfg = tiny_config(dn_groups=3, dn_box_noise=0.4, dn_label_noise=0.0)
+    cfg = tiny_config()
+    recipe = tiny_recipe(dn_groups=3, dn_box_noise=0.4, dn_label_noise=0.0)
     ts = [targets([[0.0, 0.0, 0.0], [10.0, 5.0, 0.0]], [1, 2]), targets([[20.0, 0.0, 0.0]], [3])]
-    dn = make_denoising(ts, cfg, torch.Generator().manual_seed(0))
+    dn = make_denoising(ts, cfg, recipe, torch.Generator().manual_seed(0))
     assert dn is not None and dn.size == 6 and dn.per_group == 2
     assert dn.valid.tolist() == [[True] * 6, [True, False] * 3]
     assert dn.gt_index[0].tolist() == [0, 1, 0, 1, 0, 1]
@@ -309,11 +350,12 @@ def test_denoising_noise_bounds_and_attention_rules() -> None:
     assert allowed[0, 0, :2].all() and not allowed[0, 0, 2:6].any()  # own group only
     assert not allowed[1, :, 1].any()  # padding is never seen
     assert not allowed[0, :, 11].any() and allowed[0, :, 10].all()  # invalid memory slot
-    flipped = make_denoising(ts, tiny_config(dn_groups=50, dn_label_noise=0.5),
+    flipped = make_denoising(ts, cfg, tiny_recipe(dn_groups=50, dn_label_noise=0.5),
                              torch.Generator().manual_seed(0))
     rate = float((flipped.labels[0] != torch.tensor([1, 2]).repeat(50)).float().mean())
     assert 0.3 < rate < 0.6
-    assert make_denoising([targets([], [])], cfg) is None
+    assert make_denoising([targets([], [])], cfg, recipe) is None
+    assert make_denoising(ts, cfg, tiny_recipe(dn_groups=0)) is None
 
 
 def test_dense_targets_lifted_back_by_the_proposals_give_the_box_centres() -> None:

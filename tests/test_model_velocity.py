@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from lasp.shared.data.reader import Dataset
-from lasp.shared.model import LASPDetector, frame_targets, make_batch, tiny_config
+from lasp.shared.model import LASPDetector, frame_targets, make_batch, tiny_config, tiny_recipe
 from lasp.shared.model.heads import DetectionHead, MotionCue, VelocityFromMotion, associate
 from lasp.shared.model.losses import LASPCriterion
 from lasp.shared.model.memory import MemoryQueue
@@ -118,7 +118,8 @@ def world(model_world: Dataset) -> Dataset:
 
 def test_the_model_gives_every_query_the_memory_of_the_last_frames(world: Dataset) -> None:
     torch.manual_seed(0)
-    model = LASPDetector(tiny_config(velocity_cue=True, num_proposals=4)).train()
+    model = LASPDetector(tiny_config(velocity_cue=True, num_proposals=4),
+                         recipe=tiny_recipe()).train()
     cfg = model.cfg
     clip = [world.frames[0], world.frames[3]]
     tg = [[frame_targets(world, f, cfg)] for f in clip]
@@ -126,7 +127,7 @@ def test_the_model_gives_every_query_the_memory_of_the_last_frames(world: Datase
     hook = model.heads[0].register_forward_hook(lambda m, args, out: seen.append(args[2]))
     outs, _ = model.forward_clip([make_batch([f], cfg) for f in clip], tg)
     hook.remove()
-    losses = LASPCriterion(cfg).clip(outs, tg)
+    losses = LASPCriterion(cfg, model.recipe).clip(outs, tg)
     losses["loss"].backward()
     assert torch.isfinite(losses["loss"])
     first, second = seen
@@ -189,8 +190,9 @@ def test_moving_objects_weigh_more_in_the_velocity_loss() -> None:
     gt_code[1, 8] = 5.0
     pred = gt_code.clone()
     pred[:, 9] = 1.0  # the same 1 m/s error on both boxes
-    plain = LASPCriterion(tiny_config(code_weights=(1.0,) * 10))
-    weighted = LASPCriterion(tiny_config(code_weights=(1.0,) * 10, loss_vel_moving=1.5))
+    plain = LASPCriterion(tiny_config(), tiny_recipe(code_weights=(1.0,) * 10))
+    weighted = LASPCriterion(tiny_config(), tiny_recipe(code_weights=(1.0,) * 10,
+                                                        loss_vel_moving=1.5))
     label = torch.zeros(2, dtype=torch.long)
     per_box = [weighted._box_l1(pred[i:i + 1], gt_code[i:i + 1], gt_vel[i:i + 1],
                                 label[:1]).item() for i in range(2)]

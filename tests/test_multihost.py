@@ -18,9 +18,9 @@ from collections.abc import Callable
 from pathlib import Path
 
 import pytest
-from report_checks import assert_every_tick_answered, compensator_rows
-from synth_world import make_world
-from zenoh_helpers import free_port, wait_for
+from helpers.reports import assert_every_tick_answered, compensator_rows
+from helpers.world import make_world
+from helpers.zenoh import free_port, wait_for
 
 from lasp.experiment.compose import REPO, derive_compose
 from lasp.experiment.launcher import BenchConfig, BenchResult, run_bench

@@ -6,9 +6,8 @@ import threading
 import time
 
 import pytest
-from helpers.messages import make_frame
-from test_transport import det, tick
-from zenoh_helpers import connect_config, endpoint, free_port, listen_config, wait_for
+from helpers.messages import det, make_frame, tick
+from helpers.zenoh import connect_config, endpoint, free_port, listen_config, wait_for
 
 from lasp.shared import messages as m
 from lasp.shared.bus import Bus, BusConfig

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
-from test_transport import T
+from helpers.messages import T
 
 from lasp.shared import messages as m
 from lasp.shared.boxes import Boxes

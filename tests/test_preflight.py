@@ -11,8 +11,8 @@ import sys
 from pathlib import Path
 
 import pytest
-from synth_world import make_world
-from zenoh_helpers import free_port
+from helpers.world import make_world
+from helpers.zenoh import free_port
 
 from lasp.experiment.compose import REPO, load_compose, local_plan
 from lasp.experiment.preflight import PreflightError, preflight

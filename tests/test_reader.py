@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from synth_world import make_world
+from helpers.world import make_world
 
 from lasp.shared.classes import CAMERAS, CLASS_INDEX
 from lasp.shared.data.errors import DatasetError

@@ -18,12 +18,15 @@ from pathlib import Path
 
 import pytest
 import yaml
-from synth_world import fixed_profile, make_world
-from zenoh_helpers import free_port, wait_for
+from helpers.reports import compensator_rows
+from helpers.world import fixed_profile, make_world
+from helpers.zenoh import free_port, wait_for
 
+from lasp.commands.bench import _verdict
 from lasp.experiment.compose import REPO
 from lasp.experiment.launcher import BenchResult
 from lasp.experiment.report import summarise, table
+from lasp.shared.scoring.report import format_table
 
 
 @pytest.fixture(scope="module")
@@ -149,13 +152,31 @@ def test_a_complete_run_exits_0_with_its_table(world: Path, tmp_path: Path) -> N
     proc = _bench(world, runs, "ok")
     out, _ = proc.communicate(timeout=200)
     report = json.loads((runs / "ok" / "report.json").read_text())
-    status = report.get("outcome", {}).get("status")
-    if status not in (None, "complete"):  # the run itself went wrong: it must say so
-        assert proc.returncode == 1 and "is not complete" in out and status in out, out
-        return
+    # the replay detector with no latency profile on a fresh world: nothing in this run may
+    # go wrong, so a partial or failed outcome is a failure of the test, not a way out of it
+    # (what a run that is not complete prints is the next test's)
+    assert report["outcome"]["status"] == "complete", (report["outcome"], out)
     assert proc.returncode == 0, out
-    assert "online mAP" in out or "mAP" in out
+    assert "is not complete" not in out, out
+    # the table printed is the run's own (every method's row, from its report.json)
+    assert format_table(report) in out, out
+    assert set(compensator_rows(report["methods"])) >= {"zero-hold", "constant-velocity",
+                                                        "kalman", "trajectory"}, out
     assert os.path.isfile(runs / "ok" / "report.md")
+
+
+def test_a_run_that_is_not_complete_prints_its_reasons_not_a_table(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """What `lasp bench` prints for a scored but partial run: exit 1, every reason, no table."""
+    partial = {"outcome": {"status": "partial", "reasons": ["compensator-kalman gone at 3.1 s"]},
+               "methods": {}}
+    code = _verdict(BenchResult(tmp_path / "part", partial, {"router": 0, "scorer": 3}))
+    out, err = capsys.readouterr()
+    assert code == 1
+    assert "error: run part is not complete:" in err
+    assert "  - the run is partial: compensator-kalman gone at 3.1 s" in err
+    assert "online mAP" not in out + err
 
 
 def test_what_makes_a_run_not_complete(tmp_path: Path) -> None:

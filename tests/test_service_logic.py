@@ -3,8 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
-from helpers.messages import make_boxes
-from test_transport import T, det, tick
+from helpers.messages import T, det, make_boxes, tick
 
 from lasp.shared import messages as m
 from lasp.shared.boxes import Boxes
@@ -75,3 +74,15 @@ def test_playback_log_counts_jitter_and_period() -> None:
     assert counts["frames"] == counts["ticks"] == 10 and counts["scenes"] == 1
     assert counts["jitter_max_us"] == 2
     assert abs(counts["period_ratio_ppm"] - 1_000_000) < 100
+
+
+def test_a_trackers_answerer_exports_how_many_tracks_it_holds() -> None:
+    tm = Telemetry("t")
+    ans = Answerer("kalman", make_compensator("kalman"), tm)
+    ans.on_tick(tick(0))
+    ans.on_detections(_det(1, T + 100_000, boxes=make_boxes(3)))
+    assert ans.comp.num_tracks == 3  # one (tentative) track per box
+    assert tm.value("lasp_compensator_tracks") == 3
+    plain = Telemetry("z")
+    Answerer("zero-hold", make_compensator("zero-hold"), plain)
+    assert plain.value("lasp_compensator_tracks") is None  # no tracker, no gauge

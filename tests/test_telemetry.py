@@ -6,7 +6,7 @@ import urllib.error
 import urllib.request
 
 import pytest
-from zenoh_helpers import free_port
+from helpers.zenoh import free_port
 
 from lasp.shared.telemetry import LATENCY_BUCKETS, Telemetry
 

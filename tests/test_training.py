@@ -13,11 +13,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from synth_world import make_world
+from helpers.world import make_world
 
 from lasp.shared.data.reader import Dataset
 from lasp.shared.geometry import invert_pose
-from lasp.shared.model import tiny_config
+from lasp.shared.model import ModelConfig, RecipeConfig, tiny_config, tiny_recipe
 from lasp.shared.training import ClipSampler, IntervalConfig, TrainConfig, TrainConfigError
 from lasp.shared.training.loop import lr_factor
 from lasp.shared.training.sampling import step_rng
@@ -34,8 +34,8 @@ def root(tmp_path_factory: pytest.TempPathFactory) -> Path:
 @pytest.fixture(scope="module")
 def config_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
     # a 1 s trajectory horizon: the 2 s scenes then hold GT endpoints for the k-means
-    cfg = TrainConfig(model=tiny_config(traj_step_s=0.25), clip_len=2, steps=2, checkpoint_every=1,
-                      warmup_steps=1, seed=5, threads=2)
+    cfg = TrainConfig(model=tiny_config(traj_step_s=0.25), recipe=tiny_recipe(), clip_len=2,
+                      steps=2, checkpoint_every=1, warmup_steps=1, seed=5, threads=2)
     path = tmp_path_factory.mktemp("cfg") / "tiny.json"
     cfg.save(path)
     return path
@@ -176,6 +176,56 @@ def test_train_config_json_yaml_round_trip_and_errors(tmp_path: Path) -> None:
         TrainConfig.load(tmp_path / "bad2.json")
     with pytest.raises(TrainConfigError, match="steps"):
         TrainConfig(steps=0)
+    with pytest.raises(TrainConfigError, match="class_weights"):
+        TrainConfig(recipe=RecipeConfig(class_weights=(1.0, 2.0)))  # one per class
+    (tmp_path / "bad3.json").write_text(json.dumps({"recipe": {"loss_clz": 3}}))
+    with pytest.raises(TrainConfigError, match="loss_clz"):
+        TrainConfig.load(tmp_path / "bad3.json")
+
+
+def test_a_config_of_before_the_split_moves_the_recipe_keys_out_of_the_model(tmp_path: Path
+                                                                            ) -> None:
+    """The recipe's keys inside `model` (inline or in a ModelConfig file) join `recipe`:
+    the run is the one the split form describes."""
+    recipe = tiny_recipe(loss_traj=0.5, traj_train_topk=100, forecast=True)
+    cfg = TrainConfig(model=tiny_config(temporal="mln"), recipe=recipe, steps=7)
+    new = cfg.to_dict()
+    assert set(new["recipe"]) == set(recipe.to_dict()) and "loss_traj" not in new["model"]
+    old = {k: v for k, v in new.items() if k != "recipe"}
+    old["model"] = new["model"] | new["recipe"]
+    assert TrainConfig.from_dict(json.loads(json.dumps(old))) == cfg
+    assert TrainConfig.from_json(cfg.to_json()) == cfg
+    (tmp_path / "model.json").write_text(json.dumps(old["model"]))
+    from_file = TrainConfig.load(_write(tmp_path / "run.json", old | {"model": "model.json"}))
+    assert from_file == cfg
+    # a key in both places is refused, whatever the values
+    both = old | {"recipe": {"loss_traj": 0.5}}
+    with pytest.raises(TrainConfigError, match="loss_traj"):
+        TrainConfig.from_dict(both)
+
+
+def _write(path: Path, doc: dict) -> Path:
+    path.write_text(json.dumps(doc))
+    return path
+
+
+DEPLOY_CONFIGS = sorted((Path(__file__).resolve().parents[1] / "deploy" / "train").glob("*.json"))
+
+
+@pytest.mark.parametrize("path", DEPLOY_CONFIGS, ids=[p.name for p in DEPLOY_CONFIGS])
+def test_every_deploy_training_config_loads_with_its_recipe(path: Path, capsys) -> None:
+    doc = json.loads(path.read_text())
+    cfg = TrainConfig.load(path)
+    model = doc["model"]
+    for key, value in model.items():  # every field kept, in the config that has it
+        part = cfg.recipe if hasattr(cfg.recipe, key) else cfg.model
+        assert json.loads(json.dumps(getattr(part, key))) == value, key
+    assert any(hasattr(cfg.recipe, k) for k in model)  # these are of the flat form
+    assert ModelConfig.from_dict(model) == cfg.model  # bench_model.py reads them so
+    assert RecipeConfig.from_flat(model) == cfg.recipe
+    assert TrainConfig.from_json(cfg.to_json()) == cfg  # and the split form reads back
+    out = capsys.readouterr()
+    assert not out.out and not out.err  # silently
 
 
 def test_class_balance_weights_rare_classes_up_and_keeps_the_mean_box_weight(root: Path
@@ -196,10 +246,10 @@ def test_class_balance_weights_rare_classes_up_and_keeps_the_mean_box_weight(roo
     every = class_annotation_counts(Dataset(root), 10)
     assert 0 < per_class.sum() < every.sum()  # counted over the chosen split only
     cfg = TrainConfig(model=tiny_config(), class_balance=0.5)
-    mcfg = with_class_balance(cfg, ds)
-    assert mcfg.class_weights == class_balanced_weights(per_class, 0.5)
-    assert with_class_balance(replace(cfg, model=mcfg), ds) == mcfg  # resume: same weights
-    wrong = replace(cfg, model=replace(mcfg, class_weights=(1.0,) * 10))
+    recipe = with_class_balance(cfg, ds)
+    assert recipe.class_weights == class_balanced_weights(per_class, 0.5)
+    assert with_class_balance(replace(cfg, recipe=recipe), ds) == recipe  # resume: same
+    wrong = replace(cfg, recipe=replace(recipe, class_weights=(1.0,) * 10))
     with pytest.raises(TrainConfigError, match="class_weights"):
         with_class_balance(wrong, ds)
     with pytest.raises(TrainConfigError, match="class_balance"):
@@ -292,6 +342,52 @@ def test_resume_continues_from_the_saved_step_like_an_uninterrupted_run(
     assert ref[2]["lr"] == pytest.approx(lines[2]["lr"])
 
 
+def _to_flat_form(run: Path) -> None:
+    """Rewrite a run folder as a run of before the recipe split: flat model configs (the
+    recipe's keys inside `model`) in its checkpoints and train_config.json."""
+    import torch
+
+    def flat(train_config: str) -> str:
+        doc = json.loads(train_config)
+        doc["model"] = doc["model"] | doc.pop("recipe")
+        return json.dumps(doc, indent=1, sort_keys=True)
+
+    for name in ("checkpoint_last.pt", "model.pt"):
+        raw = torch.load(run / name, weights_only=True)
+        raw["config"] = json.dumps(json.loads(raw["config"]) | json.loads(raw.pop("recipe")))
+        raw["extra"]["train_config"] = flat(raw["extra"]["train_config"])
+        torch.save(raw, run / name)
+    (run / "train_config.json").write_text(flat((run / "train_config.json").read_text()))
+
+
+@pytest.mark.slow
+def test_resume_of_a_run_of_before_the_split_continues_it(root: Path, trained: Path,
+                                                          tmp_path: Path) -> None:
+    """`lasp train --resume` of an old run, bare (the checkpoint's own training config) and
+    with the run's old train_config.json, trains on exactly as the split form does."""
+    import shutil
+
+    lines, stderr = {}, {}
+    for name, old, config in (("new", False, False), ("old", True, False),
+                              ("old_config", True, True)):
+        run = tmp_path / name
+        shutil.copytree(trained, run)
+        if old:
+            _to_flat_form(run)
+            assert "recipe" not in json.loads((run / "train_config.json").read_text())
+        args = ["--config", str(run / "train_config.json")] if config else []
+        r = lasp_cli("train", "--data", str(root), "--out", str(run), "--resume", "--steps", "3",
+                     "--no-progress", *args)
+        assert r.returncode == 0, r.stderr
+        stderr[name] = r.stderr
+        lines[name] = log_lines(run)
+        assert [ln["step"] for ln in lines[name]] == [1, 2, 3]
+    for name in ("old", "old_config"):
+        assert stderr[name] == stderr["new"]  # no warnings about the old form
+        assert lines[name][2]["loss"] == lines["new"][2]["loss"]
+        assert lines[name][2]["gaps"] == lines["new"][2]["gaps"]
+
+
 @pytest.mark.slow
 def test_resume_may_switch_decoding_only_fields_but_not_the_network(
     root: Path, config_file: Path, trained: Path, tmp_path: Path
@@ -301,20 +397,24 @@ def test_resume_may_switch_decoding_only_fields_but_not_the_network(
     from lasp.shared.model import load_checkpoint
 
     base = TrainConfig.load(config_file)
-    for name, model, ok in (("gate", replace(base.model, motion_gate=True), True),
-                            ("wider", replace(base.model, ffn_dims=base.model.ffn_dims * 2),
-                             False)):
+    for name, changed, refused in (
+        ("gate", replace(base, model=replace(base.model, motion_gate=True)), None),
+        ("wider", replace(base, model=replace(base.model, ffn_dims=base.model.ffn_dims * 2)),
+         "ffn_dims"),
+        ("recipe", replace(base, recipe=replace(base.recipe, loss_cls=1.0)), "loss_cls"),
+    ):
         run = tmp_path / name
         shutil.copytree(trained, run)
-        replace(base, steps=3, model=model).save(tmp_path / f"{name}.json")
+        replace(changed, steps=3).save(tmp_path / f"{name}.json")
         r = lasp_cli("train", "--data", str(root), "--out", str(run), "--resume",
                      "--config", str(tmp_path / f"{name}.json"), "--no-progress")
-        if ok:
+        if refused is None:
             assert r.returncode == 0, r.stderr
             shipped, extra = load_checkpoint(run / "model.pt")
             assert shipped.cfg.motion_gate and extra["step"] == 3
         else:
-            assert r.returncode == 2 and "differs from the training config in ffn_dims" in r.stderr
+            assert r.returncode == 2
+            assert f"differs from the training config in {refused}" in r.stderr
 
 
 @pytest.mark.slow
@@ -349,7 +449,7 @@ def test_init_starts_a_new_stage_from_a_run_and_until_stops_on_its_schedule(
     stats = [k for k in model.state_dict() if k.startswith("backbone") and "running_" in k]
     assert stats and all(torch.equal(model.state_dict()[k], source.state_dict()[k])
                          for k in stats)
-    assert len(model.cfg.class_weights) == model.cfg.num_classes  # class balance recorded
+    assert len(model.recipe.class_weights) == model.cfg.num_classes  # class balance recorded
     # the model.pt of a run is float16 on disk; a weight the stage barely moved stays close
     raw = torch.load(out / "model.pt", weights_only=True)["state_dict"]
     assert raw["backbone.neck.weight"].dtype == torch.float16
@@ -452,7 +552,7 @@ def test_a_forecasting_target_is_the_box_at_t_plus_tau(root: Path) -> None:
     tau_s = 0.556
     sampler = ClipSampler(ds, 2, IntervalConfig(latency_ms=250.0, sigma=0.0), forecast=True,
                           forecast_tau_s=tau_s)
-    cfg = tiny_config(forecast=True, forecast_tau_s=tau_s)
+    cfg = tiny_config()
     clip = sampler.sample(step_rng(3, 0))
     for frame, label in zip(clip.frames, clip.labels, strict=True):
         assert label.scene_token == frame.scene_token

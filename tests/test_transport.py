@@ -17,8 +17,8 @@ import time
 import numpy as np
 import pytest
 import zenoh
-from test_messages import make_boxes, make_frame
-from zenoh_helpers import PYTHON, connect_config, free_port, listen_config, wait_for
+from helpers.messages import T, det, make_boxes, make_frame, tick
+from helpers.zenoh import PYTHON, connect_config, free_port, listen_config, wait_for
 
 from lasp.shared import messages as m
 from lasp.shared.boxes import Boxes
@@ -26,7 +26,6 @@ from lasp.shared.bus import QOS, Bus, BusClosed, BusConfig, BusError, Inbox
 from lasp.shared.clock import now_us
 
 RUN = "t1"
-T = 1_533_151_603_547_590
 
 
 @pytest.fixture
@@ -35,17 +34,6 @@ def pair():
     port = free_port()
     with Bus(listen_config(port), RUN, "svc-a") as a, Bus(connect_config(port), RUN, "svc-b") as b:
         yield a, b, port
-
-
-def det(seq: int, boxes: Boxes | None = None) -> m.Detections:
-    w = now_us()
-    return m.Detections(worker="w0", seq=seq, detector="test", scene="scene-1", index=seq, t0=T,
-                        w_frame=w, w_recv=w, w_start=w, w_end=w,
-                        boxes=Boxes.empty() if boxes is None else boxes)
-
-
-def tick(i: int) -> m.Tick:
-    return m.Tick(scene="scene-1", index=i, t=T + i * 83_333, wall=now_us())
 
 
 def child(code: str, port: int, *extra: str) -> subprocess.Popen:

@@ -14,7 +14,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-from synth_world import make_world
+from helpers.world import make_world
 
 from lasp.cli import main
 from lasp.shared import messages as m

@@ -268,6 +268,7 @@ class Bus:
         for p in senders:
             p.close()
         if self._warmup is not None:
+            log.debug("shared-memory warm-up: %d bursts sent", self.warmup_bursts)
             self._warmup.close()
             self._warmup = None
         if self._token is not None:

@@ -41,6 +41,10 @@ class Answerer:
             "Detections refused (other scene, older, or invalid)", ["reason"])
         self._age = tm.histogram("lasp_compensator_detection_age_seconds",
                                  "Data-time age of the detections an answer is built from")
+        # trackers (Kalman) say how many objects they hold: a run whose track count
+        # climbs without bound is associating badly, which its mAP shows only at the end
+        self._tracks = (tm.gauge("lasp_compensator_tracks", "Tracks the compensator holds")
+                        if hasattr(comp, "num_tracks") else None)
 
     def _drop(self, reason: str) -> None:
         self.dropped[reason] += 1
@@ -64,6 +68,8 @@ class Answerer:
         self.source = (det.t0, det.seq, det.worker)
         self.taken += 1
         self._updates.inc()
+        if self._tracks is not None:
+            self._tracks.set(self.comp.num_tracks)
 
     def on_tick(self, tick: Tick) -> Stream:
         """The answer for this tick's query time, from the state as it is now."""

@@ -1,6 +1,7 @@
 """LASP: a StreamPETR-style sparse query detector with continuous-time history and trajectories.
 
-Modules, one job each: `config` (ModelConfig), `backbone` (ResNet-style encoder),
+Modules, one job each: `config` (ModelConfig: the network; RecipeConfig: its
+training recipe), `backbone` (ResNet-style encoder),
 `position` (PETR 3D PE, sinusoidal codes), `decoder` (query decoder), `memory`
 (memory queue), `temporal` (none / mln / ode alignment), `heads` (class, box,
 velocity, attribute; dense aux head), `intention` (k-means intention points,
@@ -19,10 +20,11 @@ turns one item's output into global-frame `Boxes` with trajectories
 Training loop (what `lasp train` must do)::
 
     cfg = ModelConfig(...)                        # or ModelConfig.load(path)
+    recipe = RecipeConfig(...)                    # loss, matching, denoising, targets
     points = compute_intention_points(Dataset(root, split="train"), cfg.num_modes,
                                       cfg.traj_horizon_s, seed=cfg_seed)
-    model = LASPDetector(cfg, intention_points=points).train()
-    criterion = LASPCriterion(cfg)                # losses.py; held by training, not the model
+    model = LASPDetector(cfg, intention_points=points, recipe=recipe).train()
+    criterion = LASPCriterion(cfg, recipe)        # losses.py; held by training, not the model
     for clip in clips:                            # T consecutive frames per item, any intervals
         frames = [make_batch([c[t] for c in clip_items], cfg) for t in range(T)]
         targets = [[frame_targets(ds, c[t], cfg, label_frame=...) for c in clip_items]
@@ -36,14 +38,16 @@ Training loop (what `lasp train` must do)::
 - Targets are ego-frame `FrameTargets` per item (`frame_targets` / `targets_from_boxes`:
   GT boxes inside `pc_range`, future xy at `cfg.traj_times` with validity). Pass the
   targets to `forward_clip`: they seed the denoising queries (training mode only).
-- `cfg.forecast` (StreamYOLO-style "Forecasting" row) changes nothing in the network:
+- `recipe.forecast` (StreamYOLO-style "Forecasting" row) changes nothing in the network:
   the loop supervises frame t with the labels of the frame at t + tau, expressed in
   frame t's ego frame, i.e. `frame_targets(ds, frame_t, cfg, label_frame=frame_at(t+tau))`
-  where tau is `cfg.forecast_tau_s`, or (0) the clip's own interval to its next frame.
+  where tau is `recipe.forecast_tau_s`, or (0) the clip's own interval to its next frame.
 - Random intervals between clip frames are welcome: every memory entry carries its own
   timestamp and ego pose, and is aligned from its time to now.
-- `cfg.aux_dense` adds a per-pixel centre heatmap + depth head (training only);
-  `cfg.dn_groups` the DN query groups; loss weights are `cfg.loss_*`.
+- `cfg.aux_dense` adds a per-pixel centre heatmap + depth head (training only unless
+  `cfg.num_proposals`); `recipe.dn_groups` the DN query groups; loss weights are
+  `recipe.loss_*`. The model reads its `recipe` (dn_*, traj_train_topk, detach_memory)
+  in training mode only; checkpoints store it beside the config.
 
 Streaming plugin (what the `lasp` detector plugin must do)::
 
@@ -63,7 +67,7 @@ clears memory per item. Inference gives trajectories (and so boxes) for the top
 """
 
 from .checkpoint import CHECKPOINT_VERSION, load_checkpoint, save_checkpoint
-from .config import ModelConfig, tiny_config
+from .config import ModelConfig, RecipeConfig, split_config, tiny_config, tiny_recipe
 from .decode import decode_boxes
 from .detector import LASPDetector
 from .inputs import (
@@ -87,6 +91,7 @@ __all__ = [
     "LASPDetector",
     "MemoryQueue",
     "ModelConfig",
+    "RecipeConfig",
     "collate",
     "compute_intention_points",
     "decode_boxes",
@@ -95,6 +100,8 @@ __all__ = [
     "load_checkpoint",
     "make_batch",
     "save_checkpoint",
+    "split_config",
     "targets_from_boxes",
     "tiny_config",
+    "tiny_recipe",
 ]

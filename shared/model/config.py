@@ -1,15 +1,26 @@
-"""`ModelConfig`: every size and switch of the LASP model in one JSON-serialisable dataclass.
+"""`ModelConfig` (the network) and `RecipeConfig` (how it is trained), JSON-serialisable.
 
-The config travels inside each checkpoint, so a plugin can rebuild exactly the
-network a training run produced; training-only fields (loss weights, denoising,
-`forecast`) live here too so a run is described by one file.
+`ModelConfig` holds what builds the network and decodes its outputs: every size,
+layer count, switch and range a checkpoint needs to rebuild exactly the network a
+training run produced. `RecipeConfig` holds the training recipe: loss weights,
+focal and matching costs, query denoising, the training-time switches of the
+forward pass and the forecasting targets. Nothing in it changes a module or an
+inference output. A training run is `TrainConfig.model` + `TrainConfig.recipe`;
+a checkpoint stores both (shared/model/checkpoint.py).
+
+Configs written before the split are flat: one mapping with the recipe's keys
+among the model's. `split_config` reads either form; `ModelConfig.from_dict`
+ignores the recipe's keys and `RecipeConfig.from_flat` picks them out, so old
+checkpoints and training configs load unchanged.
 """
 
 from __future__ import annotations
 
 import json
-from dataclasses import asdict, dataclass, field
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
+from typing import Any
 
 from ..classes import ATTRIBUTES, DETECTION_CLASSES
 from ..config_fields import unknown_fields
@@ -19,6 +30,9 @@ TEMPORAL_MODES = ("none", "mln", "ode")
 
 @dataclass
 class ModelConfig:
+    """The network: what builds its modules and decodes their outputs (the checkpoint's
+    `config`). How it is trained is the RecipeConfig."""
+
     # -- input
     image_height: int = 180  # network input size; frames are resized to it (intrinsics too)
     image_width: int = 320
@@ -48,6 +62,8 @@ class ModelConfig:
     # queries seeded each frame from the dense head's top heatmap peaks lifted to 3D by
     # its depth and offset (0: none; then the dense head is a training-only auxiliary)
     num_proposals: int = 0
+    # decoder dropout (attention and FFN), active in training mode only; it stays here
+    # because it is built into the decoder's layers
     dropout: float = 0.0
     # the decoder's cross-attention reads the image features average-pooled k x k (the
     # dense head and proposals keep full resolution): k * k fewer keys for the
@@ -62,7 +78,6 @@ class ModelConfig:
     temporal: str = "ode"  # "none" | "mln" | "ode"
     ode_state_dims: int = 64  # size of the hidden state z
     ode_bases: int = 4  # K basis matrices sharing one orthogonal eigenbasis
-    detach_memory: bool = True  # memory embeddings carry no gradient into older frames
     # velocity from each box's observed displacement against the nearest memory entry of
     # the last frames (heads.VelocityFromMotion); off in checkpoints trained before it existed
     velocity_cue: bool = False
@@ -87,56 +102,27 @@ class ModelConfig:
     traj_step_s: float = 0.5  # steps at 0.5, 1.0, 1.5, 2.0 s
     traj_layers: int = 2
     traj_topk: int = 100  # queries given trajectories at inference (by score)
-    # queries given trajectories in training (by score; 0: every matching query). The
-    # trajectory loss only reaches matched queries, and the head's cost grows with
-    # queries x modes, so a top-k like inference's saves most of it.
-    traj_train_topk: int = 0
     # every mode starts from the box's own constant-velocity path (velocity x t, agent frame)
     # and the layers learn the residual, so a well-measured mover is never predicted worse
     # than constant velocity; off: modes start on straight lines to the intention points
     traj_velocity_anchor: bool = False
 
-    # -- training-only switches (read by the training loop and the loss)
-    forecast: bool = False  # supervise frame t with the labels at t + forecast_tau_s
-    forecast_tau_s: float = 0.0  # 0: use the clip's own next-frame interval as tau
-    dn_groups: int = 3  # query-denoising groups (0 disables)
-    dn_box_noise: float = 0.4  # centre noise, fraction of the box half size
-    dn_label_noise: float = 0.2  # probability of a flipped class label
-    aux_dense: bool = True  # 2D centre heatmap + depth auxiliary head on the image features
-    focal_alpha: float = 0.25
-    focal_gamma: float = 2.0
-    loss_cls: float = 2.0
-    loss_box: float = 0.25
-    loss_attr: float = 0.2
-    loss_traj: float = 0.2
-    loss_mode: float = 0.5
-    loss_dense: float = 1.0
-    # per box-code weights: x, y, z, log w, log l, log h, sin, cos, vx, vy
-    code_weights: tuple[float, ...] = (1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 0.2, 0.2)
-    # velocity L1 of a GT box weighted 1 + loss_vel_moving * min(speed, 5 m/s) / 5 m/s: in a
-    # world where most objects stand, the unweighted L1 optimum is ~0 m/s for any doubt
-    loss_vel_moving: float = 0.0
-    # per-class loss weights (classification column and box L1 of a matched GT of that
-    # class); empty: all 1. Training fills them from `TrainConfig.class_balance`.
-    class_weights: tuple[float, ...] = ()
-    match_cls: float = 2.0
-    match_box: float = 0.25
+    # -- auxiliary dense head
+    # 2D centre heatmap + depth (+ offset) head on the image features: its loss trains the
+    # encoder; with num_proposals > 0 its peaks also seed queries at inference
+    aux_dense: bool = True
 
     extra: dict = field(default_factory=dict)  # free-form notes (e.g. the command that trained)
 
     def __post_init__(self) -> None:
-        for name in ("pc_range", "stage_channels", "stage_blocks", "stage_strides", "code_weights",
-                     "class_weights"):
+        for name in ("pc_range", "stage_channels", "stage_blocks", "stage_strides"):
             setattr(self, name, tuple(getattr(self, name)))
         if self.temporal not in TEMPORAL_MODES:
             raise ValueError(f"temporal must be one of {TEMPORAL_MODES}, not {self.temporal!r}")
         if self.embed_dims % self.num_heads:
             raise ValueError("embed_dims must be divisible by num_heads")
-        if len(self.pc_range) != 6 or len(self.code_weights) != 10:
-            raise ValueError("pc_range needs 6 numbers and code_weights 10")
-        if self.class_weights and (len(self.class_weights) != self.num_classes
-                                   or min(self.class_weights) <= 0):
-            raise ValueError(f"class_weights needs {self.num_classes} positive numbers (or none)")
+        if len(self.pc_range) != 6:
+            raise ValueError("pc_range needs 6 numbers")
         if not len(self.stage_channels) == len(self.stage_blocks) == len(self.stage_strides):
             raise ValueError("stage_channels, stage_blocks and stage_strides differ in length")
         if self.token_pool < 1:
@@ -172,11 +158,13 @@ class ModelConfig:
         return asdict(self)
 
     @classmethod
-    def from_dict(cls, data: dict) -> ModelConfig:
-        unknown = unknown_fields(cls, data)
+    def from_dict(cls, data: Mapping[str, Any]) -> ModelConfig:
+        """From a mapping; the recipe's keys of a flat (pre-split) config are ignored."""
+        model, _ = _split_keys(data)
+        unknown = unknown_fields(cls, model)
         if unknown:
             raise ValueError(f"unknown ModelConfig fields: {unknown}")
-        return cls(**data)
+        return cls(**model)
 
     def to_json(self) -> str:
         return json.dumps(self.to_dict(), indent=1, sort_keys=True)
@@ -193,13 +181,137 @@ class ModelConfig:
         return cls.from_json(Path(path).read_text())
 
 
+@dataclass
+class RecipeConfig:
+    """The training recipe of a LASP network: targets, query denoising, matching and loss.
+
+    Read by the training loop (targets), `LASPDetector` in training mode (denoising,
+    `traj_train_topk`, `detach_memory`), `LASPCriterion` (loss and matching) and
+    `make_denoising`. None of it builds a module or changes an inference output.
+    """
+
+    # -- targets (the training loop and its clip sampler)
+    # supervise frame t with the labels at t + forecast_tau_s (StreamYOLO-style
+    # "Forecasting" row); the network is the same
+    forecast: bool = False
+    forecast_tau_s: float = 0.0  # 0: use the clip's own next-frame interval as tau
+
+    # -- the forward pass in training mode (LASPDetector; ignored in eval mode)
+    dn_groups: int = 3  # query-denoising groups (0 disables)
+    dn_box_noise: float = 0.4  # centre noise, fraction of the box half size
+    dn_label_noise: float = 0.2  # probability of a flipped class label
+    # queries given trajectories in training (by score; 0: every matching query). The
+    # trajectory loss only reaches matched queries, and the head's cost grows with
+    # queries x modes, so a top-k like inference's (ModelConfig.traj_topk) saves most of it.
+    traj_train_topk: int = 0
+    detach_memory: bool = True  # memory embeddings carry no gradient into older frames
+
+    # -- Hungarian matching (cost weights; the focal cost uses focal_alpha / focal_gamma)
+    match_cls: float = 2.0
+    match_box: float = 0.25
+
+    # -- loss (LASPCriterion)
+    focal_alpha: float = 0.25  # classification focal loss (and the matching's focal cost)
+    focal_gamma: float = 2.0
+    loss_cls: float = 2.0  # weights of the loss parts in the total (matching and DN queries)
+    loss_box: float = 0.25
+    loss_attr: float = 0.2
+    loss_traj: float = 0.2
+    loss_mode: float = 0.5
+    loss_dense: float = 1.0
+    # per box-code weights: x, y, z, log w, log l, log h, sin, cos, vx, vy (box L1; the first
+    # 8 also weight the matching's box cost)
+    code_weights: tuple[float, ...] = (1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 0.2, 0.2)
+    # velocity L1 of a GT box weighted 1 + loss_vel_moving * min(speed, 5 m/s) / 5 m/s: in a
+    # world where most objects stand, the unweighted L1 optimum is ~0 m/s for any doubt
+    loss_vel_moving: float = 0.0
+    # per-class loss weights (classification column and box L1 of a matched GT of that
+    # class), one per ModelConfig.num_classes; empty: all 1. Training fills them from
+    # `TrainConfig.class_balance`.
+    class_weights: tuple[float, ...] = ()
+
+    def __post_init__(self) -> None:
+        self.code_weights = tuple(self.code_weights)
+        self.class_weights = tuple(self.class_weights)
+        if len(self.code_weights) != 10:
+            raise ValueError("code_weights needs 10 numbers")
+        if self.class_weights and min(self.class_weights) <= 0:
+            raise ValueError("class_weights needs positive numbers (or none)")
+
+    def check(self, model: ModelConfig) -> None:
+        """Refuse (ValueError) a recipe that does not fit the network `model` describes."""
+        if self.class_weights and len(self.class_weights) != model.num_classes:
+            raise ValueError(f"class_weights needs {model.num_classes} positive numbers "
+                             "(or none)")
+
+    # -- JSON
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> RecipeConfig:
+        unknown = unknown_fields(cls, data)
+        if unknown:
+            raise ValueError(f"unknown RecipeConfig fields: {unknown}")
+        return cls(**data)
+
+    @classmethod
+    def from_flat(cls, data: Mapping[str, Any]) -> RecipeConfig:
+        """The recipe keys of a flat (pre-split) model config; the model's keys are ignored."""
+        _, recipe = _split_keys(data)
+        return cls(**recipe)
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), indent=1, sort_keys=True)
+
+    @classmethod
+    def from_json(cls, text: str) -> RecipeConfig:
+        return cls.from_dict(json.loads(text))
+
+
+RECIPE_FIELDS = frozenset(f.name for f in fields(RecipeConfig))
+assert not RECIPE_FIELDS & {f.name for f in fields(ModelConfig)}, "a field in both configs"
+
+
+def _split_keys(data: Mapping[str, Any]) -> tuple[dict[str, Any], dict[str, Any]]:
+    """(model keys, recipe keys) of a config mapping, either form."""
+    if not isinstance(data, Mapping):
+        raise ValueError("a model config must be a mapping")
+    model = {k: v for k, v in data.items() if k not in RECIPE_FIELDS}
+    recipe = {k: v for k, v in data.items() if k in RECIPE_FIELDS}
+    return model, recipe
+
+
+def split_config(data: Mapping[str, Any], recipe: Mapping[str, Any] | None = None
+                 ) -> tuple[ModelConfig, RecipeConfig]:
+    """A model config mapping of either form (+ a separate recipe mapping) -> both configs.
+
+    A flat mapping (configs and checkpoints written before the split) has the recipe's
+    keys among the model's: they move to the recipe. A key given both there and in
+    `recipe` is an error (ValueError), as is a key of neither config.
+    """
+    model, flat = _split_keys(data)
+    recipe = dict(recipe or {})
+    twice = sorted(set(flat) & set(recipe))
+    if twice:
+        raise ValueError(f"recipe fields given both in the model config and the recipe: {twice}")
+    return ModelConfig.from_dict(model), RecipeConfig.from_dict(flat | recipe)
+
+
 def tiny_config(**overrides: object) -> ModelConfig:
     """A few-hundred-kB model for tests and smoke runs (160x90 images)."""
     base = dict(
         image_height=90, image_width=160, stem_channels=8, stage_channels=(16, 16, 24, 32),
         stage_blocks=(1, 1, 1, 1), depth_bins=4, embed_dims=32, num_heads=2, ffn_dims=64,
         num_layers=2, num_queries=24, memory_len=32, memory_topk=8, num_propagated=8,
-        ode_state_dims=16, ode_bases=2, traj_layers=2, traj_topk=10, dn_groups=2,
+        ode_state_dims=16, ode_bases=2, traj_layers=2, traj_topk=10,
     )
     base.update(overrides)
     return ModelConfig(**base)
+
+
+def tiny_recipe(**overrides: object) -> RecipeConfig:
+    """The recipe tests and smoke runs train `tiny_config` models with (2 denoising groups)."""
+    base: dict[str, object] = dict(dn_groups=2)
+    base.update(overrides)
+    return RecipeConfig(**base)

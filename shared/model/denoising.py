@@ -13,20 +13,25 @@ from collections.abc import Sequence
 
 import torch
 
-from .config import ModelConfig
+from .config import ModelConfig, RecipeConfig
 from .inputs import FrameTargets
 from .outputs import DenoisingQueries
 from .position import normalize_points
 
 
 def make_denoising(
-    targets: Sequence[FrameTargets], cfg: ModelConfig, generator: torch.Generator | None = None
+    targets: Sequence[FrameTargets], cfg: ModelConfig, recipe: RecipeConfig,
+    generator: torch.Generator | None = None,
 ) -> DenoisingQueries | None:
-    """G groups of every GT box with centre noise (fraction of its half size) and label flips."""
+    """G groups of every GT box with centre noise (fraction of its half size) and label flips.
+
+    G and the noise are the recipe's `dn_groups`, `dn_box_noise` and `dn_label_noise`;
+    the classes and the range are the network's (`cfg`).
+    """
     n_max = max((len(t) for t in targets), default=0)
-    if cfg.dn_groups <= 0 or n_max == 0:
+    if recipe.dn_groups <= 0 or n_max == 0:
         return None
-    b, g = len(targets), cfg.dn_groups
+    b, g = len(targets), recipe.dn_groups
     dev = targets[0].center.device
     centre = torch.zeros(b, n_max, 3, device=dev)
     half = torch.zeros(b, n_max, 3, device=dev)
@@ -39,8 +44,8 @@ def make_denoising(
     centre, half = centre.repeat(1, g, 1), half.repeat(1, g, 1)
     labels, index = labels.repeat(1, g), index.repeat(1, g)
     u = torch.rand(centre.shape, generator=generator, device=dev) * 2 - 1
-    noisy = centre + u * half * cfg.dn_box_noise
-    flip = torch.rand(labels.shape, generator=generator, device=dev) < cfg.dn_label_noise
+    noisy = centre + u * half * recipe.dn_box_noise
+    flip = torch.rand(labels.shape, generator=generator, device=dev) < recipe.dn_label_noise
     rand_labels = torch.randint(0, cfg.num_classes, labels.shape, generator=generator, device=dev)
     labels = torch.where(flip, rand_labels, labels)
     return DenoisingQueries(

@@ -4,6 +4,12 @@ One frame: cameras -> backbone -> features + 3D PE; queries = [denoising (traini
 | new learnable | propagated from memory, temporally aligned] -> decoder -> heads per
 layer -> trajectories for the final layer's queries -> memory push. `forward_clip`
 runs a training clip through the same code path the streaming `step` uses.
+
+The network is `cfg` (ModelConfig); `recipe` (RecipeConfig) is the training recipe the
+forward pass reads in training mode only: the denoising queries (`dn_*`), the queries
+given trajectories (`traj_train_topk`) and `detach_memory`. Training sets it from
+`TrainConfig.recipe`, `load_checkpoint` from the checkpoint; it is no part of the
+state dict, and in eval mode it changes no output.
 """
 
 from __future__ import annotations
@@ -15,7 +21,7 @@ import torch
 from torch import nn
 
 from .backbone import Backbone, pooled_tokens
-from .config import ModelConfig
+from .config import ModelConfig, RecipeConfig
 from .decoder import Decoder
 from .denoising import attention_allowed, make_denoising
 from .heads import DenseHead, DetectionHead, MotionCue, decode_code
@@ -30,9 +36,11 @@ from .temporal import make_temporal, motion_features, propagate_reference
 
 
 class LASPDetector(nn.Module):
-    def __init__(self, cfg: ModelConfig, intention_points: np.ndarray | None = None) -> None:
+    def __init__(self, cfg: ModelConfig, intention_points: np.ndarray | None = None,
+                 recipe: RecipeConfig | None = None) -> None:
         super().__init__()
         self.cfg = cfg
+        self.recipe = RecipeConfig() if recipe is None else recipe
         c = cfg.embed_dims
         self.backbone = Backbone(cfg)
         self.pe = PositionEmbedding3D(cfg)
@@ -110,7 +118,7 @@ class LASPDetector(nn.Module):
         emb_new, pos_new = self.temporal.current(emb_new, self.query_pos(ref_new))
         dn = None
         if self.training and targets is not None:
-            dn = make_denoising(targets, cfg)
+            dn = make_denoising(targets, cfg, self.recipe)
         embs, poss, refs = [emb_new, emb_m[:, :p]], [pos_new, pos_m[:, :p]], [ref_new, ref_m[:, :p]]
         if dn is not None:
             emb_dn, pos_dn = self.temporal.current(self.dn_label(dn.labels),
@@ -130,7 +138,7 @@ class LASPDetector(nn.Module):
         m_logits, m_code = logits[:, :, d:], code[:, :, d:]
         score = m_logits[-1].detach().sigmoid().amax(-1).masked_fill(~matching_valid, -1.0)
         if traj_index is None:
-            k = cfg.traj_train_topk if self.training else cfg.traj_topk
+            k = self.recipe.traj_train_topk if self.training else cfg.traj_topk
             if k <= 0 or k >= final.shape[1]:
                 traj_index = torch.arange(final.shape[1], device=feats.device).expand(b, -1)
             else:
@@ -145,7 +153,7 @@ class LASPDetector(nn.Module):
             pick(m_logits[-1].detach().argmax(-1)), pick(boxes.velocity),
         )
         new_memory = memory.push(
-            final.detach() if cfg.detach_memory else final, boxes.center, boxes.velocity,
+            final.detach() if self.recipe.detach_memory else final, boxes.center, boxes.velocity,
             score, batch.timestamp, batch.ego_to_global, cfg.memory_topk, matching_valid,
         )
         out = FrameOutput(

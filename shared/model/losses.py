@@ -9,7 +9,9 @@ auxiliary dense supervision.
   the GT future, plus mode classification towards it, at every trajectory layer,
 - dense: CenterNet Gaussian focal loss on projected centres + L1 on log depth
   (+ L1 on the sub-cell offset when the model has the offset head).
-All normalised by the number of GT boxes in the batch (DETR convention).
+All normalised by the number of GT boxes in the batch (DETR convention). The weights,
+focal parameters and matching costs are the training recipe's (RecipeConfig); the
+network's config (ModelConfig) gives the classes, attributes and feature stride.
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ from collections.abc import Sequence
 import torch
 import torch.nn.functional as F
 
-from .config import ModelConfig
+from .config import ModelConfig, RecipeConfig
 from .heads import attribute_mask
 from .inputs import FrameTargets
 from .matching import hungarian_match
@@ -110,12 +112,15 @@ class LASPCriterion:
     """The loss of one frame (`__call__`) or a clip (`clip`); training builds and holds it.
 
     It has no parameters or buffers, so checkpoints (the model's state dict) never held it.
+    `cfg` is the network's config, `recipe` the loss weights, focal and matching costs.
     """
 
-    def __init__(self, cfg: ModelConfig) -> None:
+    def __init__(self, cfg: ModelConfig, recipe: RecipeConfig) -> None:
+        recipe.check(cfg)
         self.cfg = cfg
-        self.code_weights = torch.tensor(cfg.code_weights)
-        self.class_weights = torch.tensor(cfg.class_weights) if cfg.class_weights else None
+        self.recipe = recipe
+        self.code_weights = torch.tensor(recipe.code_weights)
+        self.class_weights = torch.tensor(recipe.class_weights) if recipe.class_weights else None
         self.attr_mask = attribute_mask(cfg.num_classes, cfg.num_attributes)
 
     def clip(self, outputs: Sequence[FrameOutput], targets: Sequence[Sequence[FrameTargets]]
@@ -130,9 +135,9 @@ class LASPCriterion:
         diff = (pred - gt_code).abs() * w
         known = torch.isfinite(gt_vel).all(-1)
         weight = known.to(diff.dtype)
-        if self.cfg.loss_vel_moving > 0:
+        if self.recipe.loss_vel_moving > 0:
             speed = torch.nan_to_num(gt_vel).norm(dim=-1).clamp(max=MOVING_SPEED_CAP_MPS)
-            weight = weight * (1 + self.cfg.loss_vel_moving * speed / MOVING_SPEED_CAP_MPS)
+            weight = weight * (1 + self.recipe.loss_vel_moving * speed / MOVING_SPEED_CAP_MPS)
         diff[..., 8:] = diff[..., 8:] * weight[..., None]
         if self.class_weights is not None:
             diff = diff * self.class_weights.to(pred.device)[gt_label][:, None]
@@ -143,7 +148,7 @@ class LASPCriterion:
                     targets: Sequence[FrameTargets], valid: torch.Tensor
                     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Focal, L1 and attribute sums for one layer given an assignment per item."""
-        cfg = self.cfg
+        rc = self.recipe
         onehot = torch.zeros_like(logits)
         box = logits.new_zeros(())
         attr_terms = []
@@ -158,14 +163,14 @@ class LASPCriterion:
                         ~self.attr_mask.to(attr.device)[t.labels[g[has]]], -1e4)
                     attr_terms.append(F.cross_entropy(lg, t.attribute[g[has]], reduction="sum"))
         class_weight = None if self.class_weights is None else self.class_weights.to(logits)
-        cls = sigmoid_focal_loss(logits[valid], onehot[valid], cfg.focal_alpha, cfg.focal_gamma,
+        cls = sigmoid_focal_loss(logits[valid], onehot[valid], rc.focal_alpha, rc.focal_gamma,
                                  class_weight)
         attr_sum = torch.stack(attr_terms).sum() if attr_terms else logits.new_zeros(())
         return cls, box, attr_sum
 
     def __call__(self, out: FrameOutput, targets: Sequence[FrameTargets]
                  ) -> dict[str, torch.Tensor]:
-        cfg = self.cfg
+        rc = self.recipe
         dev = out.logits.device
         targets = [t.to(dev) for t in targets]
         num_gt = max(sum(len(t) for t in targets), 1)
@@ -177,7 +182,7 @@ class LASPCriterion:
         for layer in range(layers):
             matches = [
                 hungarian_match(out.logits[layer, b], out.code[layer, b], t.labels, t.code(), w,
-                                cfg.match_cls, cfg.match_box, cfg.focal_alpha, cfg.focal_gamma,
+                                rc.match_cls, rc.match_box, rc.focal_alpha, rc.focal_gamma,
                                 out.query_valid[b])
                 for b, t in enumerate(targets)
             ]
@@ -204,10 +209,10 @@ class LASPCriterion:
         parts["traj"], parts["mode"] = self._trajectory(out, targets, final_match)
         parts["dense"] = self._dense(out, targets) if out.dense is not None else zero
         parts["loss"] = (
-            cfg.loss_cls * (parts["cls"] + parts["dn_cls"])
-            + cfg.loss_box * (parts["box"] + parts["dn_box"])
-            + cfg.loss_attr * parts["attr"] + cfg.loss_traj * parts["traj"]
-            + cfg.loss_mode * parts["mode"] + cfg.loss_dense * parts["dense"]
+            rc.loss_cls * (parts["cls"] + parts["dn_cls"])
+            + rc.loss_box * (parts["box"] + parts["dn_box"])
+            + rc.loss_attr * parts["attr"] + rc.loss_traj * parts["traj"]
+            + rc.loss_mode * parts["mode"] + rc.loss_dense * parts["dense"]
         )
         return parts
 

@@ -2,7 +2,9 @@
 
 Cost = focal classification cost (as the focal loss would change by calling the
 pair a match) + weighted L1 between box codes, velocity excluded (PETR: an
-unobservable-at-first quantity should not decide who matches whom).
+unobservable-at-first quantity should not decide who matches whom). The weights and
+focal parameters are the training recipe's (RecipeConfig: match_cls, match_box,
+focal_alpha, focal_gamma, code_weights), passed in by LASPCriterion.
 """
 
 from __future__ import annotations

@@ -1,8 +1,12 @@
-"""`TrainConfig`: one file describes a training run (model, data, clips, optimiser, budget).
+"""`TrainConfig`: one file describes a training run (model, recipe, data, clips, optimiser,
+budget).
 
 JSON or YAML (by suffix). The model is given inline (a ModelConfig dict) or as a
-path to a ModelConfig JSON, relative to the config file. Unknown keys are an
-error, so a typo never silently trains the default.
+path to a ModelConfig JSON, relative to the config file; the recipe (loss, matching,
+denoising, targets: a RecipeConfig dict) inline as `recipe`. Configs written before
+the split keep the recipe's keys inside `model` (so do their ModelConfig files):
+they move to the recipe, silently; a key given in both places is an error.
+Unknown keys are an error, so a typo never silently trains the default.
 """
 
 from __future__ import annotations
@@ -13,7 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from ..config_fields import unknown_fields
-from ..model.config import ModelConfig
+from ..model.config import ModelConfig, RecipeConfig, split_config
 from ..model.precision import PRECISIONS
 from .sampling import IntervalConfig
 
@@ -24,7 +28,8 @@ class TrainConfigError(ValueError):
 
 @dataclass
 class TrainConfig:
-    model: ModelConfig = field(default_factory=ModelConfig)
+    model: ModelConfig = field(default_factory=ModelConfig)  # the network
+    recipe: RecipeConfig = field(default_factory=RecipeConfig)  # how it is trained
     data: str | None = None  # dataroot (the command line's --data wins)
     split: str = "train"  # split the clips and intention points come from
     clip_len: int = 3  # frames per clip (memory starts empty per clip)
@@ -43,7 +48,7 @@ class TrainConfig:
     # forward-pass precision: "fp32", or "bf16" autocast (weights, optimiser, loss stay fp32)
     precision: str = "fp32"
     # > 0: per-class loss weights (median / count) ** class_balance from the split's
-    # annotation counts, written into the model config (shared/training/class_balance.py)
+    # annotation counts, written into the recipe (shared/training/class_balance.py)
     class_balance: float = 0.0
     # batch norm in the image encoder fixed at its running statistics (Backbone.
     # freeze_batch_norm): for stages that start from trained weights
@@ -75,12 +80,17 @@ class TrainConfig:
             problems.append("class_balance must be in [0, 1]")
         if self.precision not in PRECISIONS:
             problems.append(f"precision must be one of {PRECISIONS}")
+        try:
+            self.recipe.check(self.model)
+        except ValueError as exc:
+            problems.append(str(exc))
         if problems:
             raise TrainConfigError("; ".join(problems))
 
     def to_dict(self) -> dict[str, Any]:
         out: dict[str, Any] = {f.name: getattr(self, f.name) for f in fields(self)}
         out["model"] = self.model.to_dict()
+        out["recipe"] = self.recipe.to_dict()
         out["intervals"] = self.intervals.to_dict()
         return out
 
@@ -89,7 +99,11 @@ class TrainConfig:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any], base: Path | None = None) -> TrainConfig:
-        """From a mapping; a string `model` is a ModelConfig JSON path (relative to `base`)."""
+        """From a mapping; a string `model` is a ModelConfig JSON path (relative to `base`).
+
+        Either form: the recipe's keys inside `model` (a config written before the
+        split) join `recipe`.
+        """
         if not isinstance(data, dict):
             raise TrainConfigError("a training config must be a mapping")
         unknown = unknown_fields(cls, data)
@@ -102,9 +116,10 @@ class TrainConfig:
                 path = Path(model)
                 if base is not None and not path.is_absolute():
                     path = base / path
-                kw["model"] = ModelConfig.load(path)
-            elif isinstance(model, dict):
-                kw["model"] = ModelConfig.from_dict(model)
+                model = json.loads(path.read_text())
+            recipe = kw.get("recipe", {})
+            if isinstance(model, dict) and isinstance(recipe, dict):
+                kw["model"], kw["recipe"] = split_config(model, recipe)
             kw["intervals"] = IntervalConfig.from_dict(kw.get("intervals", {}))
             return cls(**kw)
         except TrainConfigError:

@@ -1,5 +1,7 @@
 """The LASP training loop: clips with jittered intervals, AdamW + warmup/cosine, clipping,
-periodic resumable checkpoints and a per-step JSONL log.
+periodic resumable checkpoints and a per-step JSONL log. The network is built from
+`TrainConfig.model`; `TrainConfig.recipe` gives the targets (forecast), the model's
+training-time forward (denoising, traj_train_topk, detach_memory) and the criterion.
 
 Everything a resumed run needs is in `checkpoint_last.pt` (weights, intention
 points, optimiser, torch RNG, step, the TrainConfig; the lr schedule is a pure
@@ -18,7 +20,6 @@ import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import torch
@@ -28,6 +29,7 @@ from ..data.reader import Dataset
 from ..model import (
     LASPDetector,
     ModelConfig,
+    RecipeConfig,
     compute_intention_points,
     frame_targets,
     load_checkpoint,
@@ -48,20 +50,20 @@ LOG = "train_log.jsonl"
 DECODING_ONLY = frozenset({"motion_gate"})
 
 
-def with_class_balance(cfg: TrainConfig, ds: Dataset) -> ModelConfig:
-    """The model config with the class weights `cfg.class_balance` asks for, from `ds`."""
-    mcfg = cfg.model
+def with_class_balance(cfg: TrainConfig, ds: Dataset) -> RecipeConfig:
+    """The recipe with the class weights `cfg.class_balance` asks for, from `ds`."""
+    recipe = cfg.recipe
     if cfg.class_balance <= 0:
-        return mcfg
-    counts = class_annotation_counts(ds, mcfg.num_classes)
+        return recipe
+    counts = class_annotation_counts(ds, cfg.model.num_classes)
     weights = class_balanced_weights(counts, cfg.class_balance)
-    if mcfg.class_weights and tuple(mcfg.class_weights) != weights:
-        raise TrainConfigError(f"model class_weights {list(mcfg.class_weights)} differ from "
+    if recipe.class_weights and tuple(recipe.class_weights) != weights:
+        raise TrainConfigError(f"recipe class_weights {list(recipe.class_weights)} differ from "
                                f"those class_balance {cfg.class_balance} gives: {list(weights)}")
     print("class weights (boxes): " + ", ".join(
         f"{c} {w:.2f} ({n})" for c, w, n in zip(DETECTION_CLASSES, weights, counts,
                                                 strict=False)), file=sys.stderr)
-    return dataclasses.replace(mcfg, class_weights=weights)
+    return dataclasses.replace(recipe, class_weights=weights)
 
 
 def lr_factor(step: int, warmup: int, total: int, min_ratio: float) -> float:
@@ -86,10 +88,11 @@ def make_optimizer(model: torch.nn.Module, cfg: TrainConfig) -> torch.optim.Adam
     )
 
 
-def clip_tensors(ds: Dataset, clips: list[Clip], model_cfg: Any) -> tuple[list, list]:
-    """FrameBatches [t] and targets [t][b] of a batch of clips (labels of the label frames)."""
+def clip_tensors(ds: Dataset, clips: list[Clip], model_cfg: ModelConfig,
+                 forecast: bool = False) -> tuple[list, list]:
+    """FrameBatches [t] and targets [t][b] of a batch of clips; with `forecast` (the
+    recipe's), the targets are the labels of the clips' label frames."""
     frames = [make_batch(col, model_cfg) for col in clip_frames(clips)]
-    forecast = bool(model_cfg.forecast)
     targets = [
         [frame_targets(ds, c.frames[t], model_cfg, label_frame=c.labels[t] if forecast else None)
          for c in clips]
@@ -180,38 +183,44 @@ def train(
     out.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(cfg.threads)
     ds = Dataset(data, split=cfg.split)
-    mcfg = cfg.model = with_class_balance(cfg, ds)
-    sampler = ClipSampler(ds, cfg.clip_len, cfg.intervals, mcfg.forecast, mcfg.forecast_tau_s)
+    mcfg = cfg.model
+    recipe = cfg.recipe = with_class_balance(cfg, ds)
+    sampler = ClipSampler(ds, cfg.clip_len, cfg.intervals, recipe.forecast,
+                          recipe.forecast_tau_s)
     last = out / LAST
     start = 0
     if resume:
         if not last.is_file():
             raise TrainConfigError(f"{last}: no checkpoint to resume from")
-        model, extra = load_checkpoint(last)
-        saved = model.cfg.to_dict()
-        differ = {k for k, v in mcfg.to_dict().items() if saved.get(k) != v}
+        model, extra = load_checkpoint(last)  # a flat (pre-split) config splits the same
+        differ = set()
+        for saved, wanted in ((model.cfg.to_dict(), mcfg.to_dict()),
+                              (model.recipe.to_dict(), recipe.to_dict())):
+            differ |= {k for k, v in wanted.items() if saved.get(k) != v}
         if differ - DECODING_ONLY:
-            raise TrainConfigError(f"{last}: its model config differs from the training config "
-                                   f"in {', '.join(sorted(differ - DECODING_ONLY))}")
+            names = ", ".join(sorted(differ - DECODING_ONLY))
+            raise TrainConfigError(f"{last}: its model config or recipe differs from the "
+                                   f"training config in {names}")
         model.cfg = mcfg  # fields that only change decoding may be switched on resume
+        model.recipe = recipe
         start = int(extra["step"])
     else:
         torch.manual_seed(cfg.seed)
         if init is not None:  # its intention points come with its weights
-            model = LASPDetector(mcfg)
+            model = LASPDetector(mcfg, recipe=recipe)
             fresh = init_from_checkpoint(model, init, reinit)
             if fresh:
                 print(f"from {init}: fresh {', '.join(fresh)}", file=sys.stderr)
         else:
             points = compute_intention_points(ds, mcfg.num_modes, mcfg.traj_horizon_s,
                                               seed=cfg.seed, frame_stride=cfg.intention_stride)
-            model = LASPDetector(mcfg, intention_points=points)
+            model = LASPDetector(mcfg, intention_points=points, recipe=recipe)
     device = resolve_device(cfg.device)
     model.to(device)
     if cfg.frozen_bn:
         model.backbone.freeze_batch_norm()
     model.train()
-    criterion = LASPCriterion(model.cfg)
+    criterion = LASPCriterion(model.cfg, recipe)
     opt = make_optimizer(model, cfg)
     elapsed = 0.0
     if resume:
@@ -249,7 +258,7 @@ def train(
             for group in opt.param_groups:
                 group["lr"] = lr
             clips = sampler.batch(step_rng(cfg.seed, step), cfg.batch_size)
-            frames, targets = clip_tensors(ds, clips, mcfg)
+            frames, targets = clip_tensors(ds, clips, mcfg, recipe.forecast)
             if device.type != "cpu":
                 frames = [f.to(device) for f in frames]
                 targets = [[t.to(device) for t in row] for row in targets]

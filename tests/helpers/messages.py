@@ -1,5 +1,6 @@
 """Sample messages of every kind, deterministic (seeded), shared by the message, node,
-service and wire-pin tests."""
+service and wire-pin tests; and `det` / `tick`, the minimal detections and ticks the bus,
+node and service tests send, stamped with the live wall clock (so not wire samples)."""
 
 from __future__ import annotations
 
@@ -7,6 +8,7 @@ import numpy as np
 
 from lasp.shared import messages as m
 from lasp.shared.boxes import Boxes
+from lasp.shared.clock import now_us
 
 T = 1_533_151_603_547_590  # a nuScenes-like data time, µs
 W = 1_700_000_000_000_000  # a wall time, µs
@@ -65,3 +67,19 @@ def all_messages() -> list:
         m.ClockReply(t1=W, t2=W + 40, t3=W + 55, w0=W - 10, t0=T, rate=2.0),
         m.ClockReply(t1=W, t2=W + 40, t3=W + 55),
     ]
+
+
+# -- live samples: wall times from the clock, for tests over a real bus (not pinned) --------
+
+
+def det(seq: int, boxes: Boxes | None = None) -> m.Detections:
+    """Detections of worker w0 for frame `seq` of scene-1 (no boxes unless given)."""
+    w = now_us()
+    return m.Detections(worker="w0", seq=seq, detector="test", scene="scene-1", index=seq, t0=T,
+                        w_frame=w, w_recv=w, w_start=w, w_end=w,
+                        boxes=Boxes.empty() if boxes is None else boxes)
+
+
+def tick(i: int) -> m.Tick:
+    """Tick `i` of scene-1 at the 12 Hz sweep rate."""
+    return m.Tick(scene="scene-1", index=i, t=T + i * 83_333, wall=now_us())

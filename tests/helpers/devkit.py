@@ -7,7 +7,7 @@ the reason (pip's error) so tests can skip with that reason.
 
 This file is stdlib-only at import time: run by the devkit interpreter as a
 script it is also the driver that scores results files with the devkit's own code
-(`python devkit_env.py detection GT PRED [EGO]` prints the metrics as JSON).
+(`python tests/helpers/devkit.py detection GT PRED [EGO]` prints the metrics as JSON).
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 DEFAULT_VENV = REPO / ".cache" / "devkit-venv"
 DEVKIT_REQUIREMENT = "nuscenes-devkit"
 
@@ -148,6 +148,10 @@ def _driver_detection(gt_path: str, pred_path: str, ego_path: str | None) -> dic
 
 
 if __name__ == "__main__":
+    # Run as a script, this file's folder is sys.path[0]; its siblings (zenoh.py, ...) must
+    # not shadow packages of the same name for the devkit's imports.
+    _here = Path(__file__).resolve().parent
+    sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _here]
     if len(sys.argv) >= 4 and sys.argv[1] == "detection":
         ego_file = sys.argv[4] if len(sys.argv) > 4 else None
         print(json.dumps(_driver_detection(sys.argv[2], sys.argv[3], ego_file)))
