@@ -16,12 +16,12 @@ import shutil
 import socket
 import subprocess
 import time
-import urllib.parse
-import urllib.request
 import uuid
 from pathlib import Path
 
 import pytest
+from helpers.docker_engine import engine_error
+from helpers.prometheus import prom_query
 from helpers.reports import compensator_rows
 from helpers.world import make_world
 
@@ -38,21 +38,6 @@ DEADLINE_S = 600.0  # for the whole run to be scored; it takes about a minute he
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(int(DEADLINE_S) + 300)]
 
 
-def _engine_error() -> str | None:
-    """Why no Docker engine is usable (None: `docker info` works)."""
-    if shutil.which("docker") is None:
-        return "no docker command"
-    try:
-        res = subprocess.run(["docker", "info", "--format", "{{.ServerVersion}}"],
-                             capture_output=True, text=True, timeout=30)
-    except subprocess.TimeoutExpired:
-        return "docker info did not answer within 30 s"
-    if res.returncode != 0:
-        lines = (res.stderr or res.stdout).strip().splitlines()
-        return lines[-1] if lines else f"docker info exited with code {res.returncode}"
-    return None
-
-
 def _compose_cmd() -> list[str]:
     """Compose v1 (docker-compose) or v2 (docker compose): the file works with both."""
     if shutil.which("docker-compose"):
@@ -66,16 +51,8 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def _prom_query(port: int, query: str) -> list[dict]:
-    url = f"http://127.0.0.1:{port}/api/v1/query?" + urllib.parse.urlencode({"query": query})
-    with urllib.request.urlopen(url, timeout=10) as resp:
-        body = json.load(resp)
-    assert body["status"] == "success", body
-    return body["data"]["result"]
-
-
 def test_docker_compose_up_runs_the_topology_in_containers(tmp_path: Path) -> None:
-    why = _engine_error()
+    why = engine_error()
     if why is not None:
         pytest.skip(f"no Docker engine: {why}")
     world = make_world(tmp_path / "world", scenes=2, duration=6.0, width=160, height=90,
@@ -139,12 +116,12 @@ def test_docker_compose_up_runs_the_topology_in_containers(tmp_path: Path) -> No
         seen: dict[str, float] = {}
         for _ in range(30):  # the last scrapes are at most one 2 s interval old
             seen = {r["metric"].get("service"): float(r["value"][1])
-                    for r in _prom_query(prom_port, 'max_over_time(up{job="lasp"}[15m])')}
+                    for r in prom_query(prom_port, 'max_over_time(up{job="lasp"}[15m])')}
             if all(seen.get(s) == 1.0 for s in SCRAPED):
                 break
             time.sleep(1.0)
         assert {s: seen.get(s) for s in SCRAPED} == {s: 1.0 for s in SCRAPED}
-        series = _prom_query(prom_port, 'count by (service) '
+        series = prom_query(prom_port, 'count by (service) '
                                         '(last_over_time({__name__=~"lasp_.+"}[15m]))')
         exporting = {r["metric"].get("service") for r in series}
         assert {"scorer", "detector-0", "replayer"} <= exporting, exporting

@@ -21,6 +21,9 @@ ENV_VARS: dict[str, str] = {
     "lease_ms": "LASP_ZENOH_LEASE_MS", "user": "LASP_ZENOH_USER",
     "password": "LASP_ZENOH_PASSWORD", "auth_file": "LASP_ZENOH_AUTH_FILE",
 }
+# The password read from a file instead (Docker/Kubernetes secrets, /run/secrets/NAME): the
+# variable names the file, so the password itself is in no process environment.
+PASSWORD_FILE_VAR = "LASP_ZENOH_PASSWORD_FILE"
 AUTH = ("user", "password", "auth_file")  # Zenoh's transport/auth/usrpwd, empty = off
 MODES = ("peer", "client", "router")
 SHM_MODE = "init"
@@ -85,7 +88,10 @@ class BusConfig:
 
     @classmethod
     def from_env(cls, env: Mapping[str, str] | None = None, **overrides: Any) -> BusConfig:
-        """From ``LASP_ZENOH_*`` variables (endpoints comma-separated); ``overrides`` win."""
+        """From ``LASP_ZENOH_*`` variables (endpoints comma-separated); ``overrides`` win.
+
+        ``LASP_ZENOH_PASSWORD_FILE`` names a file holding the password (a secret's mount).
+        """
         env = os.environ if env is None else env
         kw: dict[str, Any] = {}
         names = ENV_VARS
@@ -102,6 +108,11 @@ class BusConfig:
         for k in AUTH:
             if env.get(names[k]):
                 kw[k] = env[names[k]]
+        if env.get(PASSWORD_FILE_VAR):
+            if env.get(names["password"]):
+                raise ValueError(f"{names['password']} and {PASSWORD_FILE_VAR} both set")
+            with open(env[PASSWORD_FILE_VAR], encoding="utf-8") as f:
+                kw["password"] = f.read().strip()
         kw.update(overrides)
         return cls(**kw)
 

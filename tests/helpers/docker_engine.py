@@ -1,0 +1,22 @@
+"""Whether a Docker engine answers, for the tests that run containers for real
+(tests/test_container.py's check, shared with tests/test_swarm.py)."""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+
+
+def engine_error() -> str | None:
+    """Why no Docker engine is usable (None: `docker info` works)."""
+    if shutil.which("docker") is None:
+        return "no docker command"
+    try:
+        res = subprocess.run(["docker", "info", "--format", "{{.ServerVersion}}"],
+                             capture_output=True, text=True, timeout=30)
+    except subprocess.TimeoutExpired:
+        return "docker info did not answer within 30 s"
+    if res.returncode != 0:
+        lines = (res.stderr or res.stdout).strip().splitlines()
+        return lines[-1] if lines else f"docker info exited with code {res.returncode}"
+    return None
