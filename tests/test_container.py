@@ -15,13 +15,12 @@ import os
 import shutil
 import socket
 import subprocess
-import time
 import uuid
 from pathlib import Path
 
 import pytest
 from helpers.docker_engine import engine_error
-from helpers.prometheus import prom_query
+from helpers.prometheus import prom_query, wait_until_scraped
 from helpers.reports import compensator_rows
 from helpers.world import make_world
 
@@ -113,14 +112,7 @@ def test_docker_compose_up_runs_the_topology_in_containers(tmp_path: Path) -> No
         assert worker["throttle"].startswith("cgroup-inherited:1 period 10 ms"), worker
 
         # Prometheus scraped every service (target label service=<name>) while it ran.
-        seen: dict[str, float] = {}
-        for _ in range(30):  # the last scrapes are at most one 2 s interval old
-            seen = {r["metric"].get("service"): float(r["value"][1])
-                    for r in prom_query(prom_port, 'max_over_time(up{job="lasp"}[15m])')}
-            if all(seen.get(s) == 1.0 for s in SCRAPED):
-                break
-            time.sleep(1.0)
-        assert {s: seen.get(s) for s in SCRAPED} == {s: 1.0 for s in SCRAPED}
+        assert wait_until_scraped(prom_port, SCRAPED) == {s: 1.0 for s in SCRAPED}
         series = prom_query(prom_port, 'count by (service) '
                                         '(last_over_time({__name__=~"lasp_.+"}[15m]))')
         exporting = {r["metric"].get("service") for r in series}

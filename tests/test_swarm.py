@@ -25,7 +25,7 @@ from pathlib import Path
 import pytest
 from helpers.bench_run import failures, start_bench
 from helpers.docker_engine import engine_error
-from helpers.prometheus import prom_query
+from helpers.prometheus import wait_until_scraped
 from helpers.reports import compensator_rows
 from helpers.world import make_world
 from helpers.zenoh import free_port
@@ -140,14 +140,7 @@ def test_docker_stack_deploy_runs_the_topology_on_a_single_node_swarm(tmp_path: 
         assert worker["throttle"].startswith("cgroup-inherited:1 period 100 ms"), worker
 
         # Prometheus scraped every service by its name (dnsrr) while it ran.
-        seen: dict[str, float] = {}
-        for _ in range(30):  # the last scrapes are at most one 2 s interval old
-            seen = {r["metric"].get("service"): float(r["value"][1])
-                    for r in prom_query(prom_port, 'max_over_time(up{job="lasp"}[15m])')}
-            if all(seen.get(s) == 1.0 for s in SCRAPED):
-                break
-            time.sleep(1.0)
-        assert {s: seen.get(s) for s in SCRAPED} == {s: 1.0 for s in SCRAPED}
+        assert wait_until_scraped(prom_port, SCRAPED) == {s: 1.0 for s in SCRAPED}
 
         # It scores as `lasp bench` does.
         ref = bench.report["methods"]
