@@ -26,8 +26,8 @@ paper:
     - {label: "no alignment", point: none, method: trajectory, paper: {mAP: 0.327, mATE: 0.713}}
     - {label: "MLN", point: mln, method: trajectory, paper: {mAP: 0.343, mATE: 0.704}}
     - {label: "ODE (LASP)", point: ode, method: trajectory, paper: {mAP: 0.353, mATE: 0.671}}
-    - {label: "shipped model (ODE, stage-8 recipe)", point: shipped, method: trajectory}
+    - {label: "shipped model (ODE, the shipped stage)", point: shipped, method: trajectory}
   reading: >
-    One seed per variant (300 steps each from the shipped checkpoint at Orin intervals);
+    One seed per variant (300 steps each from the stage-8 checkpoint at Orin intervals);
     the run-to-run spread of a ./dev bench run is about 0.007 mAP, so differences smaller
     than that are not resolved here.
