@@ -179,7 +179,7 @@ def test_results_are_published_from_the_experiment_files(tmp_path: Path) -> None
     publish([folder], out, reading)
     page = out.read_text()
     assert "`lasp experiment g.yaml` — 2026-12-20, 2 CPUs, commit `abcdef0123`" in page
-    assert "| shipped model (ODE, stage-8 recipe) | 0.123 |" in page
+    assert "| shipped model (ODE, the shipped stage) | 0.123 |" in page
     assert "not run (not reached) (0.327)" in page  # the ablation rows, still to train
     records = tmp_path / "docs" / "results"
     assert (records / "paper_table3.png").read_bytes() == b"png"
