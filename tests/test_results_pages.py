@@ -1,7 +1,8 @@
 """The generated pages are what their committed records give: docs/results.md from
 docs/results/*.json (+ docs/results_reading.md), bench/README.md's table from
-bench/results/*.json. When one fails, rebuild it: `lasp results render` (after
-`lasp results publish` for a new experiment) or `lasp results bench-table`."""
+bench/results/*.json, the README's headline from the Table IV record. When one fails,
+rebuild it: `lasp results render` (after `lasp results publish` for a new experiment),
+`lasp results bench-table` or `lasp results headline`."""
 
 from __future__ import annotations
 
@@ -89,3 +90,24 @@ def test_the_table_check_fails_on_a_copy_with_a_changed_number(tmp_path: Path) -
     assert "| 1.25 |" in readme.read_text()
     path.write_text(path.read_text().replace("1.25", "1.5"))
     assert not table_is_current(readme, bench / "results")
+
+
+def test_the_readme_headline_is_the_published_table_iv(tmp_path: Path) -> None:
+    from lasp.experiment.publish import HEADLINE, rendered_headline
+
+    front = REPO / "README.md"
+    assert between(front.read_text(), *HEADLINE) == between(
+        rendered_headline(front, RECORDS), *HEADLINE), (
+        "README.md's headline is stale: `lasp results headline` rebuilds it")
+    # and the check can fail: one changed figure in a copy of the record
+    records = tmp_path / "results"
+    shutil.copytree(RECORDS, records)
+    path = records / "paper_table4.json"
+    record = json.loads(path.read_text())
+    point = record["points"][0]
+    key = next(k for k, v in point["summary"]["methods"]["zero-hold"].items()
+               if isinstance(v, float))
+    point["summary"]["methods"]["zero-hold"][key] += 0.1
+    path.write_text(json.dumps(record))
+    assert between(front.read_text(), *HEADLINE) != between(
+        rendered_headline(front, records), *HEADLINE)

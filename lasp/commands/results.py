@@ -55,6 +55,18 @@ def register(sub: argparse._SubParsersAction) -> None:
     tab.add_argument("--check", action="store_true",
                      help="write nothing; exit 1 if the table is not what the records give")
     tab.set_defaults(func=_bench_table)
+    _add_headline(rsub)
+
+
+def _add_headline(sub: argparse._SubParsersAction) -> None:
+    head = sub.add_parser(
+        "headline", help="rebuild the README's headline table from the Table IV record")
+    head.add_argument("--records", default="docs/results", help="the experiment records")
+    head.add_argument("--readme", default="README.md",
+                      help="the file whose headline markers hold the table")
+    head.add_argument("--check", action="store_true",
+                      help="write nothing; exit 1 if the table is not what the record gives")
+    head.set_defaults(func=_headline)
 
 
 def _page_args(p: argparse.ArgumentParser) -> None:
@@ -115,6 +127,18 @@ def _render(args: argparse.Namespace) -> int:
     except PublishError as exc:
         return error(str(exc))
     return _write_or_check(out, text, args.check, "lasp results render")
+
+
+def _headline(args: argparse.Namespace) -> int:
+    from ..experiment.publish import PublishError, rendered_headline
+    from ..experiment.records import RecordError
+
+    readme = Path(args.readme)
+    try:
+        text = rendered_headline(readme, Path(args.records))
+    except (PublishError, RecordError, OSError) as exc:
+        return error(f"{readme}: {exc}")
+    return _write_or_check(readme, text, args.check, "lasp results headline")
 
 
 def _bench_table(args: argparse.Namespace) -> int:

@@ -17,7 +17,7 @@ import shutil
 from pathlib import Path
 
 from .paper import paper_table
-from .records import read_json_folder
+from .records import read_json_folder, replace_between
 from .report import table
 
 # Per-run detail the page does not show and a committed copy need not carry: where the
@@ -150,3 +150,28 @@ def publish(folders: list[Path], out: Path, reading: Path | None = None,
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(render(records, out, reading))
     return written
+
+
+HEADLINE = ("<!-- headline: begin -->", "<!-- headline: end -->")
+HEADLINE_EXPERIMENT = "paper_table4"  # the paper's Orin setting: every compensator, one stream
+
+
+def headline(records: Path, name: str = HEADLINE_EXPERIMENT) -> str:
+    """The front page's table: one experiment record's paper table with where it came
+    from, so the README quotes a published run and no figure typed by hand."""
+    found = [r for r in load_records(records) if r["name"] == name]
+    if not found:
+        raise PublishError(f"{records}: no record of {name} (lasp results publish "
+                           f"runs/experiments/{name})")
+    result = found[0]
+    prov = result.get("provenance") or {}
+    return "\n".join([
+        f"From `{prov.get('command') or 'lasp experiment'}` ({prov.get('date', '?')}, "
+        f"{prov.get('machine', '?')}, commit `{(prov.get('commit') or '?')[:10]}`; "
+        f"`lasp results headline` puts it here from the record `{name}.json`):", "",
+        paper_table(result)])
+
+
+def rendered_headline(readme: Path, records: Path) -> str:
+    """The README as it should be: its headline table rebuilt from the record."""
+    return replace_between(readme.read_text(), headline(records), *HEADLINE)
