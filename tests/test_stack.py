@@ -4,6 +4,7 @@ docs/deploy.md says, and no Zenoh credentials in any environment."""
 
 from __future__ import annotations
 
+import json
 import os
 import stat
 import subprocess
@@ -140,3 +141,23 @@ def test_cli_dry_run_writes_the_stack_file(tmp_path: Path) -> None:
     doc = yaml.safe_load(out.read_text())
     assert "grafana" not in doc["services"] and "detector" in doc["services"]
     assert doc["secrets"][st.PASSWORD_SECRET]["file"] == str(tmp_path / "zenoh_password.txt")
+
+
+def test_swarm_report_prints_the_reasons_of_a_broken_run_never_its_table(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture) -> None:
+    import argparse
+
+    from lasp.commands import swarm
+
+    report = tmp_path / "report.json"
+    monkeypatch.setattr(st, "report_path", lambda doc: report)
+    monkeypatch.setattr(st, "wait_scorer", lambda name, timeout: "Complete 1 second ago")
+    (tmp_path / "lasp.yml").write_text("services: {}\n")
+    args = argparse.Namespace(stack="lasp", compose=None, dir=str(tmp_path), timeout=1.0,
+                              json=False)
+    report.write_text(json.dumps({"outcome": {"status": "partial",
+                                              "reasons": ["kalman answered no tick"]},
+                                  "methods": {}}))
+    assert swarm._report(args) == 1
+    out = capsys.readouterr()
+    assert "kalman answered no tick" in out.err and "| method |" not in out.out

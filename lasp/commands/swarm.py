@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import sys
 from pathlib import Path
 
 from . import error
@@ -126,14 +127,18 @@ def _report(args: argparse.Namespace) -> int:
     if not path.is_file():
         return error(f"the scorer ended ({ended}) without a report at {path}")
     report = json.loads(path.read_text())
+    outcome = report.get("outcome") or {}
+    status = outcome.get("status")
     if args.json:
         print(json.dumps(report, indent=1))
-    else:
-        outcome = report.get("outcome") or {}
-        print(f"{path}: {outcome.get('status')} (scorer: {ended})")
-        for method, entry in (report.get("methods") or {}).items():
-            online = entry.get("online") or {}
-            if "mAP" in online:
-                print(f"  {method:20s} online mAP {online['mAP']:.3f}  NDS {online['NDS']:.3f}")
-    return 0 if (report.get("outcome") or {}).get("status") == "complete" else 1
+    if status != "complete":  # the reasons, never a table of a broken run
+        print(f"error: {path}: the run is {status} (scorer: {ended}):", file=sys.stderr)
+        for why in outcome.get("reasons") or []:
+            print(f"  - {why}", file=sys.stderr)
+        return 1
+    if not args.json:
+        from lasp.shared.scoring.report import format_table
 
+        print(f"{path}: complete (scorer: {ended})\n")
+        print(format_table(report))
+    return 0
