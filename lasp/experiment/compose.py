@@ -247,11 +247,17 @@ def _mounts(volumes: list, project_dir: Path) -> list[tuple[str, str]]:
     return sorted(out, key=lambda m: -len(m[0]))  # longest container path first
 
 
-def _localise(value: str, mounts: list[tuple[str, str]], hosts: set[str]) -> str:
+def host_path(value: str, mounts: list[tuple[str, str]]) -> str | None:
+    """The host path of container path `value` under `mounts` (:func:`_mounts`, longest
+    first); None when no mount holds it."""
     for dst, src in mounts:
         if value == dst or value.startswith(dst + "/"):
-            value = src + value[len(dst) :]
-            break
+            return src + value[len(dst) :]
+    return None
+
+
+def _localise(value: str, mounts: list[tuple[str, str]], hosts: set[str]) -> str:
+    value = host_path(value, mounts) or value
     for host in (*hosts, "0.0.0.0"):  # tcp/router:7447 -> tcp/127.0.0.1:7447, and listen there
         value = value.replace(f"/{host}:", f"/{LOOPBACK}:")
     return value

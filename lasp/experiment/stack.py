@@ -49,7 +49,9 @@ from .compose import (
     _cpu_share_of,
     _depends,
     _environment,
+    _mounts,
     _serves,
+    host_path,
     load_compose,
 )
 
@@ -327,8 +329,9 @@ def report_path(stack: dict) -> Path:
         raise SwarmError("the stack has no scorer")
     c = [str(x).replace("$$", "$") for x in scorer["command"]]
     out = c[c.index("--out") + 1]
-    for v in sorted(scorer.get("volumes", []), key=lambda v: -len(v["target"])):
-        t = v["target"].rstrip("/")
-        if v.get("type") == "bind" and (out == t or out.startswith(t + "/")):
-            return Path(v["source"].replace("$$", "$") + out[len(t):]) / "report.json"
-    raise SwarmError(f"the scorer's --out {out} is on no bind mount")
+    binds = [{"source": v["source"].replace("$$", "$"), "target": v["target"]}
+             for v in scorer.get("volumes", []) if v.get("type") == "bind"]
+    host = host_path(out, _mounts(binds, Path("/")))
+    if host is None:
+        raise SwarmError(f"the scorer's --out {out} is on no bind mount")
+    return Path(host) / "report.json"
