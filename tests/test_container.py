@@ -13,16 +13,16 @@ from __future__ import annotations
 import json
 import os
 import shutil
-import socket
 import subprocess
 import uuid
 from pathlib import Path
 
 import pytest
-from helpers.docker_engine import engine_error
+from helpers.docker_engine import require_engine
 from helpers.prometheus import prom_query, wait_until_scraped
 from helpers.reports import compensator_rows
 from helpers.world import make_world
+from helpers.zenoh import free_port
 
 from lasp.experiment.compose import REPO
 
@@ -44,16 +44,8 @@ def _compose_cmd() -> list[str]:
     return ["docker", "compose"]
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def test_docker_compose_up_runs_the_topology_in_containers(tmp_path: Path) -> None:
-    why = engine_error()
-    if why is not None:
-        pytest.skip(f"no Docker engine: {why}")
+    require_engine()
     world = make_world(tmp_path / "world", scenes=2, duration=6.0, width=160, height=90,
                        split_val=0.5)
     runs = tmp_path / "runs"
@@ -62,7 +54,7 @@ def test_docker_compose_up_runs_the_topology_in_containers(tmp_path: Path) -> No
     models.mkdir()
     project = f"lasp-test-{uuid.uuid4().hex[:8]}"
     run = "container"
-    prom_port = _free_port()
+    prom_port = free_port()
     env = os.environ | {
         "LASP_RUN": run,
         "LASP_DETECTOR": "replay",  # the noisy-GT results the one-shot inputs service writes
@@ -72,7 +64,7 @@ def test_docker_compose_up_runs_the_topology_in_containers(tmp_path: Path) -> No
         "LASP_MODELS_HOST": str(models),
         "LASP_UID": str(os.getuid()),
         "LASP_GID": str(os.getgid()),
-        "LASP_ROUTER_PORT": str(_free_port()),
+        "LASP_ROUTER_PORT": str(free_port()),
         "LASP_PROMETHEUS_PORT": str(prom_port),
         "COMPOSE_PROJECT_NAME": project,
     }

@@ -24,7 +24,7 @@ from pathlib import Path
 
 import pytest
 from helpers.bench_run import failures, start_bench
-from helpers.docker_engine import engine_error
+from helpers.docker_engine import require_engine
 from helpers.prometheus import wait_until_scraped
 from helpers.reports import compensator_rows
 from helpers.world import make_world
@@ -71,9 +71,7 @@ def _edge_nodes() -> list[str]:
 
 
 def test_docker_stack_deploy_runs_the_topology_on_a_single_node_swarm(tmp_path: Path) -> None:
-    why = engine_error()
-    if why is not None:
-        pytest.skip(f"no Docker engine: {why}")
+    require_engine()
     world = make_world(tmp_path / "world", scenes=2, duration=6.0, width=160, height=90,
                        split_val=0.5)
 

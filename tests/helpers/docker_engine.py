@@ -6,6 +6,8 @@ from __future__ import annotations
 import shutil
 import subprocess
 
+import pytest
+
 
 def engine_error() -> str | None:
     """Why no Docker engine is usable (None: `docker info` works)."""
@@ -20,3 +22,10 @@ def engine_error() -> str | None:
         lines = (res.stderr or res.stdout).strip().splitlines()
         return lines[-1] if lines else f"docker info exited with code {res.returncode}"
     return None
+
+
+def require_engine() -> None:
+    """Skip the calling test, with the reason, when no Docker engine answers."""
+    why = engine_error()
+    if why is not None:
+        pytest.skip(f"no Docker engine: {why}")
