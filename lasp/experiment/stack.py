@@ -138,6 +138,58 @@ def _ids(user: object) -> tuple[str, str]:
     return uid, gid or uid
 
 
+def selected(all_services: Mapping[str, dict], services: Sequence[str] | None,
+             compose: Path) -> list[str]:
+    """The names in `services` (default: every service of the file); ComposeError naming
+    any that the file does not have, so a typo never deploys a smaller topology."""
+    names = list(all_services) if services is None else list(services)
+    unknown = [n for n in names if n not in all_services]
+    if unknown:
+        raise ComposeError(f"no services {unknown} in {compose.name} (there: {list(all_services)})")
+    return names
+
+
+def session_env(svc: dict) -> tuple[dict[str, str], list[str]]:
+    """A service's environment under an orchestrator, and the secrets it must mount at
+    SECRETS_MOUNT (none for a service with no Zenoh session): every credential variable
+    replaced by the secrets' files, shared memory off (no shared IPC namespace)."""
+    senv = _environment(svc)
+    zenoh = "LASP_ZENOH_MODE" in senv
+    for k in _AUTH_ENV:
+        senv.pop(k, None)
+    if not zenoh:
+        return senv, []
+    senv["LASP_ZENOH_SHM"] = "false"  # no shared IPC namespace under an orchestrator: TCP
+    senv["LASP_ZENOH_USER"] = ZENOH_USER
+    senv["LASP_ZENOH_PASSWORD_FILE"] = f"{SECRETS_MOUNT}/{PASSWORD_SECRET}"
+    mounted = [PASSWORD_SECRET]
+    if senv.get("LASP_ZENOH_MODE") == "router":
+        mounted.append(USERS_SECRET)
+        senv["LASP_ZENOH_AUTH_FILE"] = f"{SECRETS_MOUNT}/{USERS_SECRET}"
+    return senv, mounted
+
+
+def router_wait(svc: dict, all_services: Mapping[str, dict]) -> tuple[str, int] | None:
+    """(service, port) that `svc` must find accepting TCP before its command starts: its
+    first dependency that must be healthy and listens on a port (the router), else None."""
+    for dep, cond in _depends(svc).items():
+        port = _listen_port(all_services.get(dep, {}))
+        if cond == "service_healthy" and port is not None:
+            return dep, port
+    return None
+
+
+def placement_role(name: str, all_services: Mapping[str, dict]) -> str | None:
+    """EDGE for the detector and the one-shots that feed it (they share its files),
+    "manager" for the router and the scorer (the report lands on a known node), else None."""
+    feeds = {dep: n for n, s in all_services.items() for dep, cond in _depends(s).items()
+             if cond == "service_completed_successfully"}
+    if _serves(all_services[feeds.get(name, name)], "detector"):
+        return EDGE
+    svc = all_services[name]
+    return "manager" if _serves(svc, "router") or _serves(svc, "scorer") else None
+
+
 def stack_doc(compose: Path = DEFAULT_COMPOSE, env: Mapping[str, str] | None = None, *,
               secret_files: Mapping[str, Path] | None = None,
               services: Sequence[str] | None = None, project_dir: Path | None = None) -> dict:
@@ -148,14 +200,8 @@ def stack_doc(compose: Path = DEFAULT_COMPOSE, env: Mapping[str, str] | None = N
     doc = load_compose(compose, env)
     project_dir = (project_dir or compose.parent).resolve()
     all_services = doc["services"]
-    names = list(all_services) if services is None else list(services)
-    unknown = [n for n in names if n not in all_services]
-    if unknown:
-        raise ComposeError(f"no services {unknown} in {compose.name} (there: {list(all_services)})")
+    names = selected(all_services, services, compose)
     named = set(doc.get("volumes") or {})
-    # one-shots (needed complete) go where the services that need them go
-    feeds = {dep: n for n, s in all_services.items() for dep, cond in _depends(s).items()
-             if cond == "service_completed_successfully"}
     if secret_files is None:
         secret_files = {s: project_dir / ".cache" / "swarm" / f"{s}.txt"
                         for s in (USERS_SECRET, PASSWORD_SECRET)}
@@ -164,27 +210,14 @@ def stack_doc(compose: Path = DEFAULT_COMPOSE, env: Mapping[str, str] | None = N
         svc = all_services[name]
         out: dict = {k: v for k, v in svc.items() if k not in _DROPPED}
         command = _command(svc)
-        senv = _environment(svc)
-        zenoh = "LASP_ZENOH_MODE" in senv
-        for k in _AUTH_ENV:
-            senv.pop(k, None)
-        if zenoh:
-            senv["LASP_ZENOH_SHM"] = "false"  # no shared IPC namespace under swarm: TCP
+        senv, mounted = session_env(svc)
+        if mounted:
             uid, gid = _ids(svc.get("user"))
-            mounted = [{"source": PASSWORD_SECRET, "target": PASSWORD_SECRET,
-                        "uid": uid, "gid": gid, "mode": 0o400}]
-            senv["LASP_ZENOH_USER"] = ZENOH_USER
-            senv["LASP_ZENOH_PASSWORD_FILE"] = f"{SECRETS_MOUNT}/{PASSWORD_SECRET}"
-            if senv.get("LASP_ZENOH_MODE") == "router":
-                mounted.append({"source": USERS_SECRET, "target": USERS_SECRET,
-                                "uid": uid, "gid": gid, "mode": 0o400})
-                senv["LASP_ZENOH_AUTH_FILE"] = f"{SECRETS_MOUNT}/{USERS_SECRET}"
-            out["secrets"] = mounted
-        for dep, cond in _depends(svc).items():
-            port = _listen_port(all_services.get(dep, {}))
-            if cond == "service_healthy" and port is not None and command:
-                command = ["python", "-c", WAIT_PY, dep, str(port), *command]
-                break
+            out["secrets"] = [{"source": s, "target": s, "uid": uid, "gid": gid, "mode": 0o400}
+                              for s in mounted]
+        wait = router_wait(svc, all_services)
+        if wait is not None and command:
+            command = ["python", "-c", WAIT_PY, wait[0], str(wait[1]), *command]
         if command:
             out["command"] = command
         if senv:
@@ -199,11 +232,9 @@ def stack_doc(compose: Path = DEFAULT_COMPOSE, env: Mapping[str, str] | None = N
         share = _cpu_share_of(svc)
         if share is not None and float(share) > 0:
             deploy["resources"] = {"limits": {"cpus": share}}
-        placed = feeds.get(name, name)
-        if _serves(all_services[placed], "detector"):
-            deploy["placement"] = {"constraints": [ON_EDGE]}
-        elif _serves(svc, "router") or _serves(svc, "scorer"):
-            deploy["placement"] = {"constraints": [ON_MANAGER]}
+        role = placement_role(name, all_services)
+        if role is not None:
+            deploy["placement"] = {"constraints": [ON_EDGE if role == EDGE else ON_MANAGER]}
         if _serves(svc, "scorer"):
             deploy["restart_policy"] = {"condition": "none"}  # the one-shot report job
         out["deploy"] = deploy

@@ -1,0 +1,140 @@
+# Generated from docker-compose.yml by `lasp kube render` (lasp/experiment/kube.py): edit that file, not this one.
+apiVersion: batch/v1
+kind: Job
+metadata:
+  name: scorer
+  namespace: lasp
+  labels:
+    app.kubernetes.io/name: scorer
+    app.kubernetes.io/part-of: lasp-stream
+spec:
+  backoffLimit: 0
+  template:
+    metadata:
+      labels:
+        app.kubernetes.io/name: scorer
+        app.kubernetes.io/part-of: lasp-stream
+    spec:
+      automountServiceAccountToken: false
+      enableServiceLinks: false
+      shareProcessNamespace: true
+      securityContext:
+        runAsUser: 10001
+        runAsGroup: 10001
+        fsGroup: 10001
+        fsGroupChangePolicy: OnRootMismatch
+      affinity:
+        nodeAffinity:
+          requiredDuringSchedulingIgnoredDuringExecution:
+            nodeSelectorTerms:
+            - matchExpressions:
+              - key: node-role.kubernetes.io/control-plane
+                operator: Exists
+      tolerations:
+      - key: node-role.kubernetes.io/control-plane
+        operator: Exists
+        effect: NoSchedule
+      initContainers:
+      - name: wait-for-router
+        image: lasp-stream:latest
+        imagePullPolicy: IfNotPresent
+        command:
+        - python
+        - -c
+        - |
+          import os, socket, sys, time
+          while True:
+              try:
+                  socket.create_connection((sys.argv[1], int(sys.argv[2])), 2).close()
+                  break
+              except OSError:
+                  time.sleep(0.5)
+          os.execvp(sys.argv[3], sys.argv[3:])
+        - router
+        - '7447'
+        - 'true'
+      containers:
+      - name: scorer
+        image: lasp-stream:latest
+        imagePullPolicy: IfNotPresent
+        args:
+        - lasp
+        - serve
+        - scorer
+        - --out
+        - /runs/bench
+        - --grace-ms
+        - '50'
+        - --metrics-port
+        - '9101'
+        env:
+        - name: LASP_RUN
+          value: bench
+        - name: LASP_DATA
+          value: /data
+        - name: LASP_ZENOH_MODE
+          value: client
+        - name: LASP_ZENOH_CONNECT
+          value: tcp/router:7447
+        - name: LASP_ZENOH_MULTICAST
+          value: 'false'
+        - name: LASP_ZENOH_LEASE_MS
+          value: '1000'
+        - name: LASP_ZENOH_SHM
+          value: 'false'
+        - name: LASP_DETECTOR_LABEL
+          value: ''
+        - name: LASP_LIVE_EVERY
+          value: '5'
+        - name: LASP_ZENOH_USER
+          value: lasp
+        - name: LASP_ZENOH_PASSWORD_FILE
+          value: /run/secrets/zenoh_password
+        ports:
+        - name: metrics
+          containerPort: 9101
+          protocol: TCP
+        volumeMounts:
+        - name: data
+          mountPath: /data
+          readOnly: true
+        - name: runs
+          mountPath: /runs
+        - name: zenoh-auth
+          mountPath: /run/secrets
+          readOnly: true
+      volumes:
+      - name: data
+        hostPath:
+          path: /srv/lasp/data/synth
+          type: Directory
+      - name: runs
+        hostPath:
+          path: /srv/lasp/runs
+          type: DirectoryOrCreate
+      - name: zenoh-auth
+        secret:
+          secretName: zenoh-auth
+          defaultMode: 288
+          items:
+          - key: zenoh_password
+            path: zenoh_password
+      restartPolicy: Never
+---
+apiVersion: v1
+kind: Service
+metadata:
+  name: scorer
+  namespace: lasp
+  labels:
+    app.kubernetes.io/name: scorer
+    app.kubernetes.io/part-of: lasp-stream
+spec:
+  type: ClusterIP
+  selector:
+    app.kubernetes.io/name: scorer
+  ports:
+  - name: metrics
+    port: 9101
+    targetPort: metrics
+    protocol: TCP
