@@ -15,8 +15,10 @@ before any training is spent on it.
 
 A variant is comma-separated tokens: `rN` (reach bound N m), `pred` (gate at the
 predicted position), `dtN` (oldest entry N s), `nogate` (decode without the motion
-gate, which zeroes the velocity of boxes the attribute head calls standing); the
-checkpoint's own setting is `base`.
+gate, which zeroes the velocity of boxes the attribute head calls standing), `gainX`
+(the learned blend's gain forced to X: `gain1` is the raw displacement rate, `gain0` the
+entry's own velocity), `nores` (the content residual dropped); the checkpoint's own
+setting is `base`.
 """
 
 from __future__ import annotations
@@ -24,6 +26,10 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import math
+
+import torch
+from torch import nn
 
 from lasp.shared.data.reader import Dataset
 from lasp.shared.model import load_checkpoint
@@ -42,6 +48,10 @@ def parse_variant(text: str) -> dict[str, object]:
             continue
         if token == "nogate":
             out["motion_gate"] = False
+        elif token == "nores":
+            out["no_residual"] = True
+        elif token.startswith("gain"):
+            out["gain"] = float(token[4:])
         elif token == "pred":
             out["gate_on_prediction"] = True
         elif token.startswith("r"):
@@ -50,8 +60,32 @@ def parse_variant(text: str) -> dict[str, object]:
             out["max_dt_s"] = float(token[2:])
         else:
             raise SystemExit(f"variant {text!r}: unknown token {token!r} "
-                             "(rN, pred, dtN, nogate, base)")
+                             "(rN, pred, dtN, gainX, nores, nogate, base)")
     return out
+
+
+class ConstantLogit(nn.Module):
+    """Stands in for the blend's gate MLP: the same gain for every query."""
+
+    def __init__(self, gain: float) -> None:
+        super().__init__()
+        g = min(max(gain, 1e-6), 1 - 1e-6)
+        self.logit = math.log(g / (1 - g))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return torch.full((*x.shape[:-1], 1), self.logit, dtype=x.dtype, device=x.device)
+
+
+def apply_variant(head: VelocityFromMotion, settings: dict[str, object]) -> None:
+    """Set the association attributes, and the gain / residual overrides, on one head."""
+    for key, value in settings.items():
+        if key == "gain":
+            head.gate = ConstantLogit(float(value))  # type: ignore[arg-type]
+        elif key == "no_residual":
+            head.register_forward_pre_hook(
+                lambda _m, a: (a[0], a[1], torch.zeros_like(a[2]), a[3]))
+        else:
+            setattr(head, key, value)
 
 
 def main() -> int:
@@ -76,8 +110,7 @@ def main() -> int:
         if "motion_gate" in settings:
             model.cfg = dataclasses.replace(model.cfg, motion_gate=settings.pop("motion_gate"))
         for head in heads:
-            for key, value in settings.items():
-                setattr(head, key, value)
+            apply_variant(head, settings)
         entry = evaluate(model, ds, [spec])["intervals"][spec.label]
         results[name] = entry
         by_speed = entry["breakdown"].get("by_speed") or {}
