@@ -45,7 +45,7 @@ from lasp.shared.bus import BusConfig
 from lasp.shared.clock import now_us
 from lasp.shared.detectors.worker import FrameAccount
 from lasp.shared.images import decode_jpeg
-from lasp.shared.messages import Detections, Frame
+from lasp.shared.messages import STARTED, Detections, Frame
 from lasp.shared.node import Node, NodeConfig, node_spec
 from lasp.shared.topics import NAME
 
@@ -291,7 +291,8 @@ class DetectorClient:
                       "dropped": self.frames_account.dropped,
                       "compute_ms": round((w_end - frame.taken_us) / 1e3, 3),
                       "clock_offset_us": self.clock_offset_us,
-                      "description": self.description},
+                      "description": self.description,
+                      STARTED: self.frames_account.started_us},
             )
             self._out.put(det)
             self.frames_account.processed += 1
@@ -311,7 +312,8 @@ class DetectorClient:
 
     def counts(self) -> dict[str, int]:
         """What the end of stream reports (the built-in worker's counts)."""
-        return {"processed": self.sent, "dropped": self.dropped}
+        return {"processed": self.sent, "dropped": self.dropped,
+                STARTED: self.frames_account.started_us}
 
     def _require_node(self) -> Node:
         if self._node is None:

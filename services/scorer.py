@@ -88,7 +88,8 @@ def run(args: argparse.Namespace) -> int:
         for ev in node.backlog():  # arrived before a stop: logged all the same
             _record(rec, ev)
         alive = sorted(node.alive.alive) if node.alive else []
-        writer.append_meta({"finished": sorted(rec.finished), "alive_at_end": alive})
+        writer.append_meta({"finished": sorted(rec.finished), "alive_at_end": alive,
+                            "received": dict(rec.received)})
         writer.sync()
         report = score_and_report(out / "run.log", ds, args.grace_ms, out)
         gauges.set_from(report)

@@ -49,11 +49,16 @@ from .message_fields import (
 
 CONTROL_OPS = ("end_of_stream", "shutdown")
 NONE = -1  # Stream.t0 / Stream.seq when no detection was available yet
+# Detections.info and a worker's end-of-stream counts: the wall time (µs) its process
+# started. `seq` counts from 0 in each process, so (worker, started_us, seq) names a result
+# also across a restart (shared/scoring/records.py).
+STARTED = "started_us"
 
 __all__ = [
     "CONTROL_OPS",
     "NONE",
     "SCHEMA_VERSION",
+    "STARTED",
     "Camera",
     "ClockProbe",
     "ClockReply",

@@ -43,6 +43,12 @@ log = logging.getLogger("lasp.services")
 FLUSH_S = 0.2  # time for reliable messages to leave before a session closes
 HARNESS = ("control", "alive", "warmup")  # every node's own families, where its role has them
 FOLLOWERS = ("detector", "compensator", "scorer")  # roles whose run ends with the replayer's
+# How long a follower cut off from the router (its own liveliness token gone: a router
+# restart, a network cut) waits for its link before it ends its run. While it is cut off,
+# the replayer's absence says nothing about the replayer, so the upstream timeout does not
+# run: under an orchestrator a router restart takes the engine's restart delay, the
+# container's start and the redial (5.2 s measured under Docker Swarm, past the 5 s default).
+LINK_WAIT_S = 60.0
 
 
 def node_spec(role: str, subscribes: tuple[str, ...] = (),
@@ -119,7 +125,8 @@ class Node:
         self.lost = threading.Event()  # the replayer was gone longer than upstream_timeout
         self.upstream_timeout = config.upstream_timeout
         self._follows = spec.role in FOLLOWERS and name != REPLAYER
-        self._gone_since: float | None = None
+        self._gone_since: float | None = None  # the replayer's token went (monotonic s)
+        self._cut_off_since: float | None = None  # this node's own token went: no link
         self.alive: AliveWatcher | None = None
         self._alive_lock = threading.Lock()  # the listeners, the events flag and _seen
         self._alive_listeners: list[Callable[[str, bool], None]] = []
@@ -163,6 +170,8 @@ class Node:
                 fn(service, up)
             except Exception:
                 log.exception("liveliness listener failed")
+        if service == self.name and self._follows:
+            self._own_token(up)
         if service == REPLAYER and self._follows:
             if up:
                 if self._gone_since is not None:
@@ -174,13 +183,34 @@ class Node:
                 log.warning("the replayer is gone; waiting %.1f s for it", self.upstream_timeout)
         self._inbox.wake()
 
+    def _own_token(self, up: bool) -> None:
+        """This node's own token went (it lost its router) or came back (the link is up)."""
+        now = time.monotonic()
+        if not up:
+            self._cut_off_since = now
+            log.warning("cut off from the router; waiting up to %.0f s for the link",
+                        LINK_WAIT_S)
+            return
+        if self._cut_off_since is not None:
+            log.info("the link to the router is back after %.1f s", now - self._cut_off_since)
+        self._cut_off_since = None
+        if self._gone_since is not None:  # not back with the link: gone from now on
+            self._gone_since = now
+
     def _upstream_lost(self) -> bool:
-        """The replayer has been gone for longer than `upstream_timeout` (then `lost` is set)."""
-        since = self._gone_since
-        if since is not None and not self.ended.is_set() and not self.lost.is_set() and (
-                time.monotonic() - since > self.upstream_timeout):
+        """The replayer has been gone for longer than `upstream_timeout` while this node's
+        link was up, or the link has been down for longer than LINK_WAIT_S (then `lost`
+        is set)."""
+        since, cut = self._gone_since, self._cut_off_since
+        if since is None or self.ended.is_set() or self.lost.is_set():
+            return self.lost.is_set()
+        now = time.monotonic()
+        if cut is not None and now - cut > LINK_WAIT_S:
+            log.warning("cut off from the router for %.1f s: ending", now - cut)
+            self.lost.set()
+        elif cut is None and now - since > self.upstream_timeout:
             log.warning("the replayer has been gone %.1f s without its end of stream: ending",
-                        time.monotonic() - since)
+                        now - since)
             self.lost.set()
         return self.lost.is_set()
 

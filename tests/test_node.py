@@ -216,3 +216,31 @@ def test_a_stopped_loop_leaves_its_backlog(world) -> None:
         assert wait_for(lambda: len(node._inbox) == 3, 10)
         assert [e.message.index for e in node.backlog()] == [0, 1, 2]
         assert list(node.backlog()) == []
+
+
+def test_a_node_cut_off_from_its_router_waits_for_the_link_not_the_upstream_timeout() -> None:
+    """The router goes for far longer than the upstream timeout and comes back (an engine
+    restarting it): the node saw its own token go with everyone's, so the replayer's
+    absence meanwhile says nothing and its run goes on. The replayer gone while the link
+    is up still ends it after the timeout."""
+    port = free_port()
+    router = BusConfig(mode="router", listen=(endpoint(port),), connect=(),
+                       multicast_scouting=False)
+    client = BusConfig(mode="client", connect=(endpoint(port),), multicast_scouting=False)
+    config = NodeConfig(run=RUN, bus=client, log_level="WARNING", upstream_timeout=0.3)
+    first = Bus(router, RUN, "router")
+    with Bus(client, RUN, "replayer") as replayer, Node(config, "compensator-x", COMP) as node:
+        assert node.alive.wait("replayer", True, 10)
+        got: list = []
+        th = _collect(node, got)
+        first.close()  # the router is gone, and with it every token the node saw
+        assert node.alive.wait("compensator-x", False, 10)
+        time.sleep(1.5)  # the router stays away 5x the upstream timeout
+        with Bus(router, RUN, "router"):
+            assert node.alive.wait("replayer", True, 20)
+            assert node.alive.wait("compensator-x", True, 10)
+            assert th.is_alive() and not node.lost.is_set()
+            replayer.close()  # now the replayer goes while the link is up
+            assert wait_for(node.lost.is_set, 10)
+            th.join(10)
+            assert not th.is_alive()

@@ -7,9 +7,13 @@ from helpers.messages import T
 
 from lasp.shared import messages as m
 from lasp.shared.boxes import Boxes
-from lasp.shared.scoring.outages import find_outages, missing_times
+from lasp.shared.messages import STARTED
+from lasp.shared.scoring.framing import LogRecord
+from lasp.shared.scoring.ledger import detection_ledger
+from lasp.shared.scoring.outages import find_outages, missed_detections, missing_times
 from lasp.shared.scoring.outcome import run_outcome
-from lasp.shared.scoring.records import RunData
+from lasp.shared.scoring.records import RunData, parse_records
+from lasp.shared.scoring.runlog import RunLogWriter
 
 W0 = 1_700_000_000_000_000
 DT = 83_333
@@ -118,3 +122,55 @@ def test_a_looped_playback_is_not_counted_as_lost_ticks() -> None:
     run.controls[0] = (end, m.Control(op="end_of_stream", sender="replayer", wall=end,
                                       counts={"ticks": 120}))
     assert run_outcome(run, [], None, ["zero-hold"])["status"] == "complete"
+
+
+RESTARTED = W0 + 30 * DT  # when the engine started the detector again
+
+
+def _restarted_worker() -> list[LogRecord]:
+    """Ten results of a detector's first process, eight of the one the engine restarted
+    (seq from 0 again), and one of the first re-delivered (a repeat)."""
+    records = []
+    for started, seqs, at in ((W0 - 60_000_000, range(10), 0), (RESTARTED, range(8), 40)):
+        for k in seqs:
+            i = at + k
+            det = m.Detections(worker="detector-0", seq=k, detector="x", scene="s1", index=i,
+                               t0=T + i * DT, w_frame=W0, w_recv=W0, w_start=W0, w_end=W0,
+                               boxes=Boxes.empty(), info={STARTED: started})
+            records.append(LogRecord(W0 + i * DT + 100, "lasp/r/detections/detector-0",
+                                     m.encode(det)))
+    return [*records, records[3]]
+
+
+def test_a_worker_the_engine_restarted_is_a_new_stream_not_repeats() -> None:
+    """A killed and restarted detector numbers its results from 0 again; each of its
+    processes is a stream of its own (Detections.info `started_us`): its new results are
+    neither dropped as repeats of the old ones nor counted as missing."""
+    second = RESTARTED
+    run = parse_records(_restarted_worker())
+    assert len(run.detections) == 18 and run.duplicates == 1
+    assert missed_detections(run).size == 0
+    # the end of stream speaks for the process that sent it: all of its 8 arrived
+    run.controls.append((W0 + 60 * DT, m.Control(
+        op="end_of_stream", sender="detector-0", wall=W0 + 60 * DT,
+        counts={"processed": 8, "dropped": 0, STARTED: second})))
+    out = run_outcome(run, [], None, [])
+    assert not any("detections never reached" in r for r in out["reasons"]), out
+    # one of the second process' results lost on the way is found as before
+    del run.detections[12]
+    assert missed_detections(run).size == 1
+
+
+def test_the_ledger_holds_what_reached_the_scorer_against_the_report(tmp_path) -> None:
+    """Received 19 (one a repeat): a report that counts 18 lost none, one that counts only
+    the first process' 10 (repeats by the old rule) lost 8."""
+    with RunLogWriter(tmp_path / "run.log") as log:
+        for rec in _restarted_worker():
+            log.append(rec.topic, rec.payload, rec.recv_wall)
+    report = {"log": {"received": {"detections": 19, "ticks": 60}},
+              "workers": {"detector-0": {"frames_processed": 18}}}
+    ledger = detection_ledger(tmp_path / "run.log", report)
+    assert ledger.to_dict() == {"received": 19, "logged": 19, "repeats": 1, "counted": 18,
+                                "lost": 0}
+    report["workers"]["detector-0"]["frames_processed"] = 10
+    assert detection_ledger(tmp_path / "run.log", report).lost == 8

@@ -27,7 +27,7 @@ from ..compute_process import ComputeProcess, ComputeProcessDied, compute_cpus, 
 from ..compute_thread import ComputeThread
 from ..cpu_budget import DEFAULT_PERIOD_US, default_threads
 from ..cpu_meter import ShareMeter
-from ..messages import Detections, Frame
+from ..messages import STARTED, Detections, Frame
 from ..profiles import NO_PROFILE, LatencyProfile, load_profile
 from ..settings import DETECTOR, WORKER
 from ..throttle import limit_cpu
@@ -227,6 +227,8 @@ class FrameAccount:
     processed: int = 0
     failed: int = 0
     skipped_now: int = field(default=0, repr=False)
+    # this process' start: a worker the engine restarted numbers its results from 0 again
+    started_us: int = field(default_factory=now_us)
 
     def take(self, scene: str, index: int) -> bool:
         """Account for a frame; True if it starts a new scene (the plugin must reset)."""
@@ -298,6 +300,7 @@ class DetectionWorker:
                 "profile": self.profile.name if self.profile else "",
                 "rate": self.rate,  # the playback rate the profile was dilated by
                 "description": self.description,
+                STARTED: self.frames.started_us,
             },
         )
         self.frames.processed += 1
@@ -305,7 +308,8 @@ class DetectionWorker:
 
     def counts(self) -> dict[str, int]:
         """What the end of stream reports."""
-        return {"processed": self.frames.processed, "dropped": self.frames.dropped}
+        return {"processed": self.frames.processed, "dropped": self.frames.dropped,
+                STARTED: self.frames.started_us}
 
     def close(self) -> None:
         self.runner.close()

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..contract import REPLAYER, SCORER
-from .records import RunData
+from .records import RunData, source_of
 
 STALL_MIN_S = 2.0  # a result gap shorter than this is never a stall
 STALL_FACTOR = 8.0  # ... nor one shorter than this many median gaps
@@ -132,10 +132,10 @@ def missing_times(seq: np.ndarray, recv: np.ndarray) -> np.ndarray:
     return np.interp(missing, seq, recv).astype(np.int64)
 
 
-def _gaps(items: list[tuple[str, int, int]]) -> np.ndarray:
+def _gaps(items: list[tuple[object, int, int]]) -> np.ndarray:
     """Interpolated receive times of the sequence numbers missing per stream, from
     (stream, sequence number, receive time) triples (the first receipt of each counts)."""
-    per: dict[str, dict[int, int]] = {}
+    per: dict[object, dict[int, int]] = {}
     for stream, seq, recv in items:
         per.setdefault(stream, {}).setdefault(seq, recv)
     parts = [missing_times(np.array(sorted(d)), np.array([d[k] for k in sorted(d)]))
@@ -149,8 +149,9 @@ def missed_ticks(run: RunData) -> np.ndarray:
 
 
 def missed_detections(run: RunData) -> np.ndarray:
-    """Estimated receive times of the detections missing between received ones (per worker)."""
-    return _gaps([(d.worker, d.seq, r) for r, d in run.detections])
+    """Estimated receive times of the detections missing between received ones (per run of
+    each worker: a restarted one numbers its results from 0 again)."""
+    return _gaps([(source_of(d), d.seq, r) for r, d in run.detections])
 
 
 def find_outages(run: RunData) -> list[Outage]:

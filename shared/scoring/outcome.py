@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from ..contract import REPLAYER, compensator_name
 from .outages import Outage, missed_detections, missed_ticks
-from .records import RunData, finished_senders, replayer_counts
+from .records import STARTED, RunData, finished_senders, replayer_counts, source_of
 
 COMPLETE, PARTIAL, FAILED = "complete", "partial", "failed"
 
@@ -56,12 +56,14 @@ def run_outcome(run: RunData, outages: list[Outage], error: str | None,
 
 
 def _unreceived_detections(run: RunData) -> int:
-    """Results a worker says it sent (its end of stream) that the log does not hold."""
-    got: dict[str, set[int]] = {}
+    """Results a worker says it sent (its end of stream) that the log does not hold; the
+    end of stream speaks for the run of the worker that sent it (`started_us`)."""
+    got: dict[tuple[str, int], set[int]] = {}
     for _, d in run.detections:
-        got.setdefault(d.worker, set()).add(d.seq)
+        got.setdefault(source_of(d), set()).add(d.seq)
     lost = 0
     for _, c in run.controls:
-        if c.op == "end_of_stream" and "processed" in c.counts and c.sender in got:
-            lost += max(0, int(c.counts["processed"]) - len(got[c.sender]))
+        source = (c.sender, int(c.counts.get(STARTED, 0)))
+        if c.op == "end_of_stream" and "processed" in c.counts and source in got:
+            lost += max(0, int(c.counts["processed"]) - len(got[source]))
     return lost

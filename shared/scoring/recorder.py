@@ -9,6 +9,7 @@ counts them the same way).
 from __future__ import annotations
 
 import threading
+from collections import defaultdict
 from collections.abc import Callable
 
 import msgpack
@@ -33,6 +34,9 @@ class Recorder:
         self.producers: set[str] = set()
         self._on_first_tick = on_first_tick
         self._seen_tick = False
+        # per kind, as they arrived (the meta at the end of the log keeps it): what reached
+        # the scorer, to hold the log and the report against (ledger.py)
+        self.received: dict[str, int] = defaultdict(int)
         tm = telemetry
         self._logged = tm.counter("lasp_scorer_records_total", "Records appended to the run log",
                                   ["kind"])
@@ -53,9 +57,9 @@ class Recorder:
         try:
             msg = decode(payload)
         except MessageError:
-            self._logged.labels(kind="malformed").inc()
+            self._count("malformed")
             return
-        self._logged.labels(kind=type(msg).__name__.lower()).inc()
+        self._count(type(msg).__name__.lower())
         if isinstance(msg, Control) and msg.op == "end_of_stream":
             if msg.sender == REPLAYER:
                 self.replayer_done.set()
@@ -73,6 +77,10 @@ class Recorder:
             self._seen_tick = True
             if self._on_first_tick is not None:
                 self._on_first_tick()
+
+    def _count(self, kind: str) -> None:
+        self.received[kind] += 1
+        self._logged.labels(kind=kind).inc()
 
     def on_alive(self, service: str, up: bool) -> None:
         """Log a liveliness change (outages are found from these when the log is scored)."""

@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 import msgpack
 
 from ..contract import REPLAYER
-from ..messages import Control, Detections, MessageError, Stream, Tick, decode
+from ..messages import STARTED, Control, Detections, MessageError, Stream, Tick, decode
 from ..topics import family
 from .runlog import META_TOPIC, LogRecord, meta_of
 
@@ -90,12 +90,22 @@ def _malformed_key(topic: str) -> str:
         return topic
 
 
+def source_of(det: Detections) -> tuple[str, int]:
+    """Which run of which worker sent `det`: (worker, its process' start wall time, µs).
+
+    A worker numbers its results from 0 in each process (`seq`), so one the engine
+    restarted (a killed container, `docker kill`) numbers them again: each run of the
+    worker is a stream of its own, or its new results would look like repeats of the
+    old ones. Logs from before the stamp existed read as one run (0)."""
+    return det.worker, int(det.info.get(STARTED, 0))
+
+
 def _identity(msg: object) -> tuple | None:
     """What makes a message a repeat (a re-delivered sample), or None if it cannot be one."""
     if isinstance(msg, Tick):
         return ("tick", msg.scene, msg.t)
     if isinstance(msg, Detections):
-        return ("det", msg.worker, msg.seq)
+        return ("det", *source_of(msg), msg.seq)
     if isinstance(msg, Stream):
         return ("stream", msg.method, msg.scene, msg.t)
     return None

@@ -35,6 +35,7 @@ def score_and_report(log_path: Path, ds: Dataset, grace_ms: float, out: Path) ->
         controls=[{"op": c.op, "sender": c.sender, "counts": c.counts} for _, c in run.controls],
         finished=run.meta.get("finished"),
         alive_at_end=run.meta.get("alive_at_end"),
+        received=run.meta.get("received"),
     )
     report = replace(score_run(run, ds, grace_ms), source=source)
     write_report(report, out, worker_latencies_ms(run))

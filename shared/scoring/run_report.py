@@ -24,17 +24,22 @@ class LogSummary:
     skipped: int = 0  # damaged stretches of the log skipped (each up to the next valid record)
     skipped_bytes: int = 0
     skipped_offsets: list[int] = field(default_factory=list)  # byte offsets, the first 20
+    # what the live scorer counted as it arrived, per kind (None: the log does not say)
+    received: dict[str, int] | None = None
 
     def to_dict(self) -> dict:
+        log = {
+            "path": self.path,
+            "records": self.records,
+            "torn_tail_bytes": self.torn_tail_bytes,
+            "skipped": self.skipped,
+            "skipped_bytes": self.skipped_bytes,
+            "skipped_offsets": self.skipped_offsets,
+        }
+        if self.received is not None:
+            log["received"] = self.received
         return {
-            "log": {
-                "path": self.path,
-                "records": self.records,
-                "torn_tail_bytes": self.torn_tail_bytes,
-                "skipped": self.skipped,
-                "skipped_bytes": self.skipped_bytes,
-                "skipped_offsets": self.skipped_offsets,
-            },
+            "log": log,
             "controls": self.controls,
             "finished": self.finished,
             "alive_at_end": self.alive_at_end,
