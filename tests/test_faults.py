@@ -3,11 +3,14 @@
 Each test runs `lasp bench`'s launcher (all services as processes over Zenoh on
 loopback, the noisy-GT replay detector) on one 14-second scene and injects one
 fault: the router killed and restarted, a compensator killed, the detector
-stopped for 5 s, the replayer killed.
+stopped for 5 s, the replayer killed, the launcher itself killed with SIGKILL.
+No detection that reached the scorer goes missing from its report (the ledger of
+shared/scoring/ledger.py: the scorer's own count against the log and the report).
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
@@ -17,11 +20,13 @@ import time
 from pathlib import Path
 
 import pytest
+from helpers.bench_command import bench_command, left_running, pids_when_playing
 from helpers.bench_run import run_pids, start_bench
 from helpers.world import make_world
 from helpers.zenoh import wait_for
 
 from lasp.experiment.launcher import BenchResult
+from lasp.shared.scoring.ledger import detection_ledger
 
 pytestmark = pytest.mark.slow
 
@@ -44,9 +49,15 @@ def _playing(tmp: Path, run: str) -> dict:
 
 
 def _finish(th, box: dict) -> BenchResult:
+    """The run's result once it ended; every detection that reached its scorer is in its
+    report (when it wrote one)."""
     th.join(240)
     assert not th.is_alive(), "the run did not end"
-    return box["result"]
+    result = box["result"]
+    if result.report is not None:
+        ledger = detection_ledger(result.run_dir / "run.log", result.report)
+        assert ledger.received is not None and ledger.lost == 0, ledger
+    return result
 
 
 def test_a_router_restart_is_ridden_out_and_recorded(world: Path, tmp_path: Path) -> None:
@@ -165,3 +176,28 @@ def test_a_killed_scorers_log_with_garbage_appended_still_scores(world: Path,
     assert "skipped" in res.stderr or report["log"]["torn_tail_bytes"] >= 3000
     assert report["outcome"]["status"] == "partial"  # no end of stream reached the log
     assert valid > 0
+
+
+def test_a_launcher_killed_with_sigkill_leaves_no_service_running(world: Path,
+                                                                  tmp_path: Path) -> None:
+    """SIGKILL cannot be caught, so the launcher cannot stop its services: each dies with
+    it by itself (the kernel's parent-death signal, lasp/experiment/orphans.py), and so does
+    what they started (the detector's compute child, in the detector's process group)."""
+    runs = tmp_path / "runs"
+    proc = bench_command(world, runs, "orphans")
+    pids = pids_when_playing(proc, runs / "orphans")
+    assert left_running(pids).keys() >= {"router", "scorer", "detector", "replayer"}
+    proc.kill()
+    proc.communicate(timeout=30)
+    try:
+        assert wait_for(lambda: not left_running(pids), 30), left_running(pids)
+    finally:
+        for group in pids.values():  # what a failure left behind, stopped by its group
+            with contextlib.suppress(ProcessLookupError, PermissionError):
+                os.killpg(group, signal.SIGKILL)
+    # each ended by the signal (the router would never end by itself), the scorer after
+    # writing the report of what it had recorded
+    logs = runs / "orphans" / "logs"
+    for name in set(pids) - {"inputs"}:  # the one-shot had finished
+        assert "signal 15: stopping" in (logs / f"{name}.log").read_text(), name
+    assert (runs / "orphans" / "report.json").is_file()

@@ -12,18 +12,17 @@ import json
 import os
 import signal
 import subprocess
-import sys
 import time
 from pathlib import Path
 
 import pytest
 import yaml
+from helpers.bench_command import bench_command, lasp_command, left_running, pids_when_playing
 from helpers.reports import compensator_rows
 from helpers.world import fixed_profile, make_world
-from helpers.zenoh import free_port, wait_for
+from helpers.zenoh import wait_for
 
 from lasp.commands.bench import _verdict
-from lasp.experiment.compose import REPO
 from lasp.experiment.launcher import BenchResult
 from lasp.experiment.report import summarise, table
 from lasp.shared.scoring.report import format_table
@@ -36,49 +35,9 @@ def world(tmp_path_factory: pytest.TempPathFactory) -> Path:
                       width=160, height=90, split_val=0.5)
 
 
-def _lasp(*args: str) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "lasp.cli", *args], cwd=REPO,
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-
-
-def _bench(world: Path, runs: Path, run: str, *extra: str) -> subprocess.Popen:
-    return _lasp("bench", "--data", str(world), "--runs", str(runs), "--run", run,
-                 "--detector", "replay", "--profile", "none", "--timeout", "150",
-                 "--env", f"LASP_ROUTER_PORT={free_port()}", *extra)
-
-
-def _read(path: Path) -> str:
-    try:
-        return path.read_text(errors="replace")
-    except OSError:
-        return ""
-
-
-def _left(pids: dict[str, int]) -> dict[str, list[int]]:
-    """Live processes (not zombies) in the process group of any service of the run."""
-    groups = set(pids.values())
-    out: dict[str, list[int]] = {}
-    for entry in Path("/proc").iterdir():
-        if not entry.name.isdigit():
-            continue
-        try:
-            state, _ppid, pgrp = _read(entry / "stat").rsplit(") ", 1)[1].split()[:3]
-        except (IndexError, ValueError):
-            continue
-        if int(pgrp) in groups and state != "Z":
-            name = next(n for n, p in pids.items() if p == int(pgrp))
-            out.setdefault(name, []).append(int(entry.name))
-    return out
-
-
 def _sigterm_when_playing(proc: subprocess.Popen, run_dir: Path) -> dict[str, int]:
     """SIGTERM the launcher a second into playback; the run's pids."""
-    replayer = run_dir / "logs" / "replayer.log"
-    assert wait_for(lambda: "INFO playing " in _read(replayer) or proc.poll() is not None, 120)
-    assert proc.poll() is None, proc.communicate()[0]
-    time.sleep(1.0)
-    pids = json.loads((run_dir / "pids.json").read_text())
-    assert {"router", "scorer", "detector", "replayer"} <= set(pids)
+    pids = pids_when_playing(proc, run_dir)
     proc.send_signal(signal.SIGTERM)
     return pids
 
@@ -86,11 +45,11 @@ def _sigterm_when_playing(proc: subprocess.Popen, run_dir: Path) -> dict[str, in
 @pytest.mark.slow
 def test_sigterm_to_lasp_bench_stops_every_service(world: Path, tmp_path: Path) -> None:
     runs = tmp_path / "runs"
-    proc = _bench(world, runs, "term")
+    proc = bench_command(world, runs, "term")
     pids = _sigterm_when_playing(proc, runs / "term")
     out, _ = proc.communicate(timeout=120)
     assert proc.returncode == 128 + signal.SIGTERM, out
-    assert _left(pids) == {}, out
+    assert left_running(pids) == {}, out
     assert "stopped by SIGTERM" in out
     assert "online mAP" not in out  # no results table for a broken run
     # the scorer was stopped last and wrote what it had
@@ -108,13 +67,14 @@ def test_sigterm_to_lasp_experiment_stops_the_point_and_keeps_the_record(
         "env": {"LASP_DETECTOR": "replay"}, "timeout_s": 150,
     }))
     out_dir = tmp_path / "out"
-    proc = _lasp("experiment", "--grid", str(grid), "--data", str(world), "--out", str(out_dir))
+    proc = lasp_command("experiment", "--grid", str(grid), "--data", str(world),
+                        "--out", str(out_dir))
     run_dir = out_dir / "runs" / "one-p01"
     assert wait_for(lambda: (run_dir / "pids.json").is_file() or proc.poll() is not None, 120)
     pids = _sigterm_when_playing(proc, run_dir)
     out, _ = proc.communicate(timeout=120)
     assert proc.returncode == 128 + signal.SIGTERM, out
-    assert _left(pids) == {}, out
+    assert left_running(pids) == {}, out
     exp = json.loads((out_dir / "experiment.json").read_text())
     assert exp["interrupted"] == "SIGTERM"
     (point,) = exp["points"]
@@ -131,7 +91,7 @@ def test_a_detector_failing_at_start_fails_the_run_within_seconds(
     time its log was last written), not after the replayer's 120 s wait for it."""
     runs = tmp_path / "runs"
     t0 = time.monotonic()
-    proc = _bench(world, runs, "baddet", "--env", "LASP_PRECISION=fp64")
+    proc = bench_command(world, runs, "baddet", "--env", "LASP_PRECISION=fp64")
     out, _ = proc.communicate(timeout=150)
     ended = time.time()
     assert proc.returncode == 1, out
@@ -142,14 +102,14 @@ def test_a_detector_failing_at_start_fails_the_run_within_seconds(
     assert "invalid choice: 'fp64'" in out  # its error line, quoted
     assert "online mAP" not in out
     pids = json.loads((runs / "baddet" / "pids.json").read_text())
-    assert _left(pids) == {}
+    assert left_running(pids) == {}
     assert "replayer" in pids  # everyone had been started, and was stopped
 
 
 @pytest.mark.slow
 def test_a_complete_run_exits_0_with_its_table(world: Path, tmp_path: Path) -> None:
     runs = tmp_path / "runs"
-    proc = _bench(world, runs, "ok")
+    proc = bench_command(world, runs, "ok")
     out, _ = proc.communicate(timeout=200)
     report = json.loads((runs / "ok" / "report.json").read_text())
     # the replay detector with no latency profile on a fresh world: nothing in this run may

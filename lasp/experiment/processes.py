@@ -1,7 +1,8 @@
 """The processes of one run: started in sessions of their own, always stopped, in order.
 
 Each service runs in its own session (a terminal's Ctrl-C reaches only the
-launcher, which stops the services itself, see signals.py). Stopping goes in
+launcher, which stops the services itself, see signals.py), and dies with the
+launcher should it be killed outright (SIGKILL: orphans.py). Stopping goes in
 three stages so the run writes what it can: first every producer (newest first:
 replayer, compensators, detector), then the scorer, which scores what it
 recorded (it gets longer), then the router everyone talked through. Each stage
@@ -20,6 +21,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from .compose import REPO, LocalService
+from .orphans import launcher_env
 from .signals import deferred
 
 LAST = ("scorer", "router")  # stopped after the rest, in this order
@@ -38,7 +40,8 @@ class ProcessGroup:
         self.logs.mkdir(parents=True, exist_ok=True)
 
     def start(self, svc: LocalService) -> subprocess.Popen:
-        env = {**os.environ, **svc.env, "PYTHONUNBUFFERED": "1"}
+        # launcher_env: the service dies with this process, even a SIGKILLed one (orphans.py)
+        env = {**os.environ, **svc.env, "PYTHONUNBUFFERED": "1", **launcher_env()}
         with open(self.logs / f"{svc.name}.log", "wb") as out, deferred():
             # deferred: a stop signal cannot land between the fork and the record of the pid
             proc = subprocess.Popen(
