@@ -15,9 +15,6 @@ no Docker engine answers (`docker info` fails), as tests/test_container.py is.
 from __future__ import annotations
 
 import json
-import os
-import subprocess
-import sys
 import time
 import uuid
 from pathlib import Path
@@ -27,11 +24,10 @@ from helpers.bench_run import failures, start_bench
 from helpers.docker_engine import require_engine
 from helpers.prometheus import wait_until_scraped
 from helpers.reports import compensator_rows
+from helpers.swarm import edge_nodes, lasp_cli, service_logs, single_node_swarm, stack_env
 from helpers.world import make_world
-from helpers.zenoh import free_port
 
 from lasp.experiment import stack as st
-from lasp.experiment.compose import REPO
 
 METHODS = {"zero-hold", "constant-velocity", "kalman", "trajectory"}
 SERVICES = ["router", "inputs", "scorer", "detector", "compensator-zero-hold",
@@ -49,27 +45,6 @@ OFFLINE_TOL = 0.08
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(int(DEADLINE_S) + 600)]
 
 
-def _lasp(*args: str, env: dict, timeout: float) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "lasp.cli", *args], env=env, cwd=REPO,
-                          capture_output=True, text=True, timeout=timeout)
-
-
-def _service_logs(stack: str) -> str:
-    out = []
-    for name in SERVICES:
-        res = subprocess.run(["docker", "service", "logs", "--no-task-ids", "--tail", "12",
-                              f"{stack}_{name}"], capture_output=True, text=True, timeout=60)
-        states = st.task_states(f"{stack}_{name}")[:3]
-        out.append(f"--- {name} {states} ---\n{(res.stdout + res.stderr)[-1500:]}")
-    return "\n".join(out)
-
-
-def _edge_nodes() -> list[str]:
-    return [n for n in st.docker("node", "ls", "-q").split()
-            if (json.loads(st.docker("node", "inspect", "--format", "{{json .Spec.Labels}}", n)
-                           or "null") or {}).get(st.EDGE_LABEL) == st.EDGE]
-
-
 def test_docker_stack_deploy_runs_the_topology_on_a_single_node_swarm(tmp_path: Path) -> None:
     require_engine()
     world = make_world(tmp_path / "world", scenes=2, duration=6.0, width=160, height=90,
@@ -81,84 +56,74 @@ def test_docker_stack_deploy_runs_the_topology_on_a_single_node_swarm(tmp_path: 
     bench = box.get("result")
     assert bench is not None and bench.outcome == "complete", failures(bench) if bench else "hung"
 
-    state, manager = st.swarm_state()
-    created = state == "inactive"
-    if created:
-        st.docker("swarm", "init", "--advertise-addr", "127.0.0.1")
-    else:
-        assert state == "active" and manager, f"engine in swarm state {state}, not a manager"
-    had_label = True  # until known: a label found is never removed
     stack = f"lasp-test-{uuid.uuid4().hex[:8]}"
-    runs, models = tmp_path / "runs", tmp_path / "models"  # replay: no checkpoint loaded
-    runs.mkdir()
-    models.mkdir()
     run = "swarm"
-    prom_port = free_port()
-    env = os.environ | {
-        "LASP_RUN": run, "LASP_DETECTOR": "replay", "LASP_CPUS": "1.0",
-        "LASP_DATA_HOST": str(world), "LASP_RUNS_HOST": str(runs),
-        "LASP_MODELS_HOST": str(models), "LASP_UID": str(os.getuid()),
-        "LASP_GID": str(os.getgid()), "LASP_ROUTER_PORT": str(free_port()),
-        "LASP_PROMETHEUS_PORT": str(prom_port),
-    }
+    env = stack_env(tmp_path, world, run)
+    runs, prom_port = Path(env["LASP_RUNS_HOST"]), int(env["LASP_PROMETHEUS_PORT"])
     where = ["--stack", stack, "--dir", str(tmp_path / "swarm")]
-    try:
-        had_label = bool(_edge_nodes())
-        t0 = time.monotonic()
-        up = _lasp("swarm", "up", *where, "--services", ",".join(SERVICES), env=env,
-                   timeout=300)
-        assert up.returncode == 0, up.stderr + up.stdout
-        assert _edge_nodes(), "lasp swarm up did not label the single node lasp.role=edge"
-        # no Zenoh password in any service's environment; the sessions mount the secret
-        for name in SERVICES:
-            if name == "prometheus":  # no Zenoh session
-                continue
-            spec = json.loads(st.docker("service", "inspect", "--format",
-                                        "{{json .Spec.TaskTemplate.ContainerSpec}}",
-                                        f"{stack}_{name}"))
-            assert not any(e.startswith("LASP_ZENOH_PASSWORD=") for e in spec.get("Env", []))
-            assert st.PASSWORD_SECRET in {s["SecretName"].split("_", 1)[-1]
-                                          for s in spec.get("Secrets") or []}, name
-            assert spec.get("Init") is True, name
-        rep = _lasp("swarm", "report", *where, "--timeout", str(DEADLINE_S), env=env,
-                    timeout=DEADLINE_S + 60)
-        took = time.monotonic() - t0
-        assert rep.returncode == 0, f"{rep.stderr}{rep.stdout}\n{_service_logs(stack)}"
-        assert "complete" in rep.stdout, rep.stdout
-        report = json.loads((runs / run / "report.json").read_text())
-        assert (report.get("outcome") or {}).get("status") == "complete", report.get("outcome")
-        assert set(compensator_rows(report["methods"])) == METHODS
-        assert report["methods"]["oracle"]["analysis_only"]
-        for method, entry in compensator_rows(report["methods"]).items():
-            assert entry["answered"] > 0, method
-        worker = report["workers"]["detector-0"]
-        assert worker["frames_processed"] > 0 and worker["detector"] == "replay", worker
-        # stack deploy has no cpu_period: the engine's limit, at the kernel's 100 ms period,
-        # is the one the detector runs under, and the report says so
-        assert worker["throttle"].startswith("cgroup-inherited:1 period 100 ms"), worker
+    with single_node_swarm():
+        try:
+            t0 = time.monotonic()
+            up = lasp_cli("swarm", "up", *where, "--services", ",".join(SERVICES), env=env,
+                          timeout=300)
+            assert up.returncode == 0, up.stderr + up.stdout
+            assert edge_nodes(), "lasp swarm up did not label the single node lasp.role=edge"
+            _check_secrets(stack)
+            _check_run(stack, where, env, runs / run, prom_port, bench.report, t0)
+        finally:
+            down = lasp_cli("swarm", "down", "--stack", stack, env=env, timeout=300)
+            print(down.stdout.strip())
+            assert down.returncode == 0, down.stderr
 
-        # Prometheus scraped every service by its name (dnsrr) while it ran.
-        assert wait_until_scraped(prom_port, SCRAPED) == {s: 1.0 for s in SCRAPED}
 
-        # It scores as `lasp bench` does.
-        ref = bench.report["methods"]
-        for method in METHODS:
-            got, want = report["methods"][method], ref[method]
-            for key in ("mAP", "NDS"):
-                assert abs(got["online"][key] - want["online"][key]) <= ONLINE_TOL, \
-                    (method, key, got["online"][key], want["online"][key])
-            assert abs(got["offline"]["mAP"] - want["offline"]["mAP"]) <= OFFLINE_TOL, method
-        online = {m: report["methods"][m]["online"]["mAP"] for m in METHODS}
-        assert online["zero-hold"] < online["kalman"], online  # as under bench
-        print(f"swarm run scored in {took:.0f} s; online mAP swarm/bench: " + ", ".join(
-            f"{m} {report['methods'][m]['online']['mAP']:.3f}/{ref[m]['online']['mAP']:.3f}"
-            for m in sorted(METHODS)))
-    finally:
-        down = _lasp("swarm", "down", "--stack", stack, env=env, timeout=300)
-        print(down.stdout.strip())
-        if created:
-            st.docker("swarm", "leave", "--force", check=False)
-        elif not had_label:
-            for node in _edge_nodes():
-                st.docker("node", "update", "--label-rm", st.EDGE_LABEL, node, check=False)
-        assert down.returncode == 0, down.stderr
+def _check_secrets(stack: str) -> None:
+    """No Zenoh password in any service's environment; the sessions mount the secret."""
+    for name in SERVICES:
+        if name == "prometheus":  # no Zenoh session
+            continue
+        spec = json.loads(st.docker("service", "inspect", "--format",
+                                    "{{json .Spec.TaskTemplate.ContainerSpec}}",
+                                    f"{stack}_{name}"))
+        assert not any(e.startswith("LASP_ZENOH_PASSWORD=") for e in spec.get("Env", []))
+        assert st.PASSWORD_SECRET in {s["SecretName"].split("_", 1)[-1]
+                                      for s in spec.get("Secrets") or []}, name
+        assert spec.get("Init") is True, name
+
+
+def _check_run(stack: str, where: list[str], env: dict, run_dir: Path, prom_port: int,
+               ref_report: dict, t0: float) -> None:
+    """The stack's report is complete, ran the detector under the engine's limit, was
+    scraped by Prometheus and scores as the bench run did."""
+    rep = lasp_cli("swarm", "report", *where, "--timeout", str(DEADLINE_S), env=env,
+                   timeout=DEADLINE_S + 60)
+    took = time.monotonic() - t0
+    assert rep.returncode == 0, f"{rep.stderr}{rep.stdout}\n{service_logs(stack, SERVICES)}"
+    assert "complete" in rep.stdout, rep.stdout
+    report = json.loads((run_dir / "report.json").read_text())
+    assert (report.get("outcome") or {}).get("status") == "complete", report.get("outcome")
+    assert set(compensator_rows(report["methods"])) == METHODS
+    assert report["methods"]["oracle"]["analysis_only"]
+    for method, entry in compensator_rows(report["methods"]).items():
+        assert entry["answered"] > 0, method
+    worker = report["workers"]["detector-0"]
+    assert worker["frames_processed"] > 0 and worker["detector"] == "replay", worker
+    # stack deploy has no cpu_period: the engine's limit, at the kernel's 100 ms period,
+    # is the one the detector runs under, and the report says so
+    assert worker["throttle"].startswith("cgroup-inherited:1 period 100 ms"), worker
+
+    # Prometheus scraped every service by its name (dnsrr) while it ran.
+    assert wait_until_scraped(prom_port, SCRAPED) == {s: 1.0 for s in SCRAPED}
+
+    # It scores as `lasp bench` does.
+    ref = ref_report["methods"]
+    for method in METHODS:
+        got, want = report["methods"][method], ref[method]
+        for key in ("mAP", "NDS"):
+            assert abs(got["online"][key] - want["online"][key]) <= ONLINE_TOL, \
+                (method, key, got["online"][key], want["online"][key])
+        assert abs(got["offline"]["mAP"] - want["offline"]["mAP"]) <= OFFLINE_TOL, method
+    online = {m: report["methods"][m]["online"]["mAP"] for m in METHODS}
+    assert online["zero-hold"] < online["kalman"], online  # as under bench
+    print(f"swarm run scored in {took:.0f} s; online mAP swarm/bench: " + ", ".join(
+        f"{m} {report['methods'][m]['online']['mAP']:.3f}/{ref[m]['online']['mAP']:.3f}"
+        for m in sorted(METHODS)))

@@ -7,6 +7,9 @@ has the label, and runs `docker stack deploy --resolve-image never` (the local i
 `report` waits for the scorer (the stack's one-shot job) and prints the report's
 summary; `down` runs `docker stack rm` and waits until the stack is gone.
 Plain `docker stack` commands do the same on the written file (docs/deploy.md).
+`faults` deploys the run's services, kills, freezes and cuts off tasks while the run
+plays (lasp/experiment/swarm_faults.py), waits for the report, removes the stack and
+prints the fault table (lasp/experiment/fault_table.py); 1 if the run broke the contract.
 """
 
 from __future__ import annotations
@@ -55,6 +58,21 @@ def register(sub: argparse._SubParsersAction) -> None:
     rep.add_argument("--json", action="store_true", help="print the whole report.json")
     rep.set_defaults(func=_report)
 
+    flt = psub.add_parser("faults", help="deploy the run, inject faults into it with docker "
+                          "kill/pause/network, print the fault table, remove the stack")
+    common(flt)
+    flt.add_argument("--hold", type=float, default=3.0,
+                     help="seconds a task stays frozen or cut off (default 3)")
+    flt.add_argument("--compensator", default="kalman",
+                     help="the method whose compensator is cut off (default kalman)")
+    flt.add_argument("--timeout", type=float, default=900.0,
+                     help="seconds to wait for the run to start and for its report")
+    flt.add_argument("--doc", default=None,
+                     help="also write the table between the swarm-faults markers of this "
+                     "file (docs/deploy.md)")
+    # a stack and a run of its own: it deploys, and at the end removes, what it names
+    flt.set_defaults(func=_faults, stack="lasp-faults")
+
 
 def _paths(args: argparse.Namespace) -> tuple[Path, Path]:
     from lasp.experiment.compose import DEFAULT_COMPOSE
@@ -63,34 +81,53 @@ def _paths(args: argparse.Namespace) -> tuple[Path, Path]:
     return compose, Path(args.dir).resolve() if args.dir else compose.parent / STATE
 
 
+def _write_stack(args: argparse.Namespace, names: list[str],
+                 env: dict[str, str] | None = None) -> tuple[Path, dict]:
+    """The stack file of `names` (compose variables from `env`, default the environment)
+    written to the state folder (secrets made once)."""
+    from lasp.experiment import stack as st
+
+    compose, state = _paths(args)
+    secret_files = st.make_secrets(state)
+    doc = st.stack_doc(compose, env, secret_files=secret_files, services=names)
+    out = state / f"{args.stack}.yml"
+    out.write_text(st.render(doc, compose))
+    return out, doc
+
+
+def _deploy(stack_file: Path, stack: str) -> None:
+    """Deploy on this engine, a swarm manager (SwarmError otherwise), labelling the node of
+    a single-node swarm for the detector."""
+    from lasp.experiment import stack as st
+
+    node_state, manager = st.swarm_state()
+    if node_state != "active" or not manager:
+        raise st.SwarmError(f"this engine is not a swarm manager (state {node_state or '?'}): "
+                            "docker swarm init --advertise-addr <address>, e.g. 127.0.0.1")
+    labelled = st.ensure_edge_node()
+    if labelled:
+        print(f"labelled the only node {labelled[:12]} {st.EDGE_LABEL}={st.EDGE}")
+    st.deploy(stack_file, stack)
+
+
 def _up(args: argparse.Namespace) -> int:
     from lasp.experiment import stack as st
     from lasp.experiment.compose import ComposeError, load_compose
 
-    compose, state = _paths(args)
+    compose, _ = _paths(args)
     try:
         names = (args.services.split(",") if args.services
                  else list(load_compose(compose, dict(os.environ))["services"]))
         without = {x for x in args.without.split(",") if x}
         names = [n for n in names if n and n not in without]
-        secret_files = st.make_secrets(state)
-        doc = st.stack_doc(compose, secret_files=secret_files, services=names)
+        out, _doc = _write_stack(args, names)
     except (ComposeError, OSError) as exc:
         return error(str(exc))
-    out = state / f"{args.stack}.yml"
-    out.write_text(st.render(doc, compose))
     if args.dry_run:
         print(out)
         return 0
     try:
-        node_state, manager = st.swarm_state()
-        if node_state != "active" or not manager:
-            return error(f"this engine is not a swarm manager (state {node_state or '?'}): "
-                         "docker swarm init --advertise-addr <address>, e.g. 127.0.0.1")
-        labelled = st.ensure_edge_node()
-        if labelled:
-            print(f"labelled the only node {labelled[:12]} {st.EDGE_LABEL}={st.EDGE}")
-        st.deploy(out, args.stack)
+        _deploy(out, args.stack)
     except st.SwarmError as exc:
         return error(str(exc))
     print(f"deployed stack {args.stack} from {out} ({len(names)} services); "
@@ -142,3 +179,90 @@ def _report(args: argparse.Namespace) -> int:
         print(f"{path}: complete (scorer: {ended})\n")
         print(format_table(report))
     return 0
+
+
+def _faults(args: argparse.Namespace) -> int:
+    from lasp.experiment import stack as st
+    from lasp.experiment.compose import ComposeError, load_compose
+
+    compose, _ = _paths(args)
+    # the replay detector unless told otherwise: the table is about the engine, not a model
+    env = {"LASP_RUN": "faults", "LASP_DETECTOR": "replay", **os.environ}
+    try:  # the run's own services: monitoring (lasp.bench: skip) plays no part in it
+        services = load_compose(compose, env)["services"]
+        names = [n for n, s in services.items()
+                 if (s.get("labels") or {}).get("lasp.bench") != "skip"]
+        out, doc = _write_stack(args, names, env)
+        run_dir = st.report_path(doc).parent
+        if args.stack in st.docker("stack", "ls", "--format", "{{.Name}}").split():
+            return error(f"stack {args.stack} is deployed already: `lasp swarm faults` "
+                         "deploys its own (--stack NAME) and removes it at the end")
+    except (ComposeError, OSError, st.SwarmError) as exc:
+        return error(str(exc))
+    if (run_dir / "run.log").exists():
+        return error(f"{run_dir} holds a run already: set another LASP_RUN or remove it")
+    try:
+        _deploy(out, args.stack)
+        measured = _inject_and_wait(args, run_dir)
+    except st.SwarmError as exc:
+        return error(str(exc))
+    finally:
+        _remove_quietly(args.stack)
+    return _tabulate(args, run_dir, *measured)
+
+
+def _remove_quietly(stack: str) -> None:
+    """`docker stack rm` and the wait, saying (not raising) what went wrong."""
+    from lasp.experiment import stack as st
+
+    try:
+        print(f"stack {stack} removed in {st.remove(stack):.1f} s")
+    except st.SwarmError as exc:
+        print(f"warning: {exc}", file=sys.stderr)
+
+
+def _inject_and_wait(args: argparse.Namespace, run_dir: Path) -> tuple:
+    """The faults injected into the deployed stack's run, and the scorer's end."""
+    from lasp.experiment import stack as st
+    from lasp.experiment import swarm_faults as sf
+
+    faults = sf.standard_faults(args.hold, args.compensator)
+    injected, watch = sf.inject_all(args.stack, run_dir / "run.log", faults, args.hold,
+                                    start_timeout_s=args.timeout)
+    for inj in injected:
+        print(f"{inj.fault.title}: back on the bus after {inj.back_s:.1f} s", flush=True)
+    ended = st.wait_scorer(args.stack, args.timeout)
+    engine = (f"Docker {st.docker('version', '--format', '{{.Server.Version}}').strip()}, "
+              f"swarm of {len(st.docker('node', 'ls', '-q').split())} node(s)")
+    return injected, watch.first_tick_us, ended, engine
+
+
+def _tabulate(args: argparse.Namespace, run_dir: Path, injected: list, origin_us: int,
+              ended: str, engine: str) -> int:
+    """Print (and write beside the report, and into --doc) the fault table; 1 if the run
+    broke the contract."""
+    from lasp.experiment import fault_table as ft
+    from lasp.experiment.provenance import provenance
+    from lasp.experiment.records import replace_between
+    from lasp.shared.scoring.ledger import detection_ledger
+
+    path = run_dir / "report.json"
+    if not path.is_file():
+        return error(f"the scorer ended ({ended}) without a report at {path}")
+    report = json.loads(path.read_text())
+    ledger = detection_ledger(run_dir / "run.log", report)
+    rows = ft.fault_rows(injected, report, origin_us, ledger)
+    problems = ft.violations(rows, report, ledger)
+    table = ft.markdown(rows, report, ledger, provenance(), engine)
+    (run_dir / "faults.json").write_text(json.dumps(
+        {"rows": rows, "ledger": ledger.to_dict(), "violations": problems,
+         "outcome": report.get("outcome"), "engine": engine}, indent=1))
+    (run_dir / "faults.md").write_text(table + "\n")
+    print(table)
+    if args.doc:
+        doc = Path(args.doc)
+        doc.write_text(replace_between(doc.read_text(), table, *ft.MARKERS))
+        print(f"written between the markers of {doc}")
+    for p in problems:
+        print(f"error: {p}", file=sys.stderr)
+    return 1 if problems else 0
