@@ -29,6 +29,7 @@ from lasp.shared.model.losses import (
     LASPCriterion,
     dense_targets,
     gaussian_focal_loss,
+    nearest_mode,
     sigmoid_focal_loss,
 )
 from lasp.shared.model.matching import hungarian_match
@@ -386,3 +387,24 @@ def test_select_peaks_keeps_local_maxima_only() -> None:
     assert score[0, 0] > score[0, 1] > 0.5
     assert cam.tolist() == [[0, 1]] and row.tolist() == [[2, 5]] and col.tolist() == [[3, 7]]
     assert label.tolist() == [[1, 0]]
+
+
+def test_nearest_mode_target_is_the_mode_nearest_the_gt_over_the_answered_horizon() -> None:
+    """mode_target "nearest": the classifier learns the mode a compensator should follow,
+    the one nearest the GT over the first waypoints (the horizons it answers), even where
+    another mode ends nearer the GT's last waypoint."""
+    gt = torch.tensor([[[1.0, 0.0], [2.0, 0.0], [3.0, 0.0], [4.0, 0.0]]])  # (n=1, S=4, 2)
+    valid = torch.ones(1, 4, dtype=torch.bool)
+    near_early = gt.clone()
+    near_early[..., 2:, 1] = 3.0  # right for two steps, then off by 3 m
+    near_late = gt.clone()
+    near_late[..., :2, 1] = 1.0  # off by 1 m for two steps, then right
+    far = gt + 5.0
+    pred = torch.stack([far, near_late, near_early], dim=1)[None]  # (Lt=1, n, K=3, S, 2)
+    assert nearest_mode(pred, gt, valid, steps=2).tolist() == [[2]]
+    assert nearest_mode(pred, gt, valid, steps=0).tolist() == [[1]]
+    # waypoints without a GT future do not count, and no valid early step falls back to all
+    late_only = torch.tensor([[False, False, True, True]])
+    assert nearest_mode(pred, gt, late_only, steps=2).tolist() == [[1]]
+    with pytest.raises(ValueError, match="mode_target"):
+        RecipeConfig(mode_target="best")

@@ -181,6 +181,9 @@ class ModelConfig:
         return cls.from_json(Path(path).read_text())
 
 
+MODE_TARGETS = ("anchor", "nearest")
+
+
 @dataclass
 class RecipeConfig:
     """The training recipe of a LASP network: targets, query denoising, matching and loss.
@@ -218,6 +221,12 @@ class RecipeConfig:
     loss_attr: float = 0.2
     loss_traj: float = 0.2
     loss_mode: float = 0.5
+    # what the mode classifier learns to pick: "anchor", the mode whose intention anchor is
+    # nearest the GT's last waypoint (the mode the regression trains), or "nearest", the mode
+    # whose own prediction is nearest the GT over its first `mode_target_steps` waypoints
+    # (0: all), i.e. the mode a compensator should follow at the horizons it answers
+    mode_target: str = "anchor"
+    mode_target_steps: int = 0
     loss_dense: float = 1.0
     # per box-code weights: x, y, z, log w, log l, log h, sin, cos, vx, vy (box L1; the first
     # 8 also weight the matching's box cost)
@@ -237,6 +246,10 @@ class RecipeConfig:
             raise ValueError("code_weights needs 10 numbers")
         if self.class_weights and min(self.class_weights) <= 0:
             raise ValueError("class_weights needs positive numbers (or none)")
+        if self.mode_target not in MODE_TARGETS:
+            raise ValueError(f"mode_target {self.mode_target!r}: one of {MODE_TARGETS}")
+        if self.mode_target_steps < 0:
+            raise ValueError("mode_target_steps must be >= 0")
 
     def check(self, model: ModelConfig) -> None:
         """Refuse (ValueError) a recipe that does not fit the network `model` describes."""

@@ -108,6 +108,22 @@ def dense_targets(
 MOVING_SPEED_CAP_MPS = 5.0  # speeds above this get the full moving-object weight
 
 
+def nearest_mode(pred: torch.Tensor, gt: torch.Tensor, valid: torch.Tensor,
+                 steps: int = 0) -> torch.Tensor:
+    """(Lt, n) index of the mode whose waypoints are nearest the GT (mean L2 over the valid
+    ones among the first `steps`, 0: all): the mode a compensator should have followed.
+
+    pred (Lt, n, K, S, 2), gt (n, S, 2), valid (n, S)."""
+    v = valid.clone()
+    if steps > 0:
+        v[:, steps:] = False
+    v = torch.where(v.any(-1, keepdim=True), v, valid)  # no valid step early: use them all
+    dist = (pred - gt[None, :, None]).norm(dim=-1)  # (Lt, n, K, S)
+    w = v[None, :, None].float()
+    ade = (dist * w).sum(-1) / w.sum(-1).clamp(min=1)
+    return ade.argmin(-1)
+
+
 class LASPCriterion:
     """The loss of one frame (`__call__`) or a clip (`clip`); training builds and holds it.
 
@@ -250,7 +266,10 @@ class LASPCriterion:
         best = pred[:, torch.arange(n, device=dev), winner]  # (Lt, n, S, 2)
         err = (best - gt[None]).abs().sum(-1) * valid[None]  # (Lt, n, S)
         reg = (err.sum(-1) / valid.sum(-1).clamp(min=1)).mean()
-        mode = F.cross_entropy(logit.flatten(0, 1), winner.repeat(logit.shape[0]))
+        target = winner.repeat(logit.shape[0])
+        if self.recipe.mode_target == "nearest":
+            target = nearest_mode(pred.detach(), gt, valid, self.recipe.mode_target_steps).flatten()
+        mode = F.cross_entropy(logit.flatten(0, 1), target)
         return reg, mode
 
     def _dense(self, out: FrameOutput, targets: Sequence[FrameTargets]) -> torch.Tensor:
