@@ -65,8 +65,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                      help="seconds a task stays frozen or cut off (default 3)")
     flt.add_argument("--compensator", default="kalman",
                      help="the method whose compensator is cut off (default kalman)")
+    flt.add_argument("--start-timeout", type=float, default=300.0,
+                     help="seconds to wait for the run's first tick (default 300)")
     flt.add_argument("--timeout", type=float, default=900.0,
-                     help="seconds to wait for the run to start and for its report")
+                     help="seconds to wait for the report after the faults (default 900)")
     flt.add_argument("--doc", default=None,
                      help="also write the table between the swarm-faults markers of this "
                      "file (docs/deploy.md)")
@@ -184,6 +186,7 @@ def _report(args: argparse.Namespace) -> int:
 def _faults(args: argparse.Namespace) -> int:
     from lasp.experiment import stack as st
     from lasp.experiment.compose import ComposeError, load_compose
+    from lasp.experiment.signals import Interrupted, owned_signals
 
     compose, _ = _paths(args)
     # the replay detector unless told otherwise: the table is about the engine, not a model
@@ -201,13 +204,18 @@ def _faults(args: argparse.Namespace) -> int:
         return error(str(exc))
     if (run_dir / "run.log").exists():
         return error(f"{run_dir} holds a run already: set another LASP_RUN or remove it")
-    try:
-        _deploy(out, args.stack)
-        measured = _inject_and_wait(args, run_dir)
-    except st.SwarmError as exc:
-        return error(str(exc))
-    finally:
-        _remove_quietly(args.stack)
+    run_dir.parent.mkdir(parents=True, exist_ok=True)  # the runs mount must exist to bind it
+    with owned_signals():  # a stop signal still removes the stack (the finally below)
+        try:
+            _deploy(out, args.stack)
+            measured = _inject_and_wait(args, run_dir)
+        except st.SwarmError as exc:
+            return error(str(exc))
+        except Interrupted as exc:
+            print(f"error: stopped by {exc.name}", file=sys.stderr)
+            return 128 + exc.signum
+        finally:
+            _remove_quietly(args.stack)
     return _tabulate(args, run_dir, *measured)
 
 
@@ -227,8 +235,11 @@ def _inject_and_wait(args: argparse.Namespace, run_dir: Path) -> tuple:
     from lasp.experiment import swarm_faults as sf
 
     faults = sf.standard_faults(args.hold, args.compensator)
-    injected, watch = sf.inject_all(args.stack, run_dir / "run.log", faults, args.hold,
-                                    start_timeout_s=args.timeout)
+    try:
+        injected, watch = sf.inject_all(args.stack, run_dir / "run.log", faults, args.hold,
+                                        start_timeout_s=args.start_timeout)
+    except sf.FaultError as exc:  # with what the engine says of each task
+        raise sf.FaultError(f"{exc}; the stack's tasks:\n{sf.stack_tasks(args.stack)}") from None
     for inj in injected:
         print(f"{inj.fault.title}: back on the bus after {inj.back_s:.1f} s", flush=True)
     ended = st.wait_scorer(args.stack, args.timeout)

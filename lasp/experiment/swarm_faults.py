@@ -137,6 +137,25 @@ def task_container(service: str) -> str | None:
     return ids[0] if ids else None
 
 
+def rejected(stack: str) -> str | None:
+    """A task the engine refused to start (a missing bind source, a missing image) — the
+    run will never play — as its line of `docker stack ps`; None if there is none."""
+    out = docker("stack", "ps", "--no-trunc", "--format", "{{.Name}}|{{.CurrentState}}|"
+                 "{{.Error}}", stack, check=False)
+    for line in out.splitlines():
+        name, state, err = [*line.split("|", 2), "", ""][:3]
+        if state.startswith("Rejected"):
+            return f"{name}: {err}"
+    return None
+
+
+def stack_tasks(stack: str, last: int = 30) -> str:
+    """The stack's tasks, newest first, with their state and error (for a failure)."""
+    out = docker("stack", "ps", "--no-trunc", "--format",
+                 "{{.Name}} {{.CurrentState}} {{.Error}}", stack, check=False)
+    return "\n".join(out.splitlines()[:last])
+
+
 def _started_us(container: str) -> int:
     """The container's start, µs of the host's wall clock (docker gives ns, RFC 3339)."""
     stamp = docker("inspect", "--format", "{{.State.StartedAt}}", container).strip()
@@ -151,9 +170,15 @@ def inject_all(stack: str, log: Path, faults: tuple[Fault, ...], hold_s: float =
     """Wait until the run plays, then inject each fault and wait until its service is back
     and `settle_s` more; what happened, and the watch on the log."""
     watch = RunWatch(log)
+    polls = 0
 
     def playing() -> bool:
+        nonlocal polls
         watch.poll()
+        polls += 1
+        refused = rejected(stack) if polls % 20 == 0 else None  # about every 2 s
+        if refused:
+            raise FaultError(f"the engine refused a task of stack {stack}: {refused}")
         return watch.first_tick_us is not None
 
     wait_for(playing, start_timeout_s, f"stack {stack}: the run's first tick in {log}")
