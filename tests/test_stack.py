@@ -161,3 +161,143 @@ def test_swarm_report_prints_the_reasons_of_a_broken_run_never_its_table(
     assert swarm._report(args) == 1
     out = capsys.readouterr()
     assert "kalman answered no tick" in out.err and "| method |" not in out.out
+
+
+def test_one_router_per_host(tmp_path: Path) -> None:
+    """edge_router: the edge gets a Zenoh router of its own that dials the router, and the
+    edge's services dial it; the rest of the stack is the one-router stack, on a manager."""
+    files = st.make_secrets(tmp_path)
+    one = st.stack_doc(DEFAULT_COMPOSE, ENV, secret_files=files)["services"]
+    two = st.stack_doc(DEFAULT_COMPOSE, ENV, secret_files=files, edge_router=True)["services"]
+    assert st.EDGE_ROUTER not in one
+    assert list(two) == ["router", st.EDGE_ROUTER, *list(one)[1:]]
+    edge = {n for n, s in two.items() if s["deploy"]["placement"]["constraints"] == [st.ON_EDGE]}
+    assert edge == {st.EDGE_ROUTER, "inputs", "detector"}
+    assert all(s["deploy"]["placement"]["constraints"] == [st.ON_MANAGER]
+               for n, s in two.items() if n not in edge)
+    port = "7447"
+    r, e = two["router"], two[st.EDGE_ROUTER]
+    assert r == one["router"]
+    assert e["environment"]["LASP_ZENOH_CONNECT"] == f"tcp/router:{port}"  # the routers' link
+    assert e["command"][3:5] == ["router", port]  # ... once the router accepts connections
+    assert e["command"][5:] == [*r["command"], "--name", st.EDGE_ROUTER]
+    assert "ports" not in e and e["secrets"] == r["secrets"]  # admits the run's credentials
+    assert e["environment"]["LASP_ZENOH_AUTH_FILE"] == r["environment"]["LASP_ZENOH_AUTH_FILE"]
+    for name, svc in two.items():
+        if name in ("inputs", "detector"):
+            assert svc["environment"]["LASP_ZENOH_CONNECT"] == f"tcp/{st.EDGE_ROUTER}:{port}"
+            assert svc["command"][3:5] == [st.EDGE_ROUTER, port], name
+            assert svc["command"][5:] == one[name]["command"][5:], name
+        elif name != st.EDGE_ROUTER:
+            assert svc == one[name], name  # everything else as in the one-router stack
+    # deployed with the edge services it serves, also when not named; not without them
+    picked = st.stack_doc(DEFAULT_COMPOSE, ENV, secret_files=files, edge_router=True,
+                          services=["scorer", "detector", "router"])
+    assert list(picked["services"]) == ["scorer", "detector", "router", st.EDGE_ROUTER]
+    bare = st.stack_doc(DEFAULT_COMPOSE, ENV, secret_files=files, edge_router=True,
+                        services=["router", "scorer"])
+    assert list(bare["services"]) == ["router", "scorer"]
+
+
+_ROUTER_CLIENT = """
+import sys, time
+from lasp.shared.bus import Bus, BusConfig, BusError
+port, user, password, key = sys.argv[1], sys.argv[2], sys.argv[3], sys.argv[4]
+cfg = BusConfig(mode="client", connect=(f"tcp/127.0.0.1:{port}",), listen=(),
+                multicast_scouting=False, shared_memory=False, user=user, password=password)
+try:
+    bus = Bus(cfg, "edge", "edge-client")
+except BusError:
+    print("refused", flush=True)
+    sys.exit(0)
+print("joined", flush=True)
+while sys.stdin.readline():  # one put per line read
+    bus.session.put(key, b"from the edge")
+"""
+
+
+def _local_router(svc: dict, listen: int, connect: int, files: dict) -> tuple[list[str], dict]:
+    """A stack router service's command and environment, run here: loopback endpoints,
+    the secrets' files where the stack mounts them, no metrics port."""
+    cmd = svc["command"][svc["command"].index("lasp") + 1:]
+    cmd = [f"tcp/127.0.0.1:{listen}" if c.startswith("tcp/0.0.0.0:") else c for c in cmd]
+    cmd[cmd.index("--metrics-port") + 1] = "0"
+    mounted = {f"{st.SECRETS_MOUNT}/{name}": str(path) for name, path in files.items()}
+    env = {k: mounted.get(v, v) for k, v in svc["environment"].items()}
+    env |= {"LASP_ZENOH_CONNECT": f"tcp/127.0.0.1:{connect}", "LASP_RUN": "edge"}
+    return [sys.executable, "-m", "lasp.cli", *cmd], os.environ | env
+
+
+def test_the_edge_router_links_to_the_router_over_zenoh(tmp_path: Path) -> None:
+    """The two routers of the per-host stack as real processes (their generated command and
+    environment, on loopback): a session of the edge's router reaches a subscriber of the
+    router, both routers are seen by name, and the edge's router refuses a wrong password."""
+    from helpers.zenoh import free_port, wait_for
+
+    files = st.make_secrets(tmp_path / "secrets")
+    svcs = st.stack_doc(DEFAULT_COMPOSE, ENV, secret_files=files, edge_router=True)["services"]
+    p_router, p_edge = free_port(), free_port()
+    password = Path(files[st.PASSWORD_SECRET]).read_text().strip()
+    procs = []
+    try:
+        for name, listen in (("router", p_router), (st.EDGE_ROUTER, p_edge)):
+            argv, env = _local_router(svcs[name], listen, p_router, files)
+            procs.append(subprocess.Popen(argv, env=env, stdout=subprocess.DEVNULL,
+                                          stderr=subprocess.PIPE, text=True))
+        got: list[bytes] = []
+        seen: set[str] = set()
+        from lasp.shared.bus import Bus
+
+        cfg = BusConfig(mode="client", connect=(f"tcp/127.0.0.1:{p_router}",), listen=(),
+                        multicast_scouting=False, shared_memory=False, user=st.ZENOH_USER,
+                        password=password)
+        assert wait_for(lambda: _opens(cfg) or any(p.poll() is not None for p in procs), 30, 0.2)
+        assert all(p.poll() is None for p in procs), [p.stderr.read()[-800:] for p in procs
+                                                      if p.poll() is not None]
+        key = "lasp/edge/probe"
+        with Bus(cfg, "edge", "server-client") as bus:
+            bus.watch_alive(lambda s, up: seen.add(s) if up else None)
+            sub = bus.session.declare_subscriber(key, lambda s: got.append(bytes(s.payload)))
+            client = subprocess.Popen([sys.executable, "-c", _ROUTER_CLIENT, str(p_edge),
+                                       st.ZENOH_USER, password, key], stdin=subprocess.PIPE,
+                                      stdout=subprocess.PIPE, text=True)
+            procs.append(client)
+            assert client.stdout.readline().strip() == "joined"
+
+            def put_and_look() -> bool:
+                client.stdin.write("\n")
+                client.stdin.flush()
+                return bool(got)
+
+            assert wait_for(put_and_look, 30, 0.2), "nothing crossed the routers' link"
+            assert wait_for(lambda: {"router", st.EDGE_ROUTER, "edge-client"} <= seen, 30)
+            sub.undeclare()
+        wrong = subprocess.run([sys.executable, "-c", _ROUTER_CLIENT, str(p_edge),
+                                st.ZENOH_USER, "guess", key], input="", capture_output=True,
+                               text=True, timeout=60)
+        assert wrong.stdout.strip() == "refused", wrong.stderr[-500:]
+        assert got[0] == b"from the edge"
+    finally:
+        for p in procs:
+            p.terminate()
+        for p in procs:
+            p.wait(30)
+
+
+def _opens(cfg: BusConfig) -> bool:
+    from lasp.shared.bus import Bus, BusError
+
+    try:
+        Bus(cfg, "edge", "probe").close()
+    except BusError:
+        return False
+    return True
+
+
+def test_cli_routers_per_host(tmp_path: Path) -> None:
+    res = subprocess.run([sys.executable, "-m", "lasp.cli", "swarm", "up", "--dry-run",
+                          "--routers", "per-host", "--dir", str(tmp_path)],
+                         capture_output=True, text=True, env=os.environ | ENV, timeout=60)
+    assert res.returncode == 0, res.stderr
+    doc = yaml.safe_load((tmp_path / "lasp.yml").read_text())
+    assert doc["services"][st.EDGE_ROUTER]["deploy"]["placement"]["constraints"] == [st.ON_EDGE]

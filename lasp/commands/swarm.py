@@ -4,12 +4,17 @@
 the same variables as compose: LASP_DETECTOR, LASP_CPUS, LASP_DATA_HOST, ...), makes the
 Zenoh secrets once, labels the node of a single-node swarm lasp.role=edge when no node
 has the label, and runs `docker stack deploy --resolve-image never` (the local images).
+`--routers per-host` (the default on a swarm of several nodes) gives the edge nodes a Zenoh
+router of their own, linked to the router, as Zenoh is deployed across hosts.
 `report` waits for the scorer (the stack's one-shot job) and prints the report's
 summary; `down` runs `docker stack rm` and waits until the stack is gone.
 Plain `docker stack` commands do the same on the written file (docs/deploy.md).
 `faults` deploys the run's services, kills, freezes and cuts off tasks while the run
 plays (lasp/experiment/swarm_faults.py), waits for the report, removes the stack and
 prints the fault table (lasp/experiment/fault_table.py); 1 if the run broke the contract.
+`netns-node up / down` (root) brings up, or takes down, a second node on this machine: a
+Docker engine in a network namespace of its own, joined as a worker labelled for the edge
+(lasp/experiment/netns_engine.py), to try the stack on two nodes without a second host.
 """
 
 from __future__ import annotations
@@ -23,6 +28,7 @@ from pathlib import Path
 from . import error
 
 STATE = Path(".cache") / "swarm"  # under the compose file's folder: stack files, secrets
+ROUTERS = ("auto", "one", "per-host")
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -45,6 +51,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                     help="comma-separated services to leave out, e.g. grafana")
     up.add_argument("--dry-run", action="store_true",
                     help="write the stack file and print its path; deploy nothing")
+    up.add_argument("--routers", choices=ROUTERS, default="auto",
+                    help="one Zenoh router, or one per host (router-edge on the edge nodes, "
+                    "linked to the router; the edge services dial it); auto (default): per "
+                    "host when the swarm has more than one node")
     up.set_defaults(func=_up)
 
     down = psub.add_parser("down", help="docker stack rm, and wait until it is gone")
@@ -75,6 +85,27 @@ def register(sub: argparse._SubParsersAction) -> None:
     # a stack and a run of its own: it deploys, and at the end removes, what it names
     flt.set_defaults(func=_faults, stack="lasp-faults")
 
+    node = psub.add_parser("netns-node", help="a second swarm node on this machine (root): a "
+                           "Docker engine in a network namespace, joined as an edge worker")
+    nsub = node.add_subparsers(dest="node_command", metavar="ACTION", required=True)
+    nup = nsub.add_parser("up", help="start the engine, copy the images, join the swarm "
+                          "(made if there is none) as a worker labelled lasp.role=edge")
+    nup.add_argument("--image", action="append", default=None,
+                     help="an image to copy to it (default: the images of the services placed "
+                     "on the edge)")
+    nup.add_argument("--rate-mbit", type=float, default=None,
+                     help="limit the link to the node with tc's tbf (both directions)")
+    ndown = nsub.add_parser("down", help="the node leaves the swarm, its engine, namespace, "
+                            "veth and files are removed (and a swarm it made is left)")
+    for q in (nup, ndown):
+        q.add_argument("--root", default=None,
+                       help="the engine's own folder: data, exec root, socket (default "
+                       ".cache/swarm/netns-node beside the compose file)")
+        q.add_argument("--compose", default=None,
+                       help="the compose file (default: the repo's docker-compose.yml)")
+    nup.set_defaults(func=_node_up)
+    ndown.set_defaults(func=_node_down)
+
 
 def _paths(args: argparse.Namespace) -> tuple[Path, Path]:
     from lasp.experiment.compose import DEFAULT_COMPOSE
@@ -84,14 +115,16 @@ def _paths(args: argparse.Namespace) -> tuple[Path, Path]:
 
 
 def _write_stack(args: argparse.Namespace, names: list[str],
-                 env: dict[str, str] | None = None) -> tuple[Path, dict]:
+                 env: dict[str, str] | None = None, edge_router: bool = False
+                 ) -> tuple[Path, dict]:
     """The stack file of `names` (compose variables from `env`, default the environment)
-    written to the state folder (secrets made once)."""
+    written to the state folder (secrets made once); `edge_router`: one router per host."""
     from lasp.experiment import stack as st
 
     compose, state = _paths(args)
     secret_files = st.make_secrets(state)
-    doc = st.stack_doc(compose, env, secret_files=secret_files, services=names)
+    doc = st.stack_doc(compose, env, secret_files=secret_files, services=names,
+                       edge_router=edge_router)
     out = state / f"{args.stack}.yml"
     out.write_text(st.render(doc, compose))
     return out, doc
@@ -112,6 +145,20 @@ def _deploy(stack_file: Path, stack: str) -> None:
     st.deploy(stack_file, stack)
 
 
+def _per_host(routers: str) -> bool:
+    """Whether the stack gets one Zenoh router per host: asked for, or (auto) this engine
+    manages a swarm of more than one node (one node: its one router serves the host)."""
+    from lasp.experiment import stack as st
+
+    if routers != "auto":
+        return routers == "per-host"
+    try:
+        state, manager = st.swarm_state()
+        return state == "active" and manager and len(st.docker("node", "ls", "-q").split()) > 1
+    except (st.SwarmError, ValueError):  # no engine answers: one router (up then says why)
+        return False
+
+
 def _up(args: argparse.Namespace) -> int:
     from lasp.experiment import stack as st
     from lasp.experiment.compose import ComposeError, load_compose
@@ -122,7 +169,8 @@ def _up(args: argparse.Namespace) -> int:
                  else list(load_compose(compose, dict(os.environ))["services"]))
         without = {x for x in args.without.split(",") if x}
         names = [n for n in names if n and n not in without]
-        out, _doc = _write_stack(args, names)
+        edge_router = _per_host(args.routers)
+        out, doc = _write_stack(args, names, edge_router=edge_router)
     except (ComposeError, OSError) as exc:
         return error(str(exc))
     if args.dry_run:
@@ -132,8 +180,10 @@ def _up(args: argparse.Namespace) -> int:
         _deploy(out, args.stack)
     except st.SwarmError as exc:
         return error(str(exc))
-    print(f"deployed stack {args.stack} from {out} ({len(names)} services); "
-          f"`lasp swarm report --stack {args.stack}` waits for its report")
+    routers = f"one Zenoh router per host ({st.EDGE_ROUTER} on the edge)" if edge_router \
+        else "one Zenoh router"
+    print(f"deployed stack {args.stack} from {out} ({len(doc['services'])} services, "
+          f"{routers}); `lasp swarm report --stack {args.stack}` waits for its report")
     return 0
 
 
@@ -277,3 +327,53 @@ def _tabulate(args: argparse.Namespace, run_dir: Path, injected: list, origin_us
     for p in problems:
         print(f"error: {p}", file=sys.stderr)
     return 1 if problems else 0
+
+
+def _node_root(args: argparse.Namespace) -> Path:
+    from lasp.experiment.compose import DEFAULT_COMPOSE
+
+    compose = Path(args.compose).resolve() if args.compose else DEFAULT_COMPOSE
+    return Path(args.root).resolve() if args.root else compose.parent / STATE / "netns-node"
+
+
+def _node_up(args: argparse.Namespace) -> int:
+    from lasp.experiment import netns_engine as ne
+    from lasp.experiment import stack as st
+    from lasp.experiment.compose import DEFAULT_COMPOSE, ComposeError, load_compose
+    from lasp.experiment.netns import LinkShape, NetnsError
+
+    root = _node_root(args)
+    if (root / ne.STATE_FILE).exists():
+        return error(f"a node is up at {root} already: `lasp swarm netns-node down`")
+    reason = ne.engine_unavailable()
+    if reason:
+        return error(f"no second node on this machine: {reason}")
+    try:
+        compose = Path(args.compose).resolve() if args.compose else DEFAULT_COMPOSE
+        services = load_compose(compose, dict(os.environ))["services"]
+        images = args.image or sorted({services[n]["image"] for n in services
+                                       if st.placement_role(n, services) == st.EDGE})
+        two = ne.TwoNodeSwarm(root, images, labels=[f"{st.EDGE_LABEL}={st.EDGE}"]).up()
+        if args.rate_mbit:
+            two.link.shape(LinkShape(rate_mbit=args.rate_mbit))
+    except (ComposeError, ne.EngineError, st.SwarmError, NetnsError, OSError) as exc:
+        return error(str(exc))
+    shaped = f", link limited to {args.rate_mbit:g} Mbit/s" if args.rate_mbit else ""
+    print(f"node {two.engine.node_id} ({two.engine.hostname}) joined as a worker labelled "
+          f"{st.EDGE_LABEL}={st.EDGE}{shaped}: {', '.join(images)} copied in "
+          f"{two.load_s:.0f} s; its engine: docker -H {two.engine.url}; its namespace "
+          f"{two.link.ns} ({two.link.node_addr}, veth {two.link.host_dev} here). "
+          f"`lasp swarm netns-node down{' --root ' + str(root) if args.root else ''}` "
+          "removes it all")
+    return 0
+
+
+def _node_down(args: argparse.Namespace) -> int:
+    from lasp.experiment import netns_engine as ne
+
+    try:
+        ne.TwoNodeSwarm.attach(_node_root(args)).down()
+    except ne.EngineError as exc:
+        return error(str(exc))
+    print("node removed: engine stopped, namespace, veth and its files deleted")
+    return 0

@@ -25,13 +25,18 @@ cannot drift. Per service:
   from `/run/secrets/zenoh_users`, every session its password from
   `/run/secrets/zenoh_password` (LASP_ZENOH_PASSWORD_FILE); no password in any environment.
 * Placement: the detector (and the one-shot that feeds it) on nodes labelled
-  `lasp.role=edge`; the router and the scorer on a manager, so the report lands in the
-  manager's runs folder.
+  `lasp.role=edge`; everything else on a manager (the scorer there, so the report lands in
+  the manager's runs folder). On one node that is all the same node.
+* One Zenoh router per host (`edge_router=True`, :func:`with_edge_router`), as Zenoh is
+  deployed across hosts: `router-edge`, a copy of the router placed on the edge, dials the
+  router (routers link to each other), and the edge services dial `router-edge`, so only
+  the routers' link crosses between the hosts.
 * Bind mounts get absolute host paths (they must exist on the node a task runs on).
 """
 
 from __future__ import annotations
 
+import copy
 import json
 import os
 import secrets
@@ -58,6 +63,7 @@ from .compose import (
 STACK = "lasp"  # the default stack name
 NETWORK = "lasp"  # the overlay network (the stack prefixes it: lasp_lasp)
 EDGE_LABEL, EDGE = "lasp.role", "edge"  # docker node update --label-add lasp.role=edge NODE
+EDGE_ROUTER = "router-edge"  # the edge hosts' own Zenoh router (with_edge_router)
 ON_EDGE = f"node.labels.{EDGE_LABEL} == {EDGE}"
 ON_MANAGER = "node.role == manager"
 USERS_SECRET, PASSWORD_SECRET = "zenoh_users", "zenoh_password"
@@ -179,28 +185,81 @@ def router_wait(svc: dict, all_services: Mapping[str, dict]) -> tuple[str, int] 
     return None
 
 
+def _labels(svc: dict) -> dict[str, str]:
+    labels = svc.get("labels") or {}
+    if isinstance(labels, list):
+        return dict(str(x).partition("=")[::2] for x in labels)
+    return {str(k): str(v) for k, v in labels.items()}
+
+
 def placement_role(name: str, all_services: Mapping[str, dict]) -> str | None:
-    """EDGE for the detector and the one-shots that feed it (they share its files),
-    "manager" for the router and the scorer (the report lands on a known node), else None."""
+    """EDGE for the detector and the one-shots that feed it (they share its files), and for
+    a service labelled lasp.role=edge (the edge router); "manager" for the router and the
+    scorer (the report lands on a known node), else None."""
     feeds = {dep: n for n, s in all_services.items() for dep, cond in _depends(s).items()
              if cond == "service_completed_successfully"}
     if _serves(all_services[feeds.get(name, name)], "detector"):
+        return EDGE
+    if _labels(all_services[name]).get(EDGE_LABEL) == EDGE:
         return EDGE
     svc = all_services[name]
     return "manager" if _serves(svc, "router") or _serves(svc, "scorer") else None
 
 
+def with_edge_router(services: Mapping[str, dict]) -> dict[str, dict]:
+    """`services` (compose form) with one Zenoh router per host: EDGE_ROUTER, the router's
+    copy labelled for the edge, listening as the router does (in a container of its own),
+    dialling the router (its LASP_ZENOH_CONNECT: routers link as peers of each other) once
+    that accepts connections, with a name of its own and no published port; the edge
+    services dial it instead of the router and wait for it. Unchanged when there is no
+    router or nothing is placed on the edge."""
+    router = next((n for n, s in services.items() if _serves(s, "router")), None)
+    port = _listen_port(services[router]) if router else None
+    edge = [n for n in services if placement_role(n, services) == EDGE]
+    if router is None or port is None or not edge or EDGE_ROUTER in services:
+        return dict(services)
+    out: dict[str, dict] = {}
+    for name, svc in services.items():
+        if name in edge:
+            svc = copy.deepcopy(svc)
+            svc["environment"] = {**_environment(svc),
+                                  "LASP_ZENOH_CONNECT": f"tcp/{EDGE_ROUTER}:{port}"}
+            svc["depends_on"] = {EDGE_ROUTER if d == router else d: {"condition": c}
+                                 for d, c in _depends(svc).items()}
+        out[name] = svc
+        if name == router:
+            r = {k: copy.deepcopy(v) for k, v in svc.items() if k != "ports"}
+            r["command"] = [*_command(svc), "--name", EDGE_ROUTER]
+            r["environment"] = {**_environment(svc),
+                                "LASP_ZENOH_CONNECT": f"tcp/{router}:{port}"}
+            r["depends_on"] = {router: {"condition": "service_healthy"}}
+            r["labels"] = {**_labels(svc), EDGE_LABEL: EDGE}
+            out[EDGE_ROUTER] = r
+    return out
+
+
 def stack_doc(compose: Path = DEFAULT_COMPOSE, env: Mapping[str, str] | None = None, *,
               secret_files: Mapping[str, Path] | None = None,
-              services: Sequence[str] | None = None, project_dir: Path | None = None) -> dict:
+              services: Sequence[str] | None = None, project_dir: Path | None = None,
+              edge_router: bool = False) -> dict:
     """The stack file for `compose` (interpolated with `env`, default os.environ), with the
     services named in `services` (default: all of them). `secret_files` maps the secret
-    names to the files `docker stack deploy` reads (default: placeholders beside the file)."""
+    names to the files `docker stack deploy` reads (default: placeholders beside the file).
+    `edge_router`: one Zenoh router per host (:func:`with_edge_router`; EDGE_ROUTER is
+    deployed with the edge services it serves, also when `services` does not name it)."""
     env = dict(os.environ if env is None else env)
     doc = load_compose(compose, env)
     project_dir = (project_dir or compose.parent).resolve()
     all_services = doc["services"]
+    if edge_router:
+        all_services = with_edge_router(all_services)
     names = selected(all_services, services, compose)
+    dials = f"tcp/{EDGE_ROUTER}:"
+    if EDGE_ROUTER not in names and any(
+            _environment(all_services[n]).get("LASP_ZENOH_CONNECT", "").startswith(dials)
+            for n in names):  # the edge services' router goes where they go
+        routers = [i for i, n in enumerate(names) if _serves(all_services[n], "router")]
+        names.insert(routers[0] + 1 if routers else 0, EDGE_ROUTER)
     named = set(doc.get("volumes") or {})
     if secret_files is None:
         secret_files = {s: project_dir / ".cache" / "swarm" / f"{s}.txt"
@@ -232,9 +291,9 @@ def stack_doc(compose: Path = DEFAULT_COMPOSE, env: Mapping[str, str] | None = N
         share = _cpu_share_of(svc)
         if share is not None and float(share) > 0:
             deploy["resources"] = {"limits": {"cpus": share}}
-        role = placement_role(name, all_services)
-        if role is not None:
-            deploy["placement"] = {"constraints": [ON_EDGE if role == EDGE else ON_MANAGER]}
+        # not on the edge: on a manager (the server), never where the detector's CPU is
+        deploy["placement"] = {"constraints": [
+            ON_EDGE if placement_role(name, all_services) == EDGE else ON_MANAGER]}
         if _serves(svc, "scorer"):
             deploy["restart_policy"] = {"condition": "none"}  # the one-shot report job
         out["deploy"] = deploy
