@@ -359,18 +359,21 @@ class TwoNodeSwarm:
 
     def up(self) -> TwoNodeSwarm:
         try:
-            self.link.up()
-            self.engine.start()
-            self.load_s = self.engine.load(self.images)
             state = docker("info", "--format", "{{.Swarm.LocalNodeState}}").strip()
-            if state == "inactive":
-                docker("swarm", "init", "--advertise-addr", self.link.host_addr)
-                self.created_swarm = True
             manager = docker("info", "--format", "{{.Swarm.NodeAddr}}").strip()
-            if manager.startswith("127.") or not manager:
+            if state == "active" and (manager.startswith("127.") or not manager):
                 raise EngineError(f"this engine's swarm advertises {manager or 'no address'}, "
                                   "which a second node cannot reach: `docker swarm init "
                                   "--advertise-addr <an address of this host>`")
+            if state not in ("active", "inactive"):
+                raise EngineError(f"this engine is in swarm state {state!r}")
+            self.link.up()
+            if state == "inactive":
+                docker("swarm", "init", "--advertise-addr", self.link.host_addr)
+                self.created_swarm = True
+                manager = self.link.host_addr
+            self.engine.start()
+            self.load_s = self.engine.load(self.images)
             token = docker("swarm", "join-token", "-q", "worker").strip()
             node = self.engine.join(manager, token)
             for label in self.labels:
