@@ -58,9 +58,10 @@ def engine_unavailable() -> str | None:
     reason = netns_unavailable()
     if reason:
         return reason
-    for tool in ("dockerd", "docker"):
+    for tool, package in (("dockerd", "docker.io"), ("docker", "docker.io"),
+                          ("unshare", "util-linux")):
         if shutil.which(tool) is None:
-            return f"no {tool} command (install Debian's docker.io)"
+            return f"no {tool} command (install Debian's {package})"
     probe = f"laspvx{os.getpid()}"
     _check(["ip", "netns", "add", probe])
     try:
