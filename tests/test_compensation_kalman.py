@@ -107,7 +107,7 @@ def test_kalman_follows_a_turn_better_than_a_straight_line():
 
 
 def test_association_never_crosses_classes():
-    comp = KalmanCompensator(min_hits=1)
+    comp = KalmanCompensator(min_hits=1, position_var_m2=None)
     comp.update(boxes_at([[0.0, 0.0]], [[0, 0]], [0], CAR, 0.9), T0)
     car_id = comp.predict(T0).extra["track_id"][0]
     comp.update(boxes_at([[0.0, 0.1]], [[0, 0]], [0], PED, 0.6), T0 + 100_000)
@@ -121,7 +121,8 @@ def test_association_never_crosses_classes():
 
 
 def test_births_coasting_and_deaths():
-    comp = KalmanCompensator(min_hits=2, max_age_s=1.0, coast_score_factor=0.5)
+    comp = KalmanCompensator(min_hits=2, max_age_s=1.0, coast_score_factor=0.5,
+                             position_var_m2=None)
     det = boxes_at([[0.0, 0.0], [50.0, 0.0]], [[10, 0], [0, 0]], [0, 0], [CAR, BUS], 0.8)
     comp.update(det, T0)
     assert len(comp.predict(T0)) == 2  # tentative tracks are reported at once
@@ -205,7 +206,7 @@ def test_flipped_heading_measurement_does_not_spin_the_track():
 
 
 def test_score_decay_by_age_when_asked():
-    comp = KalmanCompensator(score_decay_s=0.5)
+    comp = KalmanCompensator(score_decay_s=0.5, position_var_m2=None)
     comp.update(boxes_at([[0.0, 0.0]], [[0, 0]], [0], CAR, 0.8), T0)
     assert comp.predict(T0).score[0] == pytest.approx(0.8)
     assert comp.predict(T0 + 500_000).score[0] == pytest.approx(0.8 * np.exp(-1))
@@ -218,3 +219,79 @@ def test_stale_results_are_not_taken_and_labels_are_checked():
     assert comp.stale_updates == 1 and comp.data_time_us == T0 and comp.num_tracks == 1
     with pytest.raises(ValueError, match="label"):
         comp.update(boxes_at([[0.0, 0.0]], [[0, 0]], [0], 42), T0 + 1)
+
+
+def _stream(comp: KalmanCompensator, xy_of, vel_of, steps: int, rng, dt_s: float = 0.55):
+    """Feed `steps` detections of one car (centre jitter 0.5 m), 0.55 s apart as at Orin;
+    returns the time of the last one."""
+    t_us = T0
+    for k in range(steps):
+        t = k * dt_s
+        t_us = T0 + round(t * US)
+        comp.update(boxes_at([xy_of(t) + rng.normal(0, 0.5, 2)], [vel_of(t)], [0.0], CAR), t_us)
+    return t_us
+
+
+def test_a_standing_car_with_a_noisy_velocity_stays_where_it_stands():
+    """A parked car whose detected velocity is small noise: with the motion test the
+    track is found standing and its answer a second later is its averaged position; without
+    it, position jitter read as velocity carries the box off."""
+    errors = {}
+    for on in (True, False):
+        rng = np.random.default_rng(3)
+        comp = KalmanCompensator(motion_test=on)
+        last = _stream(comp, lambda t: np.array([20.0, 5.0]),
+                       lambda t, r=rng: r.normal(0, 0.15, 2), steps=12, rng=rng)
+        out = comp.predict(last + US)
+        errors[on] = np.linalg.norm(out.center[0, :2] - [20.0, 5.0])
+        if on:
+            np.testing.assert_array_equal(out.velocity[0], [0.0, 0.0])
+    assert errors[True] < 0.4 and errors[True] < errors[False] / 2, errors
+
+
+def test_a_moving_car_is_moved_even_when_the_detector_says_it_stands():
+    """A car at 6 m/s whose detector velocity is zero (what a camera detector often gives
+    a mover): the centres disagree with 'standing', the track is found moving and it is
+    moved to the query time by the velocity its positions give (less than that: the
+    detector's zero still pulls on it), so it ends far nearer the car than where it
+    was last seen."""
+    rng = np.random.default_rng(5)
+    comp = KalmanCompensator()
+    truth = lambda t: np.array([6.0 * t, 0.0])  # noqa: E731
+    last = _stream(comp, truth, lambda t: np.zeros(2), steps=10, rng=rng)
+    t_last = (last - T0) / US
+    out = comp.predict(last + round(0.9 * US))
+    assert len(out) == 1 and out.velocity[0, 0] > 3.0
+    error = np.linalg.norm(out.center[0, :2] - truth(t_last + 0.9))
+    held = np.linalg.norm(truth(t_last) - truth(t_last + 0.9))  # 5.4 m
+    assert error < held / 2, (error, held)
+
+
+@pytest.mark.parametrize("bad", [
+    {"still_vel_std_mps": 0.0}, {"moving_speed_std_mps": -1.0}, {"still_drift_std_mps": -0.1},
+    {"moving_prior": 1.0}, {"switch_prob": 1.0}, {"position_var_m2": 0.0},
+])
+def test_motion_test_settings_are_checked(bad):
+    with pytest.raises(ValueError):
+        KalmanCompensator(**bad)
+
+
+def test_an_answer_whose_place_is_less_certain_ranks_lower():
+    """Same detector score: a settled standing car keeps nearly all of it, a new car
+    (one detection, its velocity unknown) a second ahead far less, and the factor is
+    1 / (1 + trace of the predicted position covariance / position_var_m2)."""
+    rng = np.random.default_rng(1)
+    comp = KalmanCompensator(position_var_m2=8.0)
+    t_us = T0
+    for _ in range(7):  # a parked car, seen seven times
+        seen = np.array([20.0, 0.0]) + rng.normal(0, 0.3, 2)
+        comp.update(boxes_at([seen], [[0, 0]], [0], CAR), t_us)
+        t_us += 550_000
+    both = boxes_at([[20.0, 0.0], [60.0, 0.0]], [[0, 0], [6, 0]], [0, 0], CAR, 0.8)
+    comp.update(both, t_us)  # and a new one, moving
+    out = comp.predict(t_us + US)
+    settled, new = np.argmin(out.center[:, 0]), np.argmax(out.center[:, 0])
+    assert out.score[settled] > 0.75 > 0.5 > out.score[new]
+    var = comp._position_variance(1.0)
+    comp.position_var = None
+    np.testing.assert_allclose(out.score, comp.predict(t_us + US).score / (1 + var / 8.0))

@@ -15,6 +15,7 @@ import numpy as np
 from ..boxes import Boxes
 from ..classes import DETECTION_CLASSES
 from . import ct_model as ct
+from . import motion_test as mt
 from .association import associate
 from .base import US_PER_S, InOrder
 from .kalman_params import ClassParams, class_table
@@ -40,11 +41,15 @@ class _Tracks:
     misses: np.ndarray  # (T,) consecutive results without a match
     last_hit_us: np.ndarray  # (T,) data time of the latest match
     track_id: np.ndarray  # (T,) int64, unique within a scene
+    still_xy: np.ndarray  # (T, 2) position under the standing hypothesis
+    still_cov: np.ndarray  # (T, 2, 2)
+    p_moving: np.ndarray  # (T,) probability that the track moves
 
     @classmethod
     def empty(cls) -> _Tracks:
         f, i = np.zeros(0), np.zeros(0, np.int64)
-        return cls(np.zeros((0, 6)), np.zeros((0, 6, 6)), i, f, np.zeros((0, 3)), i, f, i, i, i, i)
+        return cls(np.zeros((0, 6)), np.zeros((0, 6, 6)), i, f, np.zeros((0, 3)), i, f, i, i, i,
+                   i, np.zeros((0, 2)), np.zeros((0, 2, 2)), f)
 
     def take(self, index: np.ndarray) -> _Tracks:
         return _Tracks(**{k: v[index] for k, v in vars(self).items()})
@@ -73,11 +78,20 @@ class KalmanCompensator(InOrder):
     - confirmed tracks missed in the latest result but alive (*coasting*),
       when `output_coasting`, with score × `coast_score_factor` ** misses, so
       they rank below fresh detections;
+    - scores are further × 1 / (1 + var / `position_var_m2`), var the trace of
+      the answer's predicted BEV position covariance at t_q (the standing
+      filter's for a standing track): mAP ranks boxes by score and counts one only
+      within 0.5-4 m of its object, so an answer whose place is less certain (a
+      new track, a mover a second ahead) should rank below a settled one. None
+      turns it off;
     - scores are further × exp(−(t_q − last match) / `score_decay_s`) when
       that is set (off by default: the age of the whole result is the same for
       every box, and ranking across frames is the scorer's business).
     Position, velocity and yaw are the track's mean advanced to t_q by the
-    coordinated-turn model; z and size are running means of the matched
+    coordinated-turn model, unless `motion_test` finds the track more likely
+    standing than moving (`motion_test.py`): then it answers from its standing
+    position with zero velocity, so noise in a parked car's velocity does not
+    carry its box off over a long latency; z and size are running means of the matched
     detections (exponential with weight `smoothing` after the first
     1/`smoothing` hits); class never changes; attribute is the latest
     matched one. `extra["track_id"]` gives the track ids row by row.
@@ -98,6 +112,13 @@ class KalmanCompensator(InOrder):
         smoothing: float = 0.3,
         init_yaw_rate_std_radps: float = 0.5,
         class_params: dict[str, dict | ClassParams] | None = None,
+        motion_test: bool = True,
+        still_vel_std_mps: float = 0.2,
+        still_drift_std_mps: float = 0.1,
+        moving_prior: float = 0.3,
+        moving_speed_std_mps: float = 4.0,
+        switch_prob: float = 0.05,
+        position_var_m2: float | None = 8.0,
     ) -> None:
         if min_hits < 1 or max_age_s < 0 or min_misses < 0 or not 0 < smoothing <= 1:
             raise ValueError("need min_hits >= 1, max_age_s >= 0, min_misses >= 0, "
@@ -115,6 +136,20 @@ class KalmanCompensator(InOrder):
         self.score_decay_s = score_decay_s
         self.smoothing = float(smoothing)
         self.init_yaw_rate_std = float(init_yaw_rate_std_radps)
+        if min(still_vel_std_mps, moving_speed_std_mps) <= 0 or still_drift_std_mps < 0:
+            raise ValueError("need still_vel_std_mps > 0, moving_speed_std_mps > 0 and "
+                             "still_drift_std_mps >= 0")
+        if not 0 < moving_prior < 1 or not 0 <= switch_prob < 1:
+            raise ValueError("need 0 < moving_prior < 1 and 0 <= switch_prob < 1")
+        self.motion_test = bool(motion_test)
+        self.still_vel_var = float(still_vel_std_mps) ** 2
+        self.still_drift_var = float(still_drift_std_mps) ** 2  # m^2 per second
+        self.moving_prior = float(moving_prior)
+        self.moving_speed_std = float(moving_speed_std_mps)
+        self.switch_prob = float(switch_prob)
+        if position_var_m2 is not None and position_var_m2 <= 0:
+            raise ValueError("need position_var_m2 > 0 or None")
+        self.position_var = position_var_m2
         self._p = class_table(class_params)
         self.stale_updates = 0
         self.reset()
@@ -154,10 +189,13 @@ class KalmanCompensator(InOrder):
                 tr.state, tr.cov, dt, self._p["accel_std_mps2"][lab],
                 self._p["yaw_accel_std_radps2"][lab],
             )
+            tr.still_cov = tr.still_cov + (self.still_drift_var * dt)[:, None, None] * np.eye(2)
         ti, di = associate(
             tr.state[:, :2], tr.label, boxes.center[:, :2], label, self._p["gate_m"]
         )
-        self._correct(tr, ti, boxes.select(di), t0_us)
+        matched = boxes.select(di)
+        self._weigh_motion(tr, ti, matched)
+        self._correct(tr, ti, matched, t0_us)
 
         missed = np.ones(len(tr), bool)
         missed[ti] = False
@@ -180,6 +218,8 @@ class KalmanCompensator(InOrder):
         tau = (int(t_query_us) - self._t_us) / US_PER_S
         s = ct.propagate_mean(out.state, tau)
         score = self._out_score
+        if self.position_var is not None:
+            score = score / (1.0 + self._position_variance(tau) / self.position_var)
         if self.score_decay_s is not None:
             age = np.maximum(int(t_query_us) - out.last_hit_us, 0) / US_PER_S
             score = score * np.exp(-age / self.score_decay_s)
@@ -192,6 +232,20 @@ class KalmanCompensator(InOrder):
 
     # -- internals ----------------------------------------------------------
 
+    def _position_variance(self, tau: float) -> np.ndarray:
+        """(n,) trace of each answer's BEV position covariance tau seconds after its
+        data time: P_pp + tau (P_pv + P_vp) + tau^2 P_vv for a moving track (first
+        order in the turn), the standing filter's for a standing one."""
+        out = self._out
+        c = out.cov
+        moving = (c[:, ct.X, ct.X] + c[:, ct.Y, ct.Y]
+                  + 2 * tau * (c[:, ct.X, ct.VX] + c[:, ct.Y, ct.VY])
+                  + tau**2 * (c[:, ct.VX, ct.VX] + c[:, ct.VY, ct.VY]))
+        if not self.motion_test:
+            return moving
+        standing = out.still_cov[:, 0, 0] + out.still_cov[:, 1, 1]
+        return np.where(out.p_moving < 0.5, standing, moving)
+
     def _measurement(self, boxes: Boxes) -> np.ndarray:
         return np.column_stack([boxes.center[:, :2], boxes.yaw, boxes.velocity])
 
@@ -203,6 +257,29 @@ class KalmanCompensator(InOrder):
             p["vel_std_mps"][label], p["vel_std_mps"][label],
         ])
         return np.einsum("ni,ij->nij", std**2, np.eye(ct.MEAS_DIM))
+
+    def _weigh_motion(self, tr: _Tracks, ti: np.ndarray, det: Boxes) -> None:
+        """Standing against moving for the matched tracks (before their correction:
+        the likelihoods are of the predictions), and the standing positions updated."""
+        if len(ti) == 0:
+            return
+        label = np.asarray(det.label, np.int64)
+        pos_var = self._p["pos_std_m"][label] ** 2
+        vel_var = self._p["vel_std_mps"][label] ** 2
+        z = np.column_stack([det.center[:, :2], det.velocity])
+        axes = [ct.X, ct.Y, ct.VX, ct.VY]
+        moving = mt.moving_log_likelihood(
+            z, tr.state[ti][:, axes], tr.cov[ti][:, axes][:, :, axes],
+            np.column_stack([pos_var, pos_var, vel_var, vel_var]),
+        )
+        standing = mt.standing_log_likelihood(
+            z[:, :2], z[:, 2:], tr.still_xy[ti], tr.still_cov[ti], pos_var, self.still_vel_var
+        )
+        prior = mt.switched(tr.p_moving[ti], self.switch_prob)
+        tr.p_moving[ti] = mt.posterior_moving(prior, moving, standing)
+        tr.still_xy[ti], tr.still_cov[ti] = mt.correct_standing(
+            tr.still_xy[ti], tr.still_cov[ti], z[:, :2], pos_var
+        )
 
     def _correct(self, tr: _Tracks, ti: np.ndarray, det: Boxes, t0_us: int) -> None:
         if len(ti) == 0:
@@ -243,7 +320,10 @@ class KalmanCompensator(InOrder):
             attribute=np.asarray(det.attribute, np.int64).copy(),
             score=np.asarray(det.score, np.float64).copy(), hits=np.ones(n, np.int64),
             misses=np.zeros(n, np.int64), last_hit_us=np.full(n, t0_us, np.int64),
-            track_id=ids,
+            track_id=ids, still_xy=det.center[:, :2].astype(np.float64),
+            still_cov=np.einsum("n,ij->nij", p["pos_std_m"][label] ** 2, np.eye(2)),
+            p_moving=mt.birth_p_moving(np.asarray(det.velocity, np.float64), self.still_vel_var,
+                                       self.moving_prior, self.moving_speed_std),
         )
 
     def _select_output(self) -> None:
@@ -255,5 +335,11 @@ class KalmanCompensator(InOrder):
         show = fresh & (confirmed | self.output_tentative)
         if self.output_coasting:
             show |= ~fresh & confirmed
-        self._out = tr.take(show)
-        self._out_score = self._out.score * self.coast_score_factor ** self._out.misses
+        out = tr.take(show)
+        if self.motion_test:  # standing tracks answer where they stand, not moving
+            still = out.p_moving < 0.5
+            out.state[still, ct.X:ct.Y + 1] = out.still_xy[still]
+            out.state[still, ct.VX:ct.VY + 1] = 0.0
+            out.state[still, ct.OMEGA] = 0.0
+        self._out = out
+        self._out_score = out.score * self.coast_score_factor ** out.misses
