@@ -9,7 +9,11 @@ latency realisation. Tune on a world the benchmark does not score (e.g. seed 102
 on the world you report.
 
     .venv/bin/python bench/tune_kalman.py --log runs/<run>/run.log \\
-        --set max_age_s=1.0,2.0 --set accel_scale=0.5,1,2 [--json out.json]
+        --set max_age_s=1.0,2.0 --set accel_scale=0.5,1,2 [--json out.json] [--held]
+
+`--held` answers each query with the tracks at their own data time (not moved to the
+query time): the part of the tracker's gain over zero-hold that is smoothing and memory,
+not compensation.
 """
 
 from __future__ import annotations
@@ -53,8 +57,10 @@ def make(setting: dict[str, float]) -> KalmanCompensator:
     return KalmanCompensator(class_params=params, **options)
 
 
-def replay(run, setting: dict[str, float], grace_us: float) -> tuple[list, list[Boxes]]:
-    """Every query's (scene, t) and the tracker's answer, detections taken by arrival."""
+def replay(run, setting: dict[str, float], grace_us: float,
+           held: bool = False) -> tuple[list, list[Boxes]]:
+    """Every query's (scene, t) and the tracker's answer, detections taken by arrival;
+    `held`: the answer at the tracks' own data time instead of the query's."""
     deadlines = deadlines_of(run)
     queries = queries_of(run)
     dets = sorted(run.detections, key=lambda rd: rd[0])
@@ -69,7 +75,8 @@ def replay(run, setting: dict[str, float], grace_us: float) -> tuple[list, list[
                     comp.update(mine[k][1].boxes, mine[k][1].t0)
                 k += 1
             keys.append((q.scene, q.t))
-            answers.append(comp.predict(q.t))
+            t_answer = comp.data_time_us if held and comp.data_time_us is not None else q.t
+            answers.append(comp.predict(t_answer))
     return keys, answers
 
 
@@ -80,6 +87,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--set", action="append", default=[], metavar="NAME=V1,V2",
                    help=f"a setting axis: a KalmanCompensator option or one of {sorted(SCALES)}")
     p.add_argument("--json", default=None)
+    p.add_argument("--held", action="store_true",
+                   help="answer with the tracks at their data time (no motion to t_q)")
     args = p.parse_args(argv)
     axes = {}
     for item in args.set:
@@ -101,7 +110,7 @@ def main(argv: list[str] | None = None) -> int:
     for combo in itertools.product(*(axes[n] for n in names)) if names else [()]:
         setting = dict(zip(names, combo, strict=True))
         try:
-            keys, answers = replay(run, setting, grace_us)
+            keys, answers = replay(run, setting, grace_us, args.held)
         except (TypeError, ValueError) as exc:
             print(f"error: setting {setting}: {exc}", file=sys.stderr)
             return 2
