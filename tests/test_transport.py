@@ -431,8 +431,12 @@ def test_process_with_callback_subscriber_exits_without_close():
 
 def test_blocked_recv_is_interruptible_by_ctrl_c():
     port = free_port()
+    # Ctrl-C reaches a foreground program with Python's KeyboardInterrupt handler; a job a
+    # non-interactive shell put in the background (`./dev test &`) inherits SIGINT ignored,
+    # and Python then installs no handler, so the child sets the one a terminal would give
     code = """
-    import faulthandler
+    import faulthandler, signal
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     with Bus(CFG, run=sys.argv[1]) as bus:
         inbox = bus.subscribe(bus.topics.ticks)
         # a hang anywhere from here on prints every thread's stack and fails (exit 1)
