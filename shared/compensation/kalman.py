@@ -162,6 +162,7 @@ class KalmanCompensator(InOrder):
         self._next_id = 0
         self._out = _Tracks.empty()
         self._out_score = np.zeros(0)
+        self._var_terms = np.zeros((3, 0))
 
     @property
     def data_time_us(self) -> int | None:
@@ -234,17 +235,9 @@ class KalmanCompensator(InOrder):
 
     def _position_variance(self, tau: float) -> np.ndarray:
         """(n,) trace of each answer's BEV position covariance tau seconds after its
-        data time: P_pp + tau (P_pv + P_vp) + tau^2 P_vv for a moving track (first
-        order in the turn), the standing filter's for a standing one."""
-        out = self._out
-        c = out.cov
-        moving = (c[:, ct.X, ct.X] + c[:, ct.Y, ct.Y]
-                  + 2 * tau * (c[:, ct.X, ct.VX] + c[:, ct.Y, ct.VY])
-                  + tau**2 * (c[:, ct.VX, ct.VX] + c[:, ct.VY, ct.VY]))
-        if not self.motion_test:
-            return moving
-        standing = out.still_cov[:, 0, 0] + out.still_cov[:, 1, 1]
-        return np.where(out.p_moving < 0.5, standing, moving)
+        data time (terms fixed per result by `_select_output`)."""
+        pp, pv, vv = self._var_terms
+        return pp + 2 * tau * pv + tau**2 * vv
 
     def _measurement(self, boxes: Boxes) -> np.ndarray:
         return np.column_stack([boxes.center[:, :2], boxes.yaw, boxes.velocity])
@@ -261,7 +254,7 @@ class KalmanCompensator(InOrder):
     def _weigh_motion(self, tr: _Tracks, ti: np.ndarray, det: Boxes) -> None:
         """Standing against moving for the matched tracks (before their correction:
         the likelihoods are of the predictions), and the standing positions updated."""
-        if len(ti) == 0:
+        if len(ti) == 0 or not self.motion_test:
             return
         label = np.asarray(det.label, np.int64)
         pos_var = self._p["pos_std_m"][label] ** 2
@@ -336,10 +329,19 @@ class KalmanCompensator(InOrder):
         if self.output_coasting:
             show |= ~fresh & confirmed
         out = tr.take(show)
+        c = out.cov
+        # position variance tau after the data time = pp + 2 tau pv + tau^2 vv: P_pp +
+        # tau (P_pv + P_vp) + tau^2 P_vv of a moving track (first order in the turn)
+        self._var_terms = np.stack([
+            c[:, ct.X, ct.X] + c[:, ct.Y, ct.Y], c[:, ct.X, ct.VX] + c[:, ct.Y, ct.VY],
+            c[:, ct.VX, ct.VX] + c[:, ct.VY, ct.VY],
+        ])
         if self.motion_test:  # standing tracks answer where they stand, not moving
             still = out.p_moving < 0.5
             out.state[still, ct.X:ct.Y + 1] = out.still_xy[still]
             out.state[still, ct.VX:ct.VY + 1] = 0.0
             out.state[still, ct.OMEGA] = 0.0
+            self._var_terms[:, still] = 0.0
+            self._var_terms[0, still] = out.still_cov[still, 0, 0] + out.still_cov[still, 1, 1]
         self._out = out
         self._out_score = out.score * self.coast_score_factor ** out.misses
