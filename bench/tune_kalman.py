@@ -22,12 +22,14 @@ import argparse
 import itertools
 import json
 import sys
+from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
 from lasp.shared.boxes import Boxes
+from lasp.shared.compensation.base import Compensator
 from lasp.shared.compensation.kalman import KalmanCompensator
 from lasp.shared.compensation.kalman_params import DEFAULT_CLASS_PARAMS
 from lasp.shared.data.reader import Dataset
@@ -57,16 +59,18 @@ def make(setting: dict[str, float]) -> KalmanCompensator:
     return KalmanCompensator(class_params=params, **options)
 
 
-def replay(run, setting: dict[str, float], grace_us: float,
-           held: bool = False) -> tuple[list, list[Boxes]]:
-    """Every query's (scene, t) and the tracker's answer, detections taken by arrival;
-    `held`: the answer at the tracks' own data time instead of the query's."""
+def replay(run, setting: dict[str, float], grace_us: float, held: bool = False,
+           factory: Callable[[dict[str, float]], Compensator] = make
+           ) -> tuple[list, list[Boxes]]:
+    """Every query's (scene, t) and the answer of `factory(setting)` (a tracker by
+    default; a new one per scene), detections taken by arrival; `held`: the answer at the
+    compensator's own data time instead of the query's."""
     deadlines = deadlines_of(run)
     queries = queries_of(run)
     dets = sorted(run.detections, key=lambda rd: rd[0])
     keys, answers = [], []
     for scene in sorted({q.scene for q in queries}):
-        comp = make(setting)
+        comp = factory(setting)
         mine = [(recv + deadlines.offset_us, d) for recv, d in dets if d.scene == scene]
         k = 0
         for q in (q for q in queries if q.scene == scene):
@@ -78,6 +82,18 @@ def replay(run, setting: dict[str, float], grace_us: float,
             t_answer = comp.data_time_us if held and comp.data_time_us is not None else q.t
             answers.append(comp.predict(t_answer))
     return keys, answers
+
+
+def load_run(log: str, data: str | None = None
+             ) -> tuple[object, GroundTruthCache, float, DetectionConfig]:
+    """A run's records, its world's ground truth (the run's dataroot unless `data`), its
+    grace (µs) and the metric config over the classes its queries score."""
+    meta = meta_of(iter_log(log))
+    gt = GroundTruthCache(Dataset(data or meta["dataroot"]))
+    run = parse_records(iter_log(log))
+    keys = [(q.scene, q.t) for q in queries_of(run)]
+    return (run, gt, float(meta.get("grace_ms", 50.0)) * 1e3,
+            DetectionConfig(class_names=scored_classes(gt, keys)))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -98,13 +114,7 @@ def main(argv: list[str] | None = None) -> int:
         except ValueError:
             print(f"error: --set {item!r}: NAME=V1,V2,... with numbers", file=sys.stderr)
             return 2
-    meta = meta_of(iter_log(args.log))
-    ds = Dataset(args.data or meta["dataroot"])
-    run = parse_records(iter_log(args.log))
-    gt = GroundTruthCache(ds)
-    grace_us = float(meta.get("grace_ms", 50.0)) * 1e3
-    keys0 = [(q.scene, q.t) for q in queries_of(run)]
-    config = DetectionConfig(class_names=scored_classes(gt, keys0))
+    run, gt, grace_us, config = load_run(args.log, args.data)
     rows = []
     names = list(axes)
     for combo in itertools.product(*(axes[n] for n in names)) if names else [()]:

@@ -484,6 +484,27 @@ def test_eval_reports_detection_and_trajectory_metrics(root: Path, trained: Path
         assert 0.0 <= e["mAP"] <= 1.0 and e["samples"] == e["frames"]
 
 
+@pytest.mark.slow
+def test_eval_without_memory_is_every_frame_alone(root: Path, trained: Path,
+                                                  tmp_path: Path) -> None:
+    from lasp.shared.model import load_checkpoint
+    from lasp.shared.training.evaluate import predict_scene
+
+    model, _ = load_checkpoint(str(trained / "model.pt"))
+    model.eval()
+    frames = Dataset(root).scenes[0].frames[:4:2]
+    alone = [predict_scene(model, [f], 0.0)[0] for f in frames]
+    streamed = predict_scene(model, frames, 0.0)
+    no_memory = predict_scene(model, frames, 0.0, carry_memory=False)
+    for got, want in zip(no_memory, alone, strict=True):
+        assert np.allclose(got.center, want.center, atol=1e-5)
+    assert not np.allclose(streamed[-1].center, alone[-1].center, atol=1e-4)  # memory counts
+    r = lasp_cli("eval", "--data", str(root), "--checkpoint", str(trained / "model.pt"),
+                 "--split", "val", "--interval-ms", "orin", "--no-memory", "--table")
+    assert r.returncode == 0, r.stderr
+    assert "every frame alone" in r.stdout and "profile:orin" in r.stdout
+
+
 # -- plugin
 
 

@@ -27,6 +27,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--threads", type=int, default=None, help="default: the usable CPUs")
     p.add_argument("--precision", choices=("fp32", "bf16"), default="fp32",
                    help="inference precision (bf16: autocast on the CPU's bf16 units)")
+    p.add_argument("--no-memory", action="store_true",
+                   help="every frame alone, from an empty memory (no propagated queries, no "
+                        "velocity cue): with the default run, what the temporal path is worth")
     p.add_argument("--json", default=None, help="also write the metrics JSON to this file")
     p.add_argument("--table", action="store_true", help="print a table instead of JSON")
     p.set_defaults(func=_eval)
@@ -64,7 +67,7 @@ def _eval(args: argparse.Namespace) -> int:
     except (ValueError, KeyError, RuntimeError, OSError) as exc:
         return error(f"{args.checkpoint}: {str(exc).splitlines()[0]}")
     report = evaluate(model, ds, specs, seed=args.seed, score_threshold=args.score_threshold,
-                      precision=args.precision)
+                      precision=args.precision, carry_memory=not args.no_memory)
     report |= {"checkpoint": str(args.checkpoint), "step": extra.get("step"),
                "split": args.split, "temporal": model.cfg.temporal}
     text = json.dumps(report, indent=1, default=float)

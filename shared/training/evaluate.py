@@ -65,13 +65,15 @@ class IntervalSpec:
 
 
 def predict_scene(model: LASPDetector, frames: list[Frame], score_threshold: float,
-                  precision: str = "fp32") -> list[Boxes]:
-    """Stream the model over frames (memory carried from the first), global boxes each."""
+                  precision: str = "fp32", carry_memory: bool = True) -> list[Boxes]:
+    """Stream the model over frames (memory carried from the first), global boxes each;
+    without `carry_memory` every frame starts from an empty memory (no propagated
+    queries, no velocity cue): the model as a single-frame detector."""
     memory = None
     out: list[Boxes] = []
     for frame in frames:
         batch = make_batch([frame], model.cfg)
-        res, memory = model.step(batch, memory, precision)
+        res, memory = model.step(batch, memory if carry_memory else None, precision)
         out.append(decode_boxes(res, model.cfg.traj_times, score_threshold=score_threshold,
                                 motion_gate=model.cfg.motion_gate))
     return out
@@ -84,13 +86,15 @@ def evaluate(
     seed: int = 0,
     score_threshold: float = 0.0,
     precision: str = "fp32",
+    carry_memory: bool = True,
 ) -> dict:
-    """Metrics per interval spec: nuScenes detection metrics + minADE/minFDE + timing."""
+    """Metrics per interval spec: nuScenes detection metrics + minADE/minFDE + timing;
+    `carry_memory=False` evaluates every frame alone (what the temporal path is worth)."""
     model.eval()
     frame_ms = frame_period_ms(ds)
     gt_cache = GroundTruthCache(ds)
     report: dict = {"frame_ms": frame_ms, "scenes": [s.name for s in ds.scenes],
-                    "precision": precision, "intervals": {}}
+                    "precision": precision, "memory": carry_memory, "intervals": {}}
     for n, spec in enumerate(specs):
         rng = np.random.default_rng([seed, n])
         keys: list[tuple[str, int]] = []
@@ -99,7 +103,7 @@ def evaluate(
         t0 = time.perf_counter()
         for scene in ds.scenes:
             taken = spec.schedule(scene.frames, frame_ms, rng)
-            preds += predict_scene(model, taken, score_threshold, precision)
+            preds += predict_scene(model, taken, score_threshold, precision, carry_memory)
             keys += [(f.scene_token, f.timestamp) for f in taken]
             gaps.append(np.diff([f.timestamp for f in taken]) / 1e3)
         seconds = time.perf_counter() - t0
@@ -170,6 +174,8 @@ def format_table(report: dict) -> str:
             return f"{x:8.3f}" if isinstance(x, float) and np.isfinite(x) else f"{'-':>8}"
 
         lines.append(f"{label:<22}{e['frames']:>7}" + "".join(f(e.get(c)) for c in cols))
+    if not report.get("memory", True):
+        lines.append("(every frame alone: memory reset each frame, no temporal path)")
     return "\n".join(lines)
 
 
