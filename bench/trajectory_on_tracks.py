@@ -68,7 +68,11 @@ def at_time(offsets: np.ndarray, times: np.ndarray, tau: np.ndarray) -> np.ndarr
 
 class TrajectoryOnTracks(KalmanCompensator):
     """The Kalman tracker whose moving tracks follow a mode of their latest matched
-    detection (`motion`: "chosen" or "nearest") instead of its own motion model."""
+    detection (`motion`: "chosen" or "nearest") instead of its own motion model.
+
+    Only the centres change (what mAP matches on); velocity, yaw and scores stay the
+    tracker's, and standing tracks (motion test) or tracks whose detection had no finite
+    trajectory answer as the tracker does."""
 
     def __init__(self, motion: str = "chosen", horizon_s: float = 0.5, **options) -> None:
         if motion not in ("chosen", "nearest") or horizon_s <= 0:
