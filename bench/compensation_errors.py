@@ -55,15 +55,18 @@ MATCH_M = 2.0
 
 
 def mode_positions(centre_xy: np.ndarray, traj: np.ndarray, times: np.ndarray,
-                   tau: float) -> np.ndarray:
-    """(N, M, 2) every mode's position at tau: linear between the waypoints with the box
-    centre at 0, the last segment extrapolated (as the trajectory compensator does)."""
+                   tau: float | np.ndarray) -> np.ndarray:
+    """(N, M, 2) every mode's position at tau (one for all boxes, or (N,) one each):
+    linear between the waypoints with the box centre at 0, the last segment
+    extrapolated (as the trajectory compensator does)."""
     t = np.concatenate([[0.0], times])
     pts = np.concatenate([np.broadcast_to(centre_xy[:, None, None], (*traj.shape[:2], 1, 2)),
                           traj], axis=2)  # (N, M, S+1, 2)
-    k = int(np.clip(np.searchsorted(t, tau, side="right") - 1, 0, len(t) - 2))
-    u = (tau - t[k]) / (t[k + 1] - t[k])
-    return pts[:, :, k] + u * (pts[:, :, k + 1] - pts[:, :, k])
+    tau = np.broadcast_to(np.asarray(tau, np.float64), (len(traj),))
+    k = np.clip(np.searchsorted(t, tau, side="right") - 1, 0, len(t) - 2)
+    u = ((tau - t[k]) / (t[k + 1] - t[k]))[:, None, None]
+    rows = np.arange(len(traj))
+    return pts[rows, :, k] + u * (pts[rows, :, k + 1] - pts[rows, :, k])
 
 
 def _gt(ds: Dataset, scene: str, t: int) -> tuple[Boxes, np.ndarray] | None:

@@ -42,28 +42,11 @@ from lasp.shared.scoring.detection import detection_metrics
 from lasp.shared.scoring.runlog import RunLogError
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+from compensation_errors import mode_positions
 from tune_kalman import load_run, replay
 
 MOTIONS = ("tracker", "chosen", "nearest")
 REFERENCES = ("zero-hold", "trajectory")
-
-
-def mode_offsets(det: Boxes) -> tuple[np.ndarray, np.ndarray]:
-    """(n, M, S+1, 2) every mode's displacement from its box centre, 0 at τ = 0, and
-    (S+1,) the times; rows with non-finite waypoints are NaN."""
-    n, m = det.traj.shape[:2]
-    d = np.concatenate([np.zeros((n, m, 1, 2)), det.traj - det.center[:, None, None, :2]], 2)
-    return d, np.concatenate([[0.0], np.asarray(det.traj_times, np.float64)])
-
-
-def at_time(offsets: np.ndarray, times: np.ndarray, tau: np.ndarray) -> np.ndarray:
-    """(n, M, 2) offsets (n, M, S+1, 2) at per-row τ (n,): linear between waypoints,
-    the last segment extrapolated (as the trajectory compensator answers)."""
-    k = np.clip(np.searchsorted(times, tau, side="right") - 1, 0, len(times) - 2)
-    u = (tau - times[k]) / (times[k + 1] - times[k])
-    rows = np.arange(len(offsets))
-    a, b = offsets[rows, :, k], offsets[rows, :, k + 1]
-    return a + u[:, None, None] * (b - a)
 
 
 class TrajectoryOnTracks(KalmanCompensator):
@@ -85,12 +68,17 @@ class TrajectoryOnTracks(KalmanCompensator):
         self._clear((0, 0, 2))
 
     def _clear(self, shape: tuple[int, ...]) -> None:
-        """An empty store for trajectories of `shape` (M, S+1, 2)."""
+        """An empty store for trajectories of `shape` (M, S, 2)."""
         self._ids = np.zeros(0, np.int64)  # sorted ids of live tracks with a trajectory
-        self._offsets = np.zeros((0, *shape))
+        self._offsets = np.zeros((0, *shape))  # waypoints relative to the detected centre
         self._prob = np.zeros((0, shape[0]))
         self._hit_us = np.zeros(0, np.int64)  # data time of each one's detection
-        self._times = np.zeros(0)
+        self._times = np.zeros(0)  # the waypoints' times after that data time
+
+    def _along(self, offsets: np.ndarray, tau: np.ndarray) -> np.ndarray:
+        """(n, M, 2) displacement of every mode of `offsets` (n, M, S, 2) tau (n,) s
+        after its detection, interpolated as the trajectory compensator does."""
+        return mode_positions(np.zeros((len(offsets), 2)), offsets, self._times, tau)
 
     def update(self, boxes: Boxes, t0_us: int) -> None:
         super().update(boxes, t0_us)
@@ -102,10 +90,10 @@ class TrajectoryOnTracks(KalmanCompensator):
         """Store (replace) the trajectories of the tracks `ids` just matched or born."""
         if det.traj is None or len(det) == 0:
             return
-        offsets, times = mode_offsets(det)
+        offsets = det.traj - det.center[:, None, None, :2]
         if self._offsets.shape[1:] != offsets.shape[1:]:  # the first, or a new model
             self._clear(offsets.shape[1:])
-        self._times = times
+        self._times = np.asarray(det.traj_times, np.float64)
         ok = np.isfinite(offsets).all(axis=(1, 2, 3)) & np.isfinite(det.traj_prob).all(1)
         keep = ~np.isin(self._ids, ids)
         ids_all = np.concatenate([self._ids[keep], ids[ok]])
@@ -142,13 +130,13 @@ class TrajectoryOnTracks(KalmanCompensator):
         if self.motion == "chosen":
             mode = np.argmax(self._prob[j], axis=1)
         else:
-            h = np.full(len(j), self.horizon_s)
+            at_h = self._along(offsets, np.full(len(j), self.horizon_s))
             want = out.state[rows, 2:4] * self.horizon_s
-            mode = np.argmin(((at_time(offsets, self._times, h) - want[:, None]) ** 2).sum(-1), 1)
-        path = offsets[np.arange(len(j)), mode][:, None]  # (n, 1, S+1, 2)
+            mode = np.argmin(((at_h - want[:, None]) ** 2).sum(-1), 1)
+        path = offsets[np.arange(len(j)), mode][:, None]  # (n, 1, S, 2)
         hit = self._hit_us[j]
-        move = (at_time(path, self._times, (int(t_query_us) - hit) / 1e6)
-                - at_time(path, self._times, (self._t_us - hit) / 1e6))[:, 0]
+        move = (self._along(path, (int(t_query_us) - hit) / 1e6)
+                - self._along(path, (self._t_us - hit) / 1e6))[:, 0]
         centre = answer.center.copy()
         centre[rows, :2] = out.state[rows, :2] + move
         return replace(answer, center=centre)
