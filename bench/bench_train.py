@@ -102,7 +102,7 @@ def build(cfg: TrainConfig, init: str | None, names: list[str]) -> dict[str, tup
 def train_step(model: LASPDetector, criterion: LASPCriterion, opt: torch.optim.Optimizer,
                precision: str, frames: list, targets: list, grad_clip: float) -> float:
     """One step exactly as `lasp train` takes it; the loss."""
-    losses, _, _ = training_step(model, criterion, opt, frames, targets, precision, grad_clip)
+    losses, _, _, _ = training_step(model, criterion, opt, frames, targets, precision, grad_clip)
     return float(losses["loss"].detach())
 
 

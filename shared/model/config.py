@@ -26,6 +26,7 @@ from ..classes import ATTRIBUTES, DETECTION_CLASSES
 from ..config_fields import unknown_fields
 
 TEMPORAL_MODES = ("none", "mln", "ode")
+ODE_FORMS = ("residual", "paper")
 
 
 @dataclass
@@ -62,6 +63,11 @@ class ModelConfig:
     # queries seeded each frame from the dense head's top heatmap peaks lifted to 3D by
     # its depth and offset (0: none; then the dense head is a training-only auxiliary)
     num_proposals: int = 0
+    # > 0: a proposal within this BEV distance (m) of a propagated query's anchor that
+    # scored at least proposal_suppress_score is dropped (not matched, not decoded): the
+    # propagated query owns that object, and a fresh proposal would only duplicate it
+    proposal_suppress_m: float = 0.0
+    proposal_suppress_score: float = 0.3
     # decoder dropout (attention and FFN), active in training mode only; it stays here
     # because it is built into the decoder's layers
     dropout: float = 0.0
@@ -77,7 +83,15 @@ class ModelConfig:
     memory_max_age_s: float = 2.0  # entries older than this are dropped
     temporal: str = "ode"  # "none" | "mln" | "ode"
     ode_state_dims: int = 64  # size of the hidden state z
-    ode_bases: int = 4  # K basis matrices sharing one orthogonal eigenbasis
+    ode_bases: int = 4  # K basis matrices sharing one orthogonal eigenbasis (the paper: 10)
+    # "residual": x' = x + ψ(z(t)) with ψ linear, current queries through the same map;
+    # "paper": x' = ψ(z(t)) with ψ a nonlinear layer mapping the advanced state back to the
+    # query embedding (the paper's form); current queries are left as they are
+    ode_form: str = "residual"
+    # a learned embedding of each memory entry's age (and of the current frame's interval
+    # since the newest memory entry) added to its position embedding, as StreamPETR's time
+    # embedding: without it attention cannot tell a 0.5 s old key from a 2 s old one
+    age_embedding: bool = False
     # velocity from each box's observed displacement against the nearest memory entry of
     # the last frames (heads.VelocityFromMotion); off in checkpoints trained before it existed
     velocity_cue: bool = False
@@ -117,6 +131,10 @@ class ModelConfig:
     def __post_init__(self) -> None:
         for name in ("pc_range", "stage_channels", "stage_blocks", "stage_strides"):
             setattr(self, name, tuple(getattr(self, name)))
+        if self.ode_form not in ODE_FORMS:
+            raise ValueError(f"ode_form must be one of {ODE_FORMS}, not {self.ode_form!r}")
+        if self.proposal_suppress_m < 0:
+            raise ValueError("proposal_suppress_m must be >= 0")
         if self.temporal not in TEMPORAL_MODES:
             raise ValueError(f"temporal must be one of {TEMPORAL_MODES}, not {self.temporal!r}")
         if self.embed_dims % self.num_heads:
@@ -198,6 +216,10 @@ class RecipeConfig:
     # "Forecasting" row); the network is the same
     forecast: bool = False
     forecast_tau_s: float = 0.0  # 0: use the clip's own next-frame interval as tau
+    # supervise only objects the scorer scores: those with at least one point (visible
+    # pixel in the synthetic world; unknown counts kept). Otherwise never-seen objects are
+    # targets, and the memory is rewarded for keeping alive what evaluation calls false
+    visible_targets: bool = False
 
     # -- the forward pass in training mode (LASPDetector; ignored in eval mode)
     dn_groups: int = 3  # query-denoising groups (0 disables)

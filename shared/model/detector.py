@@ -32,7 +32,22 @@ from .outputs import FrameOutput
 from .position import PositionEmbedding3D, QueryPositionEmbedding, normalize_points
 from .precision import compute_precision, outputs_to_float
 from .proposals import ProposalQueries
-from .temporal import make_temporal, motion_features, propagate_reference
+from .temporal import AgeEmbedding, make_temporal, motion_features, propagate_reference
+
+# query groups a diagnostic run may switch off (LASPDetector.ablate): the dense proposals,
+# the propagated queries (the memory stays as keys), the older memory entries as keys
+ABLATIONS = ("proposals", "propagated", "temporal-keys")
+
+
+def suppressed_proposals(ref_norm: torch.Tensor, anchors: torch.Tensor, owner: torch.Tensor,
+                         pc_range: tuple[float, ...], radius_m: float) -> torch.Tensor:
+    """(B, P) True where a proposal (normalised reference (B, P, 3)) lies within radius_m
+    (BEV) of an anchor (B, M, 3) metres of a propagated query that owns its object (B, M)."""
+    lo = ref_norm.new_tensor(pc_range[:2])
+    hi = ref_norm.new_tensor(pc_range[3:5])
+    xy = lo + ref_norm[..., :2] * (hi - lo)
+    near = torch.cdist(xy.float(), anchors[..., :2].float()) < radius_m  # (B, P, M)
+    return (near & owner[:, None, :]).any(-1)
 
 
 class LASPDetector(nn.Module):
@@ -54,6 +69,9 @@ class LASPDetector(nn.Module):
         self.dense = DenseHead(cfg) if cfg.aux_dense else None
         self.proposals = ProposalQueries(cfg) if cfg.num_proposals > 0 else None
         self.dn_label = nn.Embedding(cfg.num_classes, c)
+        self.age = AgeEmbedding(c) if cfg.age_embedding else None
+        # diagnostics only (lasp eval --ablate): query groups masked out of every frame
+        self.ablate: frozenset[str] = frozenset()
 
     # -- state
     @property
@@ -92,13 +110,21 @@ class LASPDetector(nn.Module):
         memory = (self.init_memory(b, feats.device) if memory is None else memory)
         memory = memory.reset(batch.reset)
         dt, rel, usable = memory.motion(batch.timestamp, batch.ego_to_global, cfg.memory_max_age_s)
-        ref_m, _ = propagate_reference(memory.ref, memory.velocity, dt, rel,
-                                       self.temporal.use_velocity)
-        ref_m = normalize_points(ref_m, cfg.pc_range).clamp(0, 1)
+        anchor_m, _ = propagate_reference(memory.ref, memory.velocity, dt, rel,
+                                          self.temporal.use_velocity)
+        ref_m = normalize_points(anchor_m, cfg.pc_range).clamp(0, 1)
         emb_m, pos_m = self.temporal.memory(
             memory.embed, self.query_pos(ref_m), motion_features(rel, memory.velocity, dt), dt
         )
         p = cfg.num_propagated
+        age_offset = None
+        if self.age is not None:  # the newest usable entry's age is the frame interval
+            interval = dt.masked_fill(~usable, torch.inf).amin(1)
+            interval = interval.masked_fill(~torch.isfinite(interval), 0.0)
+            pos_m = pos_m + self.age(dt, interval)
+
+            def age_offset(n: int) -> torch.Tensor:  # current queries: age 0
+                return self.age(dt.new_zeros(b, n), interval)
         cue = None
         if cfg.velocity_cue:  # where the memory's objects were, moved by ego motion only
             prev_c, prev_v = propagate_reference(memory.ref, memory.velocity, dt, rel, False)
@@ -116,6 +142,8 @@ class LASPDetector(nn.Module):
                                                 batch.sensor_to_ego.float())
             emb_new, ref_new = torch.cat([emb_new, emb_prop], 1), torch.cat([ref_new, ref_prop], 1)
         emb_new, pos_new = self.temporal.current(emb_new, self.query_pos(ref_new))
+        if age_offset is not None:
+            pos_new = pos_new + age_offset(pos_new.shape[1])
         dn = None
         if self.training and targets is not None:
             dn = make_denoising(targets, cfg, self.recipe)
@@ -123,12 +151,23 @@ class LASPDetector(nn.Module):
         if dn is not None:
             emb_dn, pos_dn = self.temporal.current(self.dn_label(dn.labels),
                                                    self.query_pos(dn.ref_norm))
+            if age_offset is not None:
+                pos_dn = pos_dn + age_offset(pos_dn.shape[1])
             embs, poss, refs = [emb_dn, *embs], [pos_dn, *poss], [dn.ref_norm, *refs]
         query, pos, ref = torch.cat(embs, 1), torch.cat(poss, 1), torch.cat(refs, 1)
-        matching_valid = torch.cat(
-            [usable.new_ones(b, cfg.num_current), usable[:, :p]], 1
-        )
-        allowed = attention_allowed(dn, matching_valid, usable[:, p:])
+        current_valid = usable.new_ones(b, cfg.num_current)
+        if self.proposals is not None and cfg.proposal_suppress_m > 0:
+            owner = usable[:, :p] & (memory.score[:, :p] >= cfg.proposal_suppress_score)
+            current_valid[:, cfg.num_queries:] = ~suppressed_proposals(
+                ref_new[:, cfg.num_queries:], anchor_m[:, :p], owner, cfg.pc_range,
+                cfg.proposal_suppress_m)
+        propagated_valid, key_valid = usable[:, :p], usable[:, p:]
+        if self.ablate:
+            current_valid[:, cfg.num_queries:] &= "proposals" not in self.ablate
+            propagated_valid = propagated_valid & ("propagated" not in self.ablate)
+            key_valid = key_valid & ("temporal-keys" not in self.ablate)
+        matching_valid = torch.cat([current_valid, propagated_valid], 1)
+        allowed = attention_allowed(dn, matching_valid, key_valid)
         hs = self.decoder(query, pos, tokens, feat_pos, emb_m[:, p:], pos_m[:, p:], allowed)
 
         d = 0 if dn is None else dn.size

@@ -160,12 +160,20 @@ def targets_from_boxes(
     )
 
 
-def frame_targets(dataset: Dataset, frame: Any, cfg: ModelConfig, label_frame: Any = None
-                  ) -> FrameTargets:
-    """A dataset frame's targets; with label_frame (forecast), that frame's GT in this ego frame."""
+def frame_targets(dataset: Dataset, frame: Any, cfg: ModelConfig, label_frame: Any = None,
+                  visible_only: bool = False) -> FrameTargets:
+    """A dataset frame's targets; with label_frame (forecast), that frame's GT in this ego frame.
+
+    `visible_only` keeps the boxes the scorer keeps: not those with zero points (the
+    scorer's rule, shared/metrics/detection.py; -1, unknown, is kept).
+    """
     src = frame if label_frame is None else label_frame
     gt = dataset.ground_truth(src)
+    boxes, instance = gt.boxes, gt.instance
+    if visible_only:
+        seen = np.asarray(gt.num_pts).reshape(-1) != 0
+        boxes, instance = boxes.select(seen), instance[seen]
     xy, valid, _ = dataset.future_trajectories(
-        src, gt.instance, cfg.traj_horizon_s, cfg.traj_step_s
+        src, instance, cfg.traj_horizon_s, cfg.traj_step_s
     )
-    return targets_from_boxes(gt.boxes, frame.ego_to_global, cfg, xy, valid)
+    return targets_from_boxes(boxes, frame.ego_to_global, cfg, xy, valid)

@@ -70,10 +70,15 @@ class MemoryQueue:
         """Per entry: Δt to now (B, M) s, entry-ego -> now-ego transform (B, M, 4, 4), usable mask.
 
         An entry is usable if valid, not from the future and at most max_age_s old.
+        Empty slots get Δt 0 and the identity transform: their timestamp 0 would
+        otherwise put Δt ≈ 1.7e9 s into the motion features (masked, but garbage).
         """
         dt = (now_us[:, None] - self.timestamp).double() * 1e-6
         rel = torch.linalg.solve(now_pose.double()[:, None], self.ego_pose)  # inv(now) @ then
         usable = self.valid & (dt >= 0) & (dt <= max_age_s)
+        dt = dt.masked_fill(~self.valid, 0.0)
+        eye = torch.eye(4, dtype=rel.dtype, device=rel.device)
+        rel = torch.where(self.valid[..., None, None], rel, eye)
         return dt.float(), rel.float(), usable
 
     def push(

@@ -117,8 +117,11 @@ class ODEAlign(nn.Module):
         super().__init__()
         d, k, c = cfg.ode_state_dims, cfg.ode_bases, cfg.embed_dims
         self.dims, self.bases = d, k
+        self.paper = cfg.ode_form == "paper"
         self.encode = nn.Sequential(nn.Linear(c, d), nn.Tanh())  # φ
-        self.decode = nn.Linear(d, c)  # ψ
+        # ψ: linear for the residual form; the paper maps back by a nonlinear layer
+        self.decode = (nn.Sequential(nn.Linear(d, c), nn.ReLU(inplace=True), nn.Linear(c, c))
+                       if self.paper else nn.Linear(d, c))
         self.skew = nn.Parameter(torch.randn(d, d) * 0.05)  # E = exp(A - Aᵀ)
         self.motion_mlp = nn.Sequential(
             nn.Linear(MOTION_DIMS, c), nn.ReLU(inplace=True), nn.Linear(c, c),
@@ -153,11 +156,43 @@ class ODEAlign(nn.Module):
     def memory(self, embed: torch.Tensor, pos: torch.Tensor, motion: torch.Tensor,
                dt: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         z = self.advance(self.encode(embed), self.rates(motion), dt, self.eigenbasis())
+        if self.paper:
+            return self.decode(z), pos
         return embed + self.decode(z), pos
 
     def current(self, embed: torch.Tensor, pos: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        if self.paper:  # the paper aligns the propagated queries only
+            return embed, pos
         # Δt = 0: exp(0 · Λ) = I whatever m is, so the rates need not be computed
         return embed + self.decode(self.encode(embed)), pos
+
+
+class AgeEmbedding(nn.Module):
+    """Position offsets from time: each memory entry's age and the current frame's interval.
+
+    Both go through a sinusoidal code over time scales of 0.1–3 s (the ages a 2 s memory
+    holds) and a two-layer MLP; its last layer starts at zero, so a model trained without
+    it is unchanged until training moves it.
+    """
+
+    SCALES_S = (0.1, 0.25, 0.5, 1.0, 2.0, 3.0)
+
+    def __init__(self, dims: int) -> None:
+        super().__init__()
+        self.register_buffer("freq", 1.0 / torch.tensor(self.SCALES_S), persistent=False)
+        n = 2 * (1 + 2 * len(self.SCALES_S))
+        self.mlp = nn.Sequential(nn.Linear(n, dims), nn.ReLU(inplace=True), nn.Linear(dims, dims))
+        nn.init.zeros_(self.mlp[-1].weight)
+        nn.init.zeros_(self.mlp[-1].bias)
+
+    def code(self, t: torch.Tensor) -> torch.Tensor:
+        ang = t[..., None] * self.freq
+        return torch.cat([t[..., None], ang.sin(), ang.cos()], -1)
+
+    def forward(self, age_s: torch.Tensor, interval_s: torch.Tensor) -> torch.Tensor:
+        """age (B, M) s, interval (B,) s -> (B, M, C) offsets of the position embedding."""
+        iv = interval_s[:, None].expand_as(age_s)
+        return self.mlp(torch.cat([self.code(age_s), self.code(iv)], -1))
 
 
 def make_temporal(cfg: ModelConfig) -> nn.Module:

@@ -32,7 +32,12 @@ class TrainConfig:
     recipe: RecipeConfig = field(default_factory=RecipeConfig)  # how it is trained
     data: str | None = None  # dataroot (the command line's --data wins)
     split: str = "train"  # split the clips and intention points come from
-    clip_len: int = 3  # frames per clip (memory starts empty per clip)
+    clip_len: int = 3  # frames per clip (memory starts empty per clip); streaming: per step
+    # stream through scene segments (shared/training/streaming.py): each item's memory is
+    # carried from step to step (detached between steps) and reset at a segment's start;
+    # clip_len frames a step go through the memory with gradients if detach_memory is off
+    stream: bool = False
+    segments_per_scene: int = 6  # the paper's "each video divided into 6 segments"
     intervals: IntervalConfig = field(default_factory=IntervalConfig)
     steps: int = 1000  # optimiser steps
     batch_size: int = 1  # clips per step
@@ -64,6 +69,11 @@ class TrainConfig:
         problems = []
         if self.clip_len < 1:
             problems.append("clip_len must be >= 1")
+        if self.segments_per_scene < 1:
+            problems.append("segments_per_scene must be >= 1")
+        if self.stream and self.recipe.forecast:
+            problems.append("stream: forecasting targets are drawn per clip; train them with "
+                            "stream false")
         if self.steps < 1 or self.batch_size < 1:
             problems.append("steps and batch_size must be >= 1")
         if self.lr <= 0 or self.weight_decay < 0 or self.grad_clip <= 0:

@@ -37,11 +37,13 @@ from ..model import (
     save_checkpoint,
 )
 from ..model.losses import LASPCriterion
+from ..model.memory import MemoryQueue
 from ..model.precision import compute_precision, outputs_to_float
 from ..progress import progress_bar
 from .class_balance import class_annotation_counts, class_balanced_weights
 from .config import TrainConfig, TrainConfigError
 from .sampling import Clip, ClipSampler, clip_frames, step_rng
+from .streaming import StreamSampler, StreamWindow
 
 LAST = "checkpoint_last.pt"
 MODEL = "model.pt"
@@ -89,16 +91,43 @@ def make_optimizer(model: torch.nn.Module, cfg: TrainConfig) -> torch.optim.Adam
 
 
 def clip_tensors(ds: Dataset, clips: list[Clip], model_cfg: ModelConfig,
-                 forecast: bool = False) -> tuple[list, list]:
-    """FrameBatches [t] and targets [t][b] of a batch of clips; with `forecast` (the
-    recipe's), the targets are the labels of the clips' label frames."""
+                 recipe: RecipeConfig | None = None) -> tuple[list, list]:
+    """FrameBatches [t] and targets [t][b] of a batch of clips; with the recipe's
+    `forecast`, the targets are the labels of the clips' label frames."""
+    recipe = recipe or RecipeConfig()
     frames = [make_batch(col, model_cfg) for col in clip_frames(clips)]
     targets = [
-        [frame_targets(ds, c.frames[t], model_cfg, label_frame=c.labels[t] if forecast else None)
+        [frame_targets(ds, c.frames[t], model_cfg,
+                       label_frame=c.labels[t] if recipe.forecast else None,
+                       visible_only=recipe.visible_targets)
          for c in clips]
         for t in range(len(clips[0].frames))
     ]
     return frames, targets
+
+
+def window_tensors(ds: Dataset, window: StreamWindow, model_cfg: ModelConfig,
+                   recipe: RecipeConfig) -> tuple[list, list]:
+    """FrameBatches [t] (reset where an item starts a segment) and targets [t][b] of a
+    streaming window."""
+    frames = [make_batch(row, model_cfg, reset=flags)
+              for row, flags in zip(window.frames, window.reset, strict=True)]
+    targets = [[frame_targets(ds, f, model_cfg, visible_only=recipe.visible_targets)
+                for f in row] for row in window.frames]
+    return frames, targets
+
+
+def memory_state(memory: MemoryQueue | None) -> dict | None:
+    """The carried memory as plain tensors (for the checkpoint of a streaming run)."""
+    if memory is None:
+        return None
+    return {f: getattr(memory, f).detach().cpu() for f in MemoryQueue.__dataclass_fields__}
+
+
+def memory_from_state(state: dict | None, device: torch.device) -> MemoryQueue | None:
+    if state is None:
+        return None
+    return MemoryQueue(**{f: state[f].to(device) for f in MemoryQueue.__dataclass_fields__})
 
 
 def _truncate_log(path: Path, step: int) -> None:
@@ -143,13 +172,15 @@ def resolve_device(name: str) -> torch.device:
 def training_step(
     model: LASPDetector, criterion: LASPCriterion, opt: torch.optim.Optimizer, frames: list,
     targets: list, precision: str, grad_clip: float, device: torch.device | str = "cpu",
-) -> tuple[dict[str, torch.Tensor], float, bool]:
-    """Forward (in `precision`), fp32 loss, clipped update; (losses, grad norm, finite).
+    memory: MemoryQueue | None = None,
+) -> tuple[dict[str, torch.Tensor], float, bool, MemoryQueue]:
+    """Forward (in `precision`) from `memory` (None: empty), fp32 loss, clipped update;
+    (losses, grad norm, finite, the memory after the last frame, detached).
 
     A non-finite loss skips the update: it would poison AdamW's moments.
     """
     with compute_precision(precision, device):
-        outputs, _ = model.forward_clip(frames, targets)
+        outputs, memory = model.forward_clip(frames, targets, memory)
     losses = criterion.clip([outputs_to_float(o) for o in outputs], targets)
     opt.zero_grad(set_to_none=True)
     finite = bool(torch.isfinite(losses["loss"]))
@@ -158,7 +189,7 @@ def training_step(
         losses["loss"].backward()
         grad_norm = float(torch.nn.utils.clip_grad_norm_(model.parameters(), grad_clip))
         opt.step()
-    return losses, grad_norm, finite
+    return losses, grad_norm, finite, outputs_to_float(memory.detach())
 
 
 def train(
@@ -185,8 +216,12 @@ def train(
     ds = Dataset(data, split=cfg.split)
     mcfg = cfg.model
     recipe = cfg.recipe = with_class_balance(cfg, ds)
-    sampler = ClipSampler(ds, cfg.clip_len, cfg.intervals, recipe.forecast,
-                          recipe.forecast_tau_s)
+    if cfg.stream:
+        stream = StreamSampler(ds, cfg.intervals, cfg.batch_size, cfg.segments_per_scene)
+    else:
+        sampler = ClipSampler(ds, cfg.clip_len, cfg.intervals, recipe.forecast,
+                              recipe.forecast_tau_s)
+    memory: MemoryQueue | None = None  # streaming: carried from step to step
     last = out / LAST
     start = 0
     if resume:
@@ -227,6 +262,12 @@ def train(
         opt.load_state_dict(extra["optimizer"])
         torch.set_rng_state(extra["torch_rng"])
         elapsed = float(extra.get("elapsed_s", 0.0))
+        if cfg.stream:
+            if "stream" not in extra:
+                raise TrainConfigError(f"{last}: written by a clip run, it has no stream "
+                                       "state to continue")
+            stream.load_state_dict(extra["stream"])
+            memory = memory_from_state(extra.get("memory"), device)
         _truncate_log(out / LOG, start)
     else:
         (out / LOG).write_text("")
@@ -237,6 +278,8 @@ def train(
                 "train_config": cfg.to_json()}
         if full:
             base |= {"optimizer": opt.state_dict(), "torch_rng": torch.get_rng_state()}
+            if cfg.stream:
+                base |= {"stream": stream.state_dict(), "memory": memory_state(memory)}
         return base
 
     stop = cfg.steps if until is None else min(cfg.steps, until)
@@ -257,20 +300,32 @@ def train(
             lr = cfg.lr * lr_factor(step, cfg.warmup_steps, cfg.steps, cfg.min_lr_ratio)
             for group in opt.param_groups:
                 group["lr"] = lr
-            clips = sampler.batch(step_rng(cfg.seed, step), cfg.batch_size)
-            frames, targets = clip_tensors(ds, clips, mcfg, recipe.forecast)
+            if cfg.stream:
+                window = stream.window(step_rng(cfg.seed, step), cfg.clip_len)
+                frames, targets = window_tensors(ds, window, mcfg, recipe)
+                gaps = window.gaps
+            else:
+                clips = sampler.batch(step_rng(cfg.seed, step), cfg.batch_size)
+                frames, targets = clip_tensors(ds, clips, mcfg, recipe)
+                gaps = [c.gaps.tolist() for c in clips]
             if device.type != "cpu":
                 frames = [f.to(device) for f in frames]
                 targets = [[t.to(device) for t in row] for row in targets]
-            losses, grad_norm, finite = training_step(model, criterion, opt, frames, targets,
-                                                      cfg.precision, cfg.grad_clip, device)
+            losses, grad_norm, finite, carried = training_step(
+                model, criterion, opt, frames, targets, cfg.precision, cfg.grad_clip, device,
+                memory)
+            if cfg.stream:
+                memory = carried
             skipped += not finite
             dt = time.perf_counter() - t0
             elapsed += dt
             timed.append(dt)
             record = {"step": step + 1, "lr": lr, "grad_norm": grad_norm, "seconds": dt,
                       "skipped": not finite,
-                      "gaps": [c.gaps.tolist() for c in clips]}
+                      "gaps": gaps}
+            if cfg.stream:
+                record["frames"] = [[f.index for f in row] for row in window.frames]
+                record["reset"] = window.reset
             record |= {k: float(v.detach()) for k, v in losses.items()}
             log.write(json.dumps(record) + "\n")
             log.flush()
