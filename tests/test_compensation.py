@@ -61,11 +61,14 @@ def arc_boxes(radius=20.0, speed=8.0, step_s=0.5, steps=12, modes=1):
 
 
 def test_registry_builds_every_method_with_options():
-    assert set(available_methods()) == {"zero-hold", "constant-velocity", "kalman", "trajectory"}
+    assert available_methods() == ["zero-hold", "constant-velocity", "kalman-held", "kalman",
+                                   "trajectory"]
     for name in available_methods():
         comp = make_compensator(name)
         assert isinstance(comp, Compensator) and comp.name == name
     assert make_compensator("kalman", min_hits=3).min_hits == 3
+    assert make_compensator("kalman-held", min_hits=3).hold  # the tracker with `hold`
+    assert not make_compensator("kalman").hold
     assert make_compensator("trajectory", min_displacement_m=0.5).min_displacement_m == 0.5
     with pytest.raises(ValueError, match="unknown"):
         make_compensator("oracle")
@@ -75,7 +78,8 @@ def test_registry_builds_every_method_with_options():
         make_compensator("kalman", class_params={"spaceship": {"gate_m": 1.0}})
 
 
-@pytest.mark.parametrize("name", ["zero-hold", "constant-velocity", "kalman", "trajectory"])
+@pytest.mark.parametrize("name", ["zero-hold", "constant-velocity", "kalman-held", "kalman",
+                                  "trajectory"])
 def test_empty_inputs_everywhere(name):
     comp = make_compensator(name)
     assert comp.data_time_us is None
@@ -93,7 +97,8 @@ def test_empty_inputs_everywhere(name):
     assert len(comp.predict(T0 + 4 * US)) <= 1  # the Kalman tracker may coast (tentative: not)
 
 
-@pytest.mark.parametrize("name", ["zero-hold", "constant-velocity", "kalman", "trajectory"])
+@pytest.mark.parametrize("name", ["zero-hold", "constant-velocity", "kalman-held", "kalman",
+                                  "trajectory"])
 def test_reset_forgets_everything(name):
     comp = make_compensator(name)
     comp.update(make_boxes([[0, 0, 1], [10, 0, 1]]), T0)
@@ -104,7 +109,8 @@ def test_reset_forgets_everything(name):
     assert comp.data_time_us == T0 - US and len(comp.predict(T0 - US)) == 1
 
 
-@pytest.mark.parametrize("name", ["zero-hold", "constant-velocity", "kalman", "trajectory"])
+@pytest.mark.parametrize("name", ["zero-hold", "constant-velocity", "kalman-held", "kalman",
+                                  "trajectory"])
 def test_zero_age_is_the_identity(name):
     boxes, _ = arc_boxes(modes=3)
     boxes = make_boxes(
@@ -117,7 +123,7 @@ def test_zero_age_is_the_identity(name):
     comp = make_compensator(name)
     comp.update(boxes, T0)
     out = comp.predict(T0)
-    if name == "kalman":  # it ranks by how sure each place is: scores fall, nothing else
+    if name.startswith("kalman"):  # ranks by how sure each place is: scores fall, nothing else
         assert np.all(out.score < boxes.score)
         out = Boxes(out.center, out.size, out.yaw, out.velocity, out.label, boxes.score,
                     out.attribute)

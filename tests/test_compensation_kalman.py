@@ -267,6 +267,32 @@ def test_a_moving_car_is_moved_even_when_the_detector_says_it_stands():
     assert error < held / 2, (error, held)
 
 
+def test_the_held_tracker_answers_where_its_track_stood_at_its_data_time():
+    """`kalman-held`: the same tracker, not moved to the query time. A car at 10 m/s asked
+    0.8 s after its latest detection: held answers the track's filtered position at that
+    detection's time (whatever the query time), kalman moves it on by about v * dt."""
+    truth = lambda t: np.array([10.0 * t, 0.0])  # noqa: E731
+    vel = lambda t: np.array([10.0, 0.0])  # noqa: E731
+    moved, held = KalmanCompensator(), make_compensator("kalman-held")
+    last = _stream(moved, truth, vel, steps=8, rng=np.random.default_rng(7))
+    assert _stream(held, truth, vel, steps=8, rng=np.random.default_rng(7)) == last
+    assert held.hold and held.name == "kalman-held" and held.data_time_us == last
+    dt = 0.8
+    filtered = moved.predict(last)  # the track as it stands at its data time
+    h, m = held.predict(last + round(dt * US)), moved.predict(last + round(dt * US))
+    assert len(h) == len(m) == 1
+    for field in ("center", "velocity", "yaw", "score", "size"):
+        np.testing.assert_array_equal(getattr(h, field), getattr(filtered, field), field)
+    np.testing.assert_array_equal(h.extra["track_id"], m.extra["track_id"])
+    np.testing.assert_array_equal(held.predict(last + 3 * US).center, h.center)
+    t_last = (last - T0) / US
+    assert np.linalg.norm(h.center[0, :2] - truth(t_last)) < 0.5  # filtered: near the car then
+    shift = m.center[0, :2] - h.center[0, :2]
+    np.testing.assert_allclose(shift, h.velocity[0] * dt, atol=0.1)  # ~8 m along x
+    assert shift[0] > 7.0
+    assert m.score[0] < h.score[0]  # a second ahead its place is less certain: ranked lower
+
+
 @pytest.mark.parametrize("bad", [
     {"still_vel_std_mps": 0.0}, {"moving_speed_std_mps": -1.0}, {"still_drift_std_mps": -0.1},
     {"moving_prior": 1.0}, {"switch_prob": 1.0}, {"position_var_m2": 0.0},

@@ -1,6 +1,7 @@
 """Latency compensation: answer "the boxes at query time t" from older detections.
 
-    comp = make_compensator("kalman")          # or zero-hold, constant-velocity, trajectory
+    comp = make_compensator("kalman")          # or zero-hold, constant-velocity, kalman-held,
+                                               # trajectory
     comp.update(boxes, t0_us)                  # on every detection result
     out = comp.predict(t_query_us)             # on every tick, cheap
     comp.reset()                               # on scene change
@@ -10,7 +11,7 @@ from .base import Compensator, LatestResultCompensator, us_to_s
 from .constant_velocity import ConstantVelocityCompensator
 from .kalman import KalmanCompensator
 from .kalman_params import DEFAULT_CLASS_PARAMS, ClassParams
-from .registry import METHODS, available_methods, make_compensator
+from .registry import METHODS, available_methods, make_compensator, method_label
 from .trajectory import TrajectoryCompensator
 from .zero_hold import ZeroHoldCompensator
 
@@ -26,5 +27,6 @@ __all__ = [
     "ZeroHoldCompensator",
     "available_methods",
     "make_compensator",
+    "method_label",
     "us_to_s",
 ]

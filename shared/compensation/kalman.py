@@ -3,7 +3,9 @@ and a coordinated-turn EKF per track, predicted to the query time.
 
 All association and filtering happens in `update` (when a detection result
 arrives); `predict` only advances the held track means by t_q − t_last, one
-vectorised closed-form step for all tracks.
+vectorised closed-form step for all tracks. With `hold` it does not: the same
+tracks are answered as they stood at the latest result's data time (the
+`kalman-held` method), which tells the tracker's fusion from its compensation.
 """
 
 from __future__ import annotations
@@ -96,9 +98,17 @@ class KalmanCompensator(InOrder):
     1/`smoothing` hits); class never changes; attribute is the latest
     matched one. `extra["track_id"]` gives the track ids row by row.
     Trajectories are not carried (tracks have none).
+
+    `hold` answers every query as if it were asked at the tracks' own data time (the
+    latest result's): the same tracks, scores and certainty ranking, no motion to t_q.
+    Tracking (association, smoothing, coasting through misses, which moves a missed
+    track up to that data time) is all there; compensation is not. It is the method
+    `kalman-held` (`held_name`): kalman (held) minus zero-hold is what fusing frames
+    wins, kalman minus kalman (held) what moving the tracks to t_q wins.
     """
 
     name = "kalman"
+    held_name = "kalman-held"  # the method of the same tracker with `hold`
 
     def __init__(
         self,
@@ -119,6 +129,7 @@ class KalmanCompensator(InOrder):
         moving_speed_std_mps: float = 4.0,
         switch_prob: float = 0.05,
         position_var_m2: float | None = 8.0,
+        hold: bool = False,
     ) -> None:
         if min_hits < 1 or max_age_s < 0 or min_misses < 0 or not 0 < smoothing <= 1:
             raise ValueError("need min_hits >= 1, max_age_s >= 0, min_misses >= 0, "
@@ -150,6 +161,9 @@ class KalmanCompensator(InOrder):
         if position_var_m2 is not None and position_var_m2 <= 0:
             raise ValueError("need position_var_m2 > 0 or None")
         self.position_var = position_var_m2
+        self.hold = bool(hold)
+        if self.hold:
+            self.name = self.held_name
         self._p = class_table(class_params)
         self.stale_updates = 0
         self.reset()
@@ -212,17 +226,19 @@ class KalmanCompensator(InOrder):
         self._select_output()
 
     def predict(self, t_query_us: int) -> Boxes:
-        """The output tracks advanced from the latest result's time to t_q."""
+        """The output tracks advanced from the latest result's time to t_q (with `hold`:
+        at the latest result's time, whatever t_q)."""
         out = self._out
         if self._t_us is None or len(out) == 0:
             return Boxes.empty()
-        tau = (int(t_query_us) - self._t_us) / US_PER_S
+        t_us = self._t_us if self.hold else int(t_query_us)
+        tau = (t_us - self._t_us) / US_PER_S
         s = ct.propagate_mean(out.state, tau)
         score = self._out_score
         if self.position_var is not None:
             score = score / (1.0 + self._position_variance(tau) / self.position_var)
         if self.score_decay_s is not None:
-            age = np.maximum(int(t_query_us) - out.last_hit_us, 0) / US_PER_S
+            age = np.maximum(t_us - out.last_hit_us, 0) / US_PER_S
             score = score * np.exp(-age / self.score_decay_s)
         return Boxes(
             center=np.column_stack([s[:, ct.X], s[:, ct.Y], out.z]),
