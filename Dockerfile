@@ -68,5 +68,5 @@ RUN mkdir -p /data /runs && chown lasp:lasp /runs
 USER ${UID}:${GID}
 
 # The router's Zenoh port and the metrics ports of docker-compose.yml.
-EXPOSE 7447 9100-9107
+EXPOSE 7447 9100-9108
 CMD ["lasp", "--help"]

@@ -123,6 +123,16 @@ services:
       <<: *metrics-health
       test: ["CMD", "python", "-c", "import urllib.request as u; u.urlopen('http://127.0.0.1:9104/metrics', timeout=2)"]
 
+  # The same Kalman tracker answering with its tracks at their data time, not moved to the
+  # query time: the report's "kalman (held)" row (fusing frames without compensating).
+  compensator-kalman-held:
+    <<: *lasp-service
+    command: ["lasp", "serve", "compensator", "--method", "kalman-held",
+              "--metrics-port", "9108"]
+    healthcheck:
+      <<: *metrics-health
+      test: ["CMD", "python", "-c", "import urllib.request as u; u.urlopen('http://127.0.0.1:9108/metrics', timeout=2)"]
+
   compensator-kalman:
     <<: *lasp-service
     command: ["lasp", "serve", "compensator", "--method", "kalman", "--metrics-port", "9105"]
@@ -141,7 +151,7 @@ services:
     <<: *lasp-service
     command: ["lasp", "serve", "replayer", "--split", "${LASP_SPLIT:-val}",
               "--rate", "${LASP_RATE:-1.0}",
-              "--wait-for", "scorer,detector-0,compensator-zero-hold,compensator-constant-velocity,compensator-kalman,compensator-trajectory",
+              "--wait-for", "scorer,detector-0,compensator-zero-hold,compensator-constant-velocity,compensator-kalman-held,compensator-kalman,compensator-trajectory",
               "--metrics-port", "9107"]
     healthcheck:
       <<: *metrics-health
@@ -152,6 +162,7 @@ services:
       detector: {condition: service_started}
       compensator-zero-hold: {condition: service_started}
       compensator-constant-velocity: {condition: service_started}
+      compensator-kalman-held: {condition: service_started}
       compensator-kalman: {condition: service_started}
       compensator-trajectory: {condition: service_started}
 

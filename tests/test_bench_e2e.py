@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import os
 import signal
 import subprocess
@@ -83,6 +84,13 @@ def test_fixed_latency_run_garbage_and_rescore(world: Path, tmp_path: Path) -> N
     assert w["processing_ms"]["p50"] == pytest.approx(250.0, abs=15.0)
     assert 0.3 < w["drop_rate"] < 0.9  # a 250 ms worker takes about every third 83 ms frame
     assert zh["detection_age_ms"]["p50"] > 250.0
+    # the Kalman tracker held at its tracks' data time is a row of its own, beside the tracker
+    held = m["kalman-held"]
+    assert held["answered"] > 0 and not held.get("marked"), held
+    for key in ("mAP", "NDS", "mATE"):
+        assert math.isfinite(held["online"][key]), (key, held["online"])
+    assert held["detection_age_ms"]["p50"] > 250.0
+    assert "| kalman (held) |" in (result.run_dir / "report.md").read_text()
     # garbage on every topic was counted and survived
     assert sum(report["malformed"].values()) > 0
     logs = result.run_dir / "logs"

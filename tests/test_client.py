@@ -186,7 +186,8 @@ def test_an_external_client_is_scored_like_the_worker(world: Path, tmp_path: Pat
     assert ends[name]["processed"] + ends[name]["dropped"] <= ends["replayer"]["frames"]
     assert f"{ends[name]['processed']} frames answered" in text
     methods = compensator_rows(report["methods"])
-    assert set(methods) == {"zero-hold", "constant-velocity", "kalman", "trajectory"}
+    assert set(methods) == {"zero-hold", "constant-velocity", "kalman-held", "kalman",
+                            "trajectory"}
     for m in methods.values():
         assert m["online"]["mAP"] is not None  # every method answered from its detections
         assert m["offline"]["mAP"] > 0.3  # the noisy ground truth, scored at its frames' times

@@ -3,7 +3,7 @@
 The images come from deploy/container/build.sh (the project image, lasp-stream:latest, and the
 compose file's Prometheus image, both made without a registry). A small generated world is
 played through router, inputs, scorer, the detector (under its container's CFS quota), the
-four compensators and the replayer, with Prometheus scraping them; Grafana is left out (no
+five compensators and the replayer, with Prometheus scraping them; Grafana is left out (no
 package source has it). Skipped, with the reason, only when no Docker engine answers
 (`docker info` fails).
 """
@@ -27,9 +27,10 @@ from helpers.zenoh import free_port
 from lasp.experiment.compose import REPO
 
 COMPOSE = REPO / "docker-compose.yml"
-METHODS = {"zero-hold", "constant-velocity", "kalman", "trajectory"}
+METHODS = {"zero-hold", "constant-velocity", "kalman-held", "kalman", "trajectory"}
 SERVICES = ["router", "inputs", "scorer", "detector", "compensator-zero-hold",
-            "compensator-constant-velocity", "compensator-kalman", "compensator-trajectory",
+            "compensator-constant-velocity", "compensator-kalman-held", "compensator-kalman",
+            "compensator-trajectory",
             "replayer", "prometheus"]
 SCRAPED = [s for s in SERVICES if s not in ("inputs", "prometheus")]  # a /metrics each
 DEADLINE_S = 600.0  # for the whole run to be scored; it takes about a minute here

@@ -249,7 +249,7 @@ def test_every_prometheus_target_is_a_service_port() -> None:
     config = yaml.safe_load((REPO / "deploy" / "prometheus" / "prometheus.yml").read_text())
     targets = [t for job in config["scrape_configs"] if job["job_name"] == "lasp"
                for s in job["static_configs"] for t in s["targets"]]
-    assert len(targets) == 8
+    assert len(targets) == 9  # router, scorer, detector, five compensators, replayer
     for target in targets:
         host, port = target.split(":")
         assert (host, int(port)) in ports, target

@@ -6,7 +6,7 @@ with tests/test_container.py, neither test builds). When the engine is not in a 
 test makes one (`docker swarm init --advertise-addr 127.0.0.1`) and leaves it at the end; a
 swarm it found is left as it was. A small generated world is played first by `lasp bench`
 (local processes) and then by the stack (the replay detector under the engine's CPU limit,
-the four compensators, Zenoh over TCP with its password from a Docker secret, Prometheus
+the five compensators, Zenoh over TCP with its password from a Docker secret, Prometheus
 scraping every service by name); the stack's report must be complete and score as the
 bench run did. Skipped, with the reason, only when
 no Docker engine answers (`docker info` fails), as tests/test_container.py is.
@@ -29,9 +29,10 @@ from helpers.world import make_world
 
 from lasp.experiment import stack as st
 
-METHODS = {"zero-hold", "constant-velocity", "kalman", "trajectory"}
+METHODS = {"zero-hold", "constant-velocity", "kalman-held", "kalman", "trajectory"}
 SERVICES = ["router", "inputs", "scorer", "detector", "compensator-zero-hold",
-            "compensator-constant-velocity", "compensator-kalman", "compensator-trajectory",
+            "compensator-constant-velocity", "compensator-kalman-held", "compensator-kalman",
+            "compensator-trajectory",
             "replayer", "prometheus"]
 SCRAPED = [s for s in SERVICES if s not in ("inputs", "prometheus")]  # a /metrics each
 DEADLINE_S = 600.0  # for the stack's run to be scored; it takes about a minute here

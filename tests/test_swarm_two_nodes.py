@@ -36,7 +36,8 @@ from lasp.experiment.netns_engine import EngineError, TwoNodeSwarm, engine_unava
 
 IMAGE = "lasp-stream:latest"
 SERVICES = ["router", "inputs", "scorer", "detector", "compensator-zero-hold",
-            "compensator-constant-velocity", "compensator-kalman", "compensator-trajectory",
+            "compensator-constant-velocity", "compensator-kalman-held", "compensator-kalman",
+            "compensator-trajectory",
             "replayer"]
 ON_WORKER = {"router-edge", "inputs", "detector"}
 # 160x90 cameras: a 6-camera frame is ~28 KB, ~28 ms at 8 Mbit/s, a third of the link at

@@ -11,7 +11,7 @@ description: >
 cpus: [1.0]
 profiles: [rtx3090, gtx1060, orin]
 net: [local]
-methods: [zero-hold, constant-velocity, kalman, trajectory]
+methods: [zero-hold, constant-velocity, kalman-held, kalman, trajectory]
 env:
   LASP_SPLIT: val
   LASP_DETECTOR: replay  # the noisy-GT stand-in: the same detections at every latency

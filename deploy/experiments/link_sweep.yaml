@@ -12,7 +12,7 @@ net:
   - {name: veth}
   - {name: 8mbit, rate_mbit: 8}
   - {name: 4mbit, rate_mbit: 4}
-methods: [zero-hold, constant-velocity, kalman]
+methods: [zero-hold, constant-velocity, kalman-held, kalman]
 plot_latency: end_to_end  # the detector latency is the same at every point: the link is what varies
 env:
   LASP_SPLIT: val

@@ -9,7 +9,7 @@ description: >
   Figure 2 of the LASP paper: one model at seven streaming rates; the gain of
   compensation over zero-hold should grow with latency.
 net: [local]
-methods: [zero-hold, constant-velocity, kalman, trajectory]
+methods: [zero-hold, constant-velocity, kalman-held, kalman, trajectory]
 dilation: auto
 env:
   LASP_SPLIT: val

@@ -9,7 +9,7 @@ description: >
   Table II of the LASP paper: online detection on three platforms, the MLN baseline at
   StreamPETR's rate with zero-hold, LASP at its own rate with its trajectories.
 net: [local]
-methods: [zero-hold, kalman, trajectory]
+methods: [zero-hold, kalman-held, kalman, trajectory]
 dilation: auto
 env:
   LASP_SPLIT: val
@@ -42,6 +42,8 @@ paper:
     - {label: "Orin, LASP (ODE, trajectories)", point: orin-lasp, method: trajectory,
        paper: {fps: 1.8, mAP: 0.353, NDS: 0.490, mATE: 0.671}}
     - {label: "Orin, LASP detections, zero-hold", point: orin-lasp, method: zero-hold}
+    - {label: "Orin, LASP detections, Kalman held (not moved to the query time)",
+       point: orin-lasp, method: kalman-held}
     - {label: "Orin, LASP detections, Kalman (ours)", point: orin-lasp, method: kalman}
     - {label: "Orin, headroom oracle (ground truth; analysis only)", point: orin-lasp,
        method: oracle}

@@ -12,6 +12,7 @@ resources:
 - detector.yaml
 - compensator-zero-hold.yaml
 - compensator-constant-velocity.yaml
+- compensator-kalman-held.yaml
 - compensator-kalman.yaml
 - compensator-trajectory.yaml
 - replayer.yaml

@@ -55,7 +55,7 @@ spec:
         - --rate
         - '1.0'
         - --wait-for
-        - scorer,detector-0,compensator-zero-hold,compensator-constant-velocity,compensator-kalman,compensator-trajectory
+        - scorer,detector-0,compensator-zero-hold,compensator-constant-velocity,compensator-kalman-held,compensator-kalman,compensator-trajectory
         - --metrics-port
         - '9107'
         env:

@@ -25,6 +25,8 @@ scrape_configs:
         labels: {service: compensator-zero-hold, run: __LASP_RUN__}
       - targets: ["compensator-constant-velocity:9104"]
         labels: {service: compensator-constant-velocity, run: __LASP_RUN__}
+      - targets: ["compensator-kalman-held:9108"]
+        labels: {service: compensator-kalman-held, run: __LASP_RUN__}
       - targets: ["compensator-kalman:9105"]
         labels: {service: compensator-kalman, run: __LASP_RUN__}
       - targets: ["compensator-trajectory:9106"]

@@ -19,6 +19,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from lasp.shared.compensation.oracle import NAME as ORACLE  # the scorer's headroom row
+from lasp.shared.compensation.registry import method_label
 
 METRICS = {  # column key -> (header, where in a point's summary, digits)
     "fps": ("FPS (data time)", "fps", 2),
@@ -109,7 +110,7 @@ def paper_rows(result: dict) -> list[dict]:
     spec = result["paper"]
     rows = spec["rows"]
     if spec["figure"] == "rate" and not rows:  # every point, every method
-        rows = [{"label": f"{p.get('name') or p['id']}: {m}", "point": p.get("name"),
+        rows = [{"label": f"{p.get('name') or p['id']}: {method_label(m)}", "point": p.get("name"),
                  "method": m, "paper": {}, "note": ""}
                 for p in result["points"] for m in [*result["methods"], ORACLE]]
     out = []
@@ -131,7 +132,8 @@ def rate_table(result: dict) -> str:
     """Fig. 2 as a table: one row per streaming rate, every method's online mAP."""
     methods = [*result["methods"], ORACLE]
     lines = ["| streaming rate (Hz) | latency p50 (ms, data time) | playback rate | offline mAP | "
-             + " | ".join(f"{m}{' (analysis only)' if m == ORACLE else ''}" for m in methods)
+             + " | ".join(f"{method_label(m)}{' (analysis only)' if m == ORACLE else ''}"
+                          for m in methods)
              + " |", "|" + "---|" * (4 + len(methods))]
     for p in result["points"]:
         a = p.get("axes") or {}
@@ -210,7 +212,7 @@ def plot_paper(result: dict, out: Path) -> Path | None:
         for i, (m, pts) in enumerate(series.items()):
             pts.sort()
             ax.plot([x for x, _ in pts], [y for _, y in pts], marker="osD^vP*X"[i % 8],
-                    label=m + (" (analysis only)" if m.startswith(ORACLE) else ""))
+                    label=method_label(m) + (" (analysis only)" if m.startswith(ORACLE) else ""))
         if offline:
             xs = sorted(offline)
             ax.plot(xs, [offline[x] for x in xs], "k:", marker="x", label="offline")

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from lasp.shared.compensation.registry import method_label
+
 from .grid import LATENCY_AXES
 
 
@@ -48,7 +50,7 @@ def plot(result: dict, out: Path) -> list[Path]:
                 marker=markers[m],
                 markersize=7 if markers[m] == "o" else 5,
                 color=colours[m],
-                label=m,
+                label=method_label(m),
             )
         if offline_key:
             first = next(iter(series.values()), [])
@@ -105,7 +107,7 @@ def plot(result: dict, out: Path) -> list[Path]:
             [j + (i - (len(methods) - 1) / 2) * width for j in range(len(ok))],
             [y if y is not None else 0.0 for y in ys],
             width,
-            label=m,
+            label=method_label(m),
             color=colours[m],
         )
     ax.axhline(1.0, color="k", linewidth=0.8)

@@ -11,6 +11,7 @@ import math
 from pathlib import Path
 
 from lasp.shared.compensation.oracle import NAME as ORACLE
+from lasp.shared.compensation.registry import method_label
 
 from .grid import LATENCY_AXES
 from .paper import paper_table, plot_paper
@@ -85,8 +86,8 @@ def table(result: dict) -> str:
         "| point | CPU share | profile | net | playback rate | detector latency p50 / p95 "
         "(ms) | end-to-end p50 (ms) | frame transport p50 (ms) | streaming FPS | drop rate | "
         "offline mAP | "
-        + " | ".join(f"{m}{' (analysis only)' if m == ORACLE else ''}: online mAP / NDS / "
-                     "ratio" for m in methods)
+        + " | ".join(f"{method_label(m)}{' (analysis only)' if m == ORACLE else ''}: online "
+                     "mAP / NDS / ratio" for m in methods)
         + " |"
     )
     lines = [head, "|" + "---|" * (11 + len(methods))]

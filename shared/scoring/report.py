@@ -8,9 +8,11 @@ from pathlib import Path
 
 import numpy as np
 
+from ..compensation import registry
+from ..compensation.kalman import KalmanCompensator
 from .run_report import RunReport
 
-METHOD_ORDER = ("zero-hold", "constant-velocity", "kalman", "trajectory")
+METHOD_ORDER = tuple(registry.available_methods())  # the registry's order
 Report = RunReport | dict  # a fresh report, or one read back from report.json
 
 
@@ -42,8 +44,9 @@ def method_names(report: Report) -> list[str]:
 
 def method_label(report: Report, method: str) -> str:
     """How tables name a method: its own label where it has one (the oracle says it is
-    ground truth, for analysis only), else its name."""
-    return str(as_dict(report)["methods"][method].get("label") or method)
+    ground truth, for analysis only), else the registry's (`kalman (held)`), else its
+    name."""
+    return str(as_dict(report)["methods"][method].get("label") or registry.method_label(method))
 
 
 def method_rows(report: Report) -> list[dict]:
@@ -189,11 +192,20 @@ def markdown(report: Report) -> str:
         format_table(report),
         "",
     ]
+    held = KalmanCompensator.held_name
+    if held in report.get("methods", {}):
+        lines += [f"{method_label(report, held)} is the Kalman tracker answering with its "
+                  "tracks where they stood at their data time (the latest detection's), not "
+                  "moved to the query time: its gain over zero-hold is what fusing frames "
+                  "wins (association, smoothing, tracks kept through misses, certainty-ranked "
+                  "scores), and kalman's gain over it what moving the tracks to the query "
+                  "time wins.", ""]
     if any(e.get("analysis_only") for e in report.get("methods", {}).values()):
         lines += ["The oracle row is ground truth, for analysis only: each detection that "
                   "had arrived, moved by the true motion of the object it matches from its "
-                  "data time to the query time (the most any compensator can win back from "
-                  "these detections). It is no compensator of the run.", ""]
+                  "data time to the query time: the most that moving the latest detections "
+                  "can win back. It is no ceiling for a method that fuses frames (a tracker "
+                  "can beat it), and no compensator of the run.", ""]
     lines += speed_table(report)
     dilated = rate_of(report) != 1.0
     for name, w in report.get("workers", {}).items():
@@ -311,7 +323,7 @@ def _plots(report: dict, out: Path, latencies_ms: dict[str, np.ndarray]) -> None
         rows = e.get("mAP_by_age_ms") or []
         if rows:
             x = [(r["age_ms"][0] + (r["age_ms"][1] or r["age_ms"][0] + 200)) / 2 for r in rows]
-            ax.plot(x, [r["mAP"] for r in rows], marker="o", label=e.get("label") or method)
+            ax.plot(x, [r["mAP"] for r in rows], marker="o", label=method_label(report, method))
     ax.set_xlabel("age of the detection used at the query (ms)")
     ax.set_ylabel("online mAP")
     ax.set_title("Score vs detection age")

@@ -1,0 +1,123 @@
+# Generated from docker-compose.yml by `lasp kube render` (lasp/experiment/kube.py): edit that file, not this one.
+apiVersion: batch/v1
+kind: Job
+metadata:
+  name: compensator-kalman-held
+  namespace: lasp
+  labels:
+    app.kubernetes.io/name: compensator-kalman-held
+    app.kubernetes.io/part-of: lasp-stream
+spec:
+  backoffLimit: 6
+  template:
+    metadata:
+      labels:
+        app.kubernetes.io/name: compensator-kalman-held
+        app.kubernetes.io/part-of: lasp-stream
+    spec:
+      automountServiceAccountToken: false
+      enableServiceLinks: false
+      shareProcessNamespace: true
+      securityContext:
+        runAsUser: 10001
+        runAsGroup: 10001
+        fsGroup: 10001
+        fsGroupChangePolicy: OnRootMismatch
+      initContainers:
+      - name: wait-for-router
+        image: lasp-stream:latest
+        imagePullPolicy: IfNotPresent
+        command:
+        - python
+        - -c
+        - |
+          import os, socket, sys, time
+          while True:
+              try:
+                  socket.create_connection((sys.argv[1], int(sys.argv[2])), 2).close()
+                  break
+              except OSError:
+                  time.sleep(0.5)
+          os.execvp(sys.argv[3], sys.argv[3:])
+        - router
+        - '7447'
+        - 'true'
+      containers:
+      - name: compensator-kalman-held
+        image: lasp-stream:latest
+        imagePullPolicy: IfNotPresent
+        args:
+        - lasp
+        - serve
+        - compensator
+        - --method
+        - kalman-held
+        - --metrics-port
+        - '9108'
+        env:
+        - name: LASP_RUN
+          value: bench
+        - name: LASP_DATA
+          value: /data
+        - name: LASP_ZENOH_MODE
+          value: client
+        - name: LASP_ZENOH_CONNECT
+          value: tcp/router:7447
+        - name: LASP_ZENOH_MULTICAST
+          value: 'false'
+        - name: LASP_ZENOH_LEASE_MS
+          value: '1000'
+        - name: LASP_ZENOH_SHM
+          value: 'false'
+        - name: LASP_ZENOH_USER
+          value: lasp
+        - name: LASP_ZENOH_PASSWORD_FILE
+          value: /run/secrets/zenoh_password
+        ports:
+        - name: metrics
+          containerPort: 9108
+          protocol: TCP
+        volumeMounts:
+        - name: data
+          mountPath: /data
+          readOnly: true
+        - name: runs
+          mountPath: /runs
+        - name: zenoh-auth
+          mountPath: /run/secrets
+          readOnly: true
+      volumes:
+      - name: data
+        hostPath:
+          path: /srv/lasp/data/synth
+          type: Directory
+      - name: runs
+        hostPath:
+          path: /srv/lasp/runs
+          type: DirectoryOrCreate
+      - name: zenoh-auth
+        secret:
+          secretName: zenoh-auth
+          defaultMode: 288
+          items:
+          - key: zenoh_password
+            path: zenoh_password
+      restartPolicy: OnFailure
+---
+apiVersion: v1
+kind: Service
+metadata:
+  name: compensator-kalman-held
+  namespace: lasp
+  labels:
+    app.kubernetes.io/name: compensator-kalman-held
+    app.kubernetes.io/part-of: lasp-stream
+spec:
+  type: ClusterIP
+  selector:
+    app.kubernetes.io/name: compensator-kalman-held
+  ports:
+  - name: metrics
+    port: 9108
+    targetPort: metrics
+    protocol: TCP
