@@ -7,8 +7,9 @@ own data time t0 (same class, BEV centre within `match_m`, greedy by score as th
 devkit does) and moved by that object's ground-truth displacement and turn from t0
 to the query time; an unmatched box, or one whose object is gone by then, stays
 where it is. The detector's own errors (offset, size, score, misses, false alarms)
-are kept, so its online mAP is the most any compensator can win back from these
-detections: the headroom left to compensation.
+are kept, so its online mAP is the most that moving the latest detections can win
+back: the headroom left to compensating them. It is no ceiling for a method that fuses
+frames: a tracker, which smooths errors and fills misses from its tracks, can exceed it.
 """
 
 from __future__ import annotations
