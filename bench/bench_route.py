@@ -13,8 +13,9 @@ transport figures: what remains above it in a `./dev bench` run is contention
 with the other services for the two cores. `--message detections` sends a Detections
 of `--boxes` boxes with 6-mode trajectories instead (the LASP model's answers are ~50 KB),
 and `--receivers 1 6` repeats each route with that many receiving processes (the
-benchmark has five subscribers of detections, the four compensators and the scorer;
-six is that plus one more, as when bench_probe.py watches a run). The detections are held
+benchmark had five subscribers of detections when the figures were recorded, four
+compensators and the scorer; it now has six, with kalman (held); six is also five plus one
+more, as when bench_probe.py watched a run). The detections are held
 to the benchmark's detection-transport target, p95 <= 5 ms (docs/transport.md); ticks have
 none. `--record DIR` writes DIR/bench_route.json (ticks) or bench_route-detections.json.
 """
