@@ -505,6 +505,26 @@ def test_eval_without_memory_is_every_frame_alone(root: Path, trained: Path,
     assert "every frame alone" in r.stdout and "profile:orin" in r.stdout
 
 
+@pytest.mark.slow
+def test_eval_ablate_and_diagnose_report_what_they_did(root: Path, trained: Path,
+                                                       tmp_path: Path) -> None:
+    out = tmp_path / "diag.json"
+    r = lasp_cli("eval", "--data", str(root), "--checkpoint", str(trained / "model.pt"),
+                 "--split", "val", "--interval-ms", "250", "--ablate", "propagated",
+                 "--diagnose", "--diagnose-score", "0", "--table", "--json", str(out))
+    assert r.returncode == 0, r.stderr
+    assert "masked out of every frame: propagated" in r.stdout
+    assert "query groups" in r.stdout and "propagated anchors" in r.stdout
+    report = json.loads(out.read_text())
+    assert report["ablate"] == ["propagated"]
+    groups = report["diagnostics"]["fixed:250ms"]["groups"]
+    assert groups["propagated"]["boxes"] == 0 and groups["new"]["boxes"] > 0
+    bad = lasp_cli("eval", "--data", str(root), "--checkpoint", str(trained / "model.pt"),
+                   "--no-memory", "--ablate", "temporal-keys")
+    assert bad.returncode == 2 and "--no-memory" in bad.stderr
+    assert len(bad.stderr.strip().splitlines()) == 1
+
+
 # -- plugin
 
 

@@ -10,6 +10,9 @@ from pathlib import Path
 from . import error
 
 DEFAULT_INTERVALS = ("83", "orin")
+# the query groups `--ablate` may mask (shared/model/detector.py ABLATIONS; kept here so the
+# parser does not import torch)
+ABLATIONS = ("proposals", "propagated", "temporal-keys")
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -30,6 +33,15 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--no-memory", action="store_true",
                    help="every frame alone, from an empty memory (no propagated queries, no "
                         "velocity cue): with the default run, what the temporal path is worth")
+    p.add_argument("--ablate", nargs="+", default=(), choices=ABLATIONS, metavar="GROUP",
+                   help="diagnostics: mask query groups out of every frame: proposals (the "
+                        "dense heatmap peaks), propagated (the memory's queries; the memory "
+                        "stays as keys), temporal-keys (the older memory entries as keys)")
+    p.add_argument("--diagnose", action="store_true",
+                   help="also report which query group finds each true positive and how far "
+                        "the propagated anchors move against the true motion, per speed bin")
+    p.add_argument("--diagnose-score", type=float, default=0.3, metavar="SCORE",
+                   help="--diagnose counts boxes and memory entries scoring at least this")
     p.add_argument("--json", default=None, help="also write the metrics JSON to this file")
     p.add_argument("--table", action="store_true", help="print a table instead of JSON")
     p.set_defaults(func=_eval)
@@ -66,12 +78,24 @@ def _eval(args: argparse.Namespace) -> int:
         model, extra = load_checkpoint(args.checkpoint)
     except (ValueError, KeyError, RuntimeError, OSError) as exc:
         return error(f"{args.checkpoint}: {str(exc).splitlines()[0]}")
+    if args.ablate and args.no_memory and set(args.ablate) - {"proposals"}:
+        return error("--no-memory has no propagated queries or memory keys to --ablate")
+    model.ablate = frozenset(args.ablate)
     report = evaluate(model, ds, specs, seed=args.seed, score_threshold=args.score_threshold,
                       precision=args.precision, carry_memory=not args.no_memory)
     report |= {"checkpoint": str(args.checkpoint), "step": extra.get("step"),
-               "split": args.split, "temporal": model.cfg.temporal}
+               "split": args.split, "temporal": model.cfg.temporal,
+               "ablate": sorted(args.ablate)}
+    tables = [format_table(report), format_breakdown(report)]
+    if args.diagnose:
+        from lasp.shared.training.diagnostics import format_diagnostics, memory_diagnostics
+
+        report["diagnostics"] = {s.label: memory_diagnostics(model, ds, s, seed=args.seed,
+                                                        score_floor=args.diagnose_score)
+                                 for s in specs}
+        tables += [format_diagnostics(d) for d in report["diagnostics"].values()]
     text = json.dumps(report, indent=1, default=float)
     if args.json:
         Path(args.json).write_text(text + "\n")
-    print(f"{format_table(report)}\n\n{format_breakdown(report)}" if args.table else text)
+    print("\n\n".join(tables) if args.table else text)
     return 0

@@ -24,6 +24,23 @@ def moving_probability(label: torch.Tensor, attr_logits: torch.Tensor,
     return prob.gather(-1, moving.clamp(min=0)[:, None])[:, 0] * (moving >= 0)
 
 
+def decoded_queries(out: FrameOutput, batch_index: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
+    """The query indices item `batch_index` decodes boxes from (its valid queries given
+    trajectories, in `traj_index` order), and which of `traj_index` they are."""
+    idx = out.traj_index[batch_index]
+    keep_valid = out.query_valid[batch_index, idx]
+    return idx[keep_valid], keep_valid
+
+
+def ranked_queries(out: FrameOutput, batch_index: int = 0, score_threshold: float = 0.0
+                   ) -> torch.Tensor:
+    """The query index of each box `decode_boxes` returns, in its order (best first)."""
+    idx, _ = decoded_queries(out, batch_index)
+    score = out.logits[-1, batch_index, idx].float().sigmoid().amax(-1)
+    order = torch.argsort(score, descending=True)
+    return idx[order[score[order] >= score_threshold]]
+
+
 def decode_boxes(
     out: FrameOutput,
     traj_times: tuple[float, ...],
@@ -43,9 +60,7 @@ def decode_boxes(
     extrapolated by every compensator over the whole detection age (~0.3 s).
     """
     b = batch_index
-    idx = out.traj_index[b]
-    keep_valid = out.query_valid[b, idx]
-    idx = idx[keep_valid]
+    idx, keep_valid = decoded_queries(out, b)
     logits = out.logits[-1, b, idx].float()
     prob = logits.sigmoid()
     score, label = prob.max(-1)

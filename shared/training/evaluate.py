@@ -176,6 +176,8 @@ def format_table(report: dict) -> str:
         lines.append(f"{label:<22}{e['frames']:>7}" + "".join(f(e.get(c)) for c in cols))
     if not report.get("memory", True):
         lines.append("(every frame alone: memory reset each frame, no temporal path)")
+    if report.get("ablate"):
+        lines.append(f"(masked out of every frame: {', '.join(report['ablate'])})")
     return "\n".join(lines)
 
 
