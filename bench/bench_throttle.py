@@ -8,16 +8,16 @@
     .venv/bin/python bench/bench_throttle.py --record bench/results   # + the README's record
 
 For each CPU share s in --shares (default 0.25 0.5 1 2), and unthrottled, a child
-process puts itself under the real throttle (``lasp.shared.throttle.limit_cpu``,
+process puts itself under the real throttle (``lasp.shared.compute.throttle.limit_cpu``,
 with period --period-us) and runs a fixed workload on a
-``lasp.shared.compute_thread.ComputeThread`` with ⌈s⌉ torch threads — as the detector
+``lasp.shared.compute.thread.ComputeThread`` with ⌈s⌉ torch threads — as the detector
 worker runs its plugin — while, in the same process, a Zenoh subscriber (the
 project's ``Bus``, its pump thread decoding and validating) receives the ticks the
 parent publishes every --tick-ms on loopback, each stamped with its send wall
 time. Modes (column "mode"):
 
 * ``child`` (the detector worker's default, ``--isolation process``): the workload
-  in a ``lasp.shared.compute_process.ComputeProcess`` — a child process, whole under
+  in a ``lasp.shared.compute.process.ComputeProcess`` — a child process, whole under
   the quota, with its own GIL, kept on the last ceil(s) CPUs (``compute_cpus``) —
   while this process (not in the quota) receives on the other CPUs (``keep_off``);
   ``free`` (``--no-pin-compute``): the same child, both free to run on any CPU;
@@ -80,13 +80,13 @@ import numpy as np
 from lasp.experiment.records import bound, write_bench_record
 from lasp.shared.bus import Bus, BusConfig
 from lasp.shared.clock import now_us
-from lasp.shared.compute_process import ComputeProcess, compute_cpus, keep_off
-from lasp.shared.compute_thread import ComputeThread
-from lasp.shared.cpu_budget import DEFAULT_PERIOD_US, check_period
-from lasp.shared.cpu_meter import ShareMeter
+from lasp.shared.compute.cpu_budget import DEFAULT_PERIOD_US, check_period
+from lasp.shared.compute.cpu_meter import ShareMeter
+from lasp.shared.compute.process import ComputeProcess, compute_cpus, keep_off
+from lasp.shared.compute.thread import ComputeThread
+from lasp.shared.compute.throttle import limit_cpu
 from lasp.shared.messages import Tick
 from lasp.shared.ports import free_port
-from lasp.shared.throttle import limit_cpu
 
 RUN = "bench-throttle"
 SIZE = 384  # matmul side: ~0.1 GFLOP per op

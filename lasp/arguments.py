@@ -2,7 +2,7 @@
 
 The common library (lasp.shared) takes :class:`BusConfig`, :class:`NodeConfig` and
 its own config dataclasses and never an argparse namespace; its range checks
-(shared/options.py) raise ValueError. Here each check becomes an argparse type
+(shared/settings.py) raise ValueError. Here each check becomes an argparse type
 (:func:`checked`), so a bad value is one `argument --x: why` line and exit 2, and
 the options every service has are declared once. The bus and node imports wait for
 the functions that need them: `lasp --help` loads no Zenoh (lasp/commands).

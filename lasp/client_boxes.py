@@ -35,9 +35,9 @@ from typing import Any
 import numpy as np
 
 from lasp.shared.boxes import Boxes
-from lasp.shared.boxes_wire import check_boxes
 from lasp.shared.classes import ATTRIBUTE_INDEX, CLASS_INDEX, DETECTION_CLASSES
 from lasp.shared.messages import MessageError
+from lasp.shared.messages.boxes import check_boxes
 
 __all__ = ["BoxesError", "as_boxes"]
 

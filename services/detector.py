@@ -15,7 +15,7 @@ import logging
 
 from lasp.arguments import add_node_arguments, add_setting, node_config
 from lasp.shared.clock import now_us
-from lasp.shared.compute_process import ComputeProcessDied
+from lasp.shared.compute.process import ComputeProcessDied
 from lasp.shared.detectors.worker import ISOLATIONS, DetectionWorker, WorkerConfig, profile_of
 from lasp.shared.metrics.results_io import ResultsFormatError
 from lasp.shared.node import Node, node_spec

@@ -71,7 +71,7 @@ CONTRACT: dict[str, Family] = {
                latest=False, priority="DATA", express=False,
                publishers=("router", *_ALL), subscribers=("router", *_ALL)),
         # Opaque bytes that set up shared memory between every pair before the run
-        # plays (the Bus sends and sinks them; shared/shm_warmup.py); no data.
+        # plays (the Bus sends and sinks them; shared/bus/shm_warmup.py); no data.
         Family(name="warmup", key="lasp/<run>/warmup/<service>", message=None, reliable=True,
                latest=True, priority="BACKGROUND", express=True,
                publishers=("router", *_ALL), subscribers=("router", *_ALL)),

@@ -34,8 +34,7 @@ from .bus import AliveWatcher, Bus, BusClosed, BusConfig, Inbox, Sender, Subscri
 from .clock import ClockError, OffsetEstimate, measure_offset, now_us
 from .contract import CONTRACT, REPLAYER, ContractError, NodeSpec
 from .messages import Control
-from .options import wait_seconds
-from .settings import SETTINGS
+from .settings import SETTINGS, wait_seconds
 from .telemetry import Telemetry
 
 log = logging.getLogger("lasp.services")

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from lasp.shared.compute_process import (
+from lasp.shared.compute.process import (
     ComputeProcess,
     ComputeProcessDied,
     ComputeProcessError,

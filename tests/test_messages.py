@@ -11,10 +11,11 @@ import pytest
 from helpers.messages import T, W, all_messages, make_boxes, make_detections, make_frame
 
 from lasp.shared import messages as m
-from lasp.shared import wire
 from lasp.shared.boxes import Boxes
-from lasp.shared.boxes_wire import boxes_from_wire, boxes_to_wire
-from lasp.shared.frame_message import MAX_CAMERAS
+from lasp.shared.messages import wire
+from lasp.shared.messages.boxes import boxes_from_wire, boxes_to_wire
+from lasp.shared.messages.fields import Msg
+from lasp.shared.messages.frame import MAX_CAMERAS
 
 
 def assert_same(a, b) -> None:
@@ -400,12 +401,12 @@ def test_frame_values_the_full_checks_normalise():
 
 def test_frame_wire_conversion_matches_the_generic_one():
     f = make_frame(cams=4)
-    special, generic = f.to_wire(), m._Msg.to_wire(f)
+    special, generic = f.to_wire(), Msg.to_wire(f)
     assert list(special) == list(generic)  # same keys in the same order: the same bytes
     assert all(special[k] is generic[k] or special[k] == generic[k] for k in special)
     assert m.encode(f) == wire.pack(generic)
     d = wire.unpack(m.encode(f))
-    assert_same(m.Frame.from_wire(d), m._Msg.from_wire.__func__(m.Frame, d))
+    assert_same(m.Frame.from_wire(d), Msg.from_wire.__func__(m.Frame, d))
     del d["cam_t"]
     with pytest.raises(m.MessageError, match="missing field 'cam_t'"):
         m.Frame.from_wire(d)

@@ -16,7 +16,7 @@ from helpers.zenoh import free_port
 
 from lasp.experiment.compose import REPO, load_compose, local_plan
 from lasp.experiment.preflight import PreflightError, preflight
-from lasp.shared import options
+from lasp.shared import settings
 from lasp.shared.data.errors import DatasetError
 from lasp.shared.data.playback import encode_sweep, result_key
 from lasp.shared.data.reader import Dataset
@@ -28,17 +28,17 @@ def _lasp(*args: str, timeout: float = 60) -> subprocess.CompletedProcess:
 
 
 def test_range_checks() -> None:
-    assert options.cpu_share("unlimited") == 0.0 == options.cpu_share("0")
-    assert options.cpu_share("0.5") == 0.5
-    assert options.playback_rate("2") == 2.0
-    assert options.grace_ms("0") == 0.0
-    assert options.latency_profile("none") == "none"
-    assert options.latency_profile("orin") == "orin"
-    for check, bad in [(options.cpu_share, "-1"), (options.cpu_share, "lots"),
-                       (options.cpu_share, "nan"), (options.playback_rate, "0"),
-                       (options.playback_rate, "11"), (options.playback_rate, "-2"),
-                       (options.grace_ms, "-5"), (options.grace_ms, "inf"),
-                       (options.seconds, "0"), (options.latency_profile, "nosuch")]:
+    assert settings.cpu_share("unlimited") == 0.0 == settings.cpu_share("0")
+    assert settings.cpu_share("0.5") == 0.5
+    assert settings.playback_rate("2") == 2.0
+    assert settings.grace_ms("0") == 0.0
+    assert settings.latency_profile("none") == "none"
+    assert settings.latency_profile("orin") == "orin"
+    for check, bad in [(settings.cpu_share, "-1"), (settings.cpu_share, "lots"),
+                       (settings.cpu_share, "nan"), (settings.playback_rate, "0"),
+                       (settings.playback_rate, "11"), (settings.playback_rate, "-2"),
+                       (settings.grace_ms, "-5"), (settings.grace_ms, "inf"),
+                       (settings.seconds, "0"), (settings.latency_profile, "nosuch")]:
         with pytest.raises(ValueError):
             check(bad)
 

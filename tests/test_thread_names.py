@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import threading
 
-from lasp.shared.thread_names import name_os_thread, short_name
+from lasp.shared.compute.thread_names import name_os_thread, short_name
 
 
 def test_short_name_keeps_the_topic_and_drops_the_run() -> None:

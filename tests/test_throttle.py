@@ -11,8 +11,8 @@ import pytest
 
 _CHILD = textwrap.dedent("""
     import json, time
-    from lasp.shared.cpu_meter import ShareMeter
-    from lasp.shared.throttle import limit_cpu
+    from lasp.shared.compute.cpu_meter import ShareMeter
+    from lasp.shared.compute.throttle import limit_cpu
     th = limit_cpu({share}, "test")
     meter = ShareMeter()
     for _ in range(6):
@@ -37,7 +37,7 @@ def test_achieved_share_matches_the_quota(share: float) -> None:
 
 
 def test_no_share_means_no_throttle() -> None:
-    from lasp.shared.throttle import limit_cpu
+    from lasp.shared.compute.throttle import limit_cpu
 
     th = limit_cpu(None, "x")
     assert th.mechanism == "none" and th.describe() == "none" and th.after_compute(1.0) == 0.0
@@ -47,7 +47,7 @@ def test_no_share_means_no_throttle() -> None:
 
 _PERIOD_CHILD = textwrap.dedent("""
     import json
-    from lasp.shared.throttle import limit_cpu
+    from lasp.shared.compute.throttle import limit_cpu
     out = []
     for share, period in {cases}:
         th = limit_cpu(share, "test-period", *([] if period is None else [period]))
@@ -99,8 +99,8 @@ def test_the_period_is_written_to_the_cgroup() -> None:
     "bad", [0, -10_000, 999, 1_000_001, 10**9, "abc", "", 1500.5, float("inf"), float("nan")]
 )
 def test_bad_periods_are_refused(bad: object) -> None:
-    from lasp.shared.cpu_budget import check_period
-    from lasp.shared.throttle import limit_cpu
+    from lasp.shared.compute.cpu_budget import check_period
+    from lasp.shared.compute.throttle import limit_cpu
 
     with pytest.raises(ValueError, match="CFS period"):
         check_period(bad)
@@ -109,7 +109,7 @@ def test_bad_periods_are_refused(bad: object) -> None:
 
 
 def test_good_periods_pass() -> None:
-    from lasp.shared.cpu_budget import DEFAULT_PERIOD_US, check_period
+    from lasp.shared.compute.cpu_budget import DEFAULT_PERIOD_US, check_period
 
     assert DEFAULT_PERIOD_US == 10_000
     assert [check_period(p) for p in (1000, "10000", 1_000_000, 5000.0)] == [
@@ -121,13 +121,13 @@ def test_good_periods_pass() -> None:
     ("share", "threads"), [(0.25, 1), (0.5, 1), (1.0, 1), (1.5, 2), (2.0, 2), (3.2, 4)]
 )
 def test_default_threads_is_ceil_of_the_share(share: float, threads: int) -> None:
-    from lasp.shared.cpu_budget import default_threads
+    from lasp.shared.compute.cpu_budget import default_threads
 
     assert default_threads(share) == threads
 
 
 def test_no_share_means_no_thread_default() -> None:
-    from lasp.shared.cpu_budget import default_threads
+    from lasp.shared.compute.cpu_budget import default_threads
 
     assert default_threads(None) is None and default_threads(0) is None
 
@@ -211,8 +211,8 @@ def test_worker_builds_the_lasp_plugin_on_ceil_share_threads() -> None:
 _PLACEMENT_CHILD = textwrap.dedent("""
     import json, os, socket, threading
     import torch
-    from lasp.shared.compute_thread import ComputeThread
-    from lasp.shared.throttle import limit_cpu
+    from lasp.shared.compute.thread import ComputeThread
+    from lasp.shared.compute.throttle import limit_cpu
     from lasp.shared.bus import Bus, BusConfig
 
     def tids():
@@ -294,9 +294,9 @@ def test_per_thread_quota_holds_the_compute_thread_and_torchs_pool_not_the_recei
 
 _SHARE_THREAD_CHILD = textwrap.dedent("""
     import json, time
-    from lasp.shared.compute_thread import ComputeThread
-    from lasp.shared.cpu_meter import ShareMeter
-    from lasp.shared.throttle import limit_cpu
+    from lasp.shared.compute.thread import ComputeThread
+    from lasp.shared.compute.cpu_meter import ShareMeter
+    from lasp.shared.compute.throttle import limit_cpu
     th = limit_cpu({share}, "test-thread-share", per_thread=True)
     worker = ComputeThread(th)
 
@@ -329,8 +329,8 @@ def test_the_compute_thread_gets_the_quota(share: float) -> None:
 
 _FALLBACK_CHILD = textwrap.dedent("""
     import json
-    from lasp.shared import throttle as T
-    from lasp.shared.compute_thread import ComputeThread
+    from lasp.shared.compute import throttle as T
+    from lasp.shared.compute.thread import ComputeThread
 
     def refuse(self, tid=None):
         if self.per_thread:
@@ -364,8 +364,8 @@ def test_refused_per_thread_placement_falls_back_to_the_whole_process() -> None:
 def test_no_cgroup_means_the_duty_cycle_and_the_compute_thread_still_runs(
     tmp_path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    from lasp.shared import throttle as T
-    from lasp.shared.compute_thread import ComputeThread
+    from lasp.shared.compute import throttle as T
+    from lasp.shared.compute.thread import ComputeThread
 
     monkeypatch.setattr(T, "CGROUP_ROOT", tmp_path)  # no cgroup hierarchy at all
     th = T.limit_cpu(0.5, "x", per_thread=True)
@@ -381,7 +381,7 @@ def test_no_cgroup_means_the_duty_cycle_and_the_compute_thread_still_runs(
 def _read_only_v1(tmp_path, monkeypatch: pytest.MonkeyPatch, quota: int, period: int):
     """A container's view: a v1 cpu hierarchy with a quota set from outside that the
     process may read but not change (every attempt to make a cgroup is refused)."""
-    from lasp.shared import throttle as T
+    from lasp.shared.compute import throttle as T
 
     cpu = tmp_path / "cpu"
     cpu.mkdir()
@@ -425,8 +425,8 @@ def test_a_container_quota_is_the_throttle_if_it_is_the_share_asked_for(
 
 
 def test_a_refused_enter_fails_every_call(tmp_path, monkeypatch: pytest.MonkeyPatch) -> None:
-    from lasp.shared import throttle as T
-    from lasp.shared.compute_thread import ComputeThread
+    from lasp.shared.compute import throttle as T
+    from lasp.shared.compute.thread import ComputeThread
 
     th = T.Throttle(0.5, "cfs-v1-thread", tmp_path / "gone", 10_000, 5_000)
     with ComputeThread(th) as worker, pytest.raises(OSError, match="cannot enter the CPU quota"):
@@ -439,7 +439,7 @@ def test_cgroup_v2_threaded_subtree_is_written_in_order(
     """v2 per-thread placement on a stand-in tree (a real v2 kernel is not needed to read it)."""
     import os
 
-    from lasp.shared import throttle as T
+    from lasp.shared.compute import throttle as T
 
     (tmp_path / "cgroup.controllers").write_text("cpuset cpu io memory pids\n")
     monkeypatch.setattr(T, "CGROUP_ROOT", tmp_path)
@@ -464,7 +464,7 @@ def test_cgroup_v2_threaded_subtree_is_written_in_order(
 
 
 def test_the_cgroup_weighs_ceil_share_tasks(tmp_path, monkeypatch: pytest.MonkeyPatch) -> None:
-    from lasp.shared import throttle as T
+    from lasp.shared.compute import throttle as T
 
     mount = tmp_path / "cpu"
     mount.mkdir()

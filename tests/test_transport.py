@@ -212,7 +212,7 @@ def test_receiving_threads_carry_their_topic_in_the_kernel(pair):
 
 
 def test_every_bus_warms_shared_memory_at_open_and_for_each_newcomer():
-    """shared/shm_warmup.py: a burst for every token a bus sees, at open and later."""
+    """shared/bus/shm_warmup.py: a burst for every token a bus sees, at open and later."""
     port = free_port()
     seen: dict[str, int] = {}
 

@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from lasp.arguments import checked
-from lasp.shared.options import (
+from lasp.shared.settings import (
     MAX_RATE,
     cpu_share,
     grace_ms,

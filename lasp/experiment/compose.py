@@ -30,10 +30,9 @@ from pathlib import Path
 
 import yaml
 
-from lasp.shared.cpu_budget import DEFAULT_PERIOD_US, cfs_budget, check_period
-from lasp.shared.options import cpu_share
+from lasp.shared.compute.cpu_budget import DEFAULT_PERIOD_US, cfs_budget, check_period
 from lasp.shared.ports import free_port
-from lasp.shared.settings import WORKER
+from lasp.shared.settings import WORKER, cpu_share
 from lasp.shared.topics import NAME
 
 REPO = Path(__file__).resolve().parents[2]  # the checkout: lasp/, shared/, services/ in it

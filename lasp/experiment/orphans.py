@@ -17,7 +17,7 @@ environment, so the service's own children (a `lasp` command it runs) do not che
 
 The kernel signals the child when the *thread* that forked it ends, not the process: the
 launcher starts and stops its services from one thread, which outlives them. The
-detector's compute child (shared/compute_process.py) follows the detector through its
+detector's compute child (shared/compute/process.py) follows the detector through its
 pipe: it ends at its next call once the detector is gone.
 """
 

@@ -2,7 +2,7 @@
 
 `lasp bench` checks its own options as it parses them; the values a topology hands
 its services also come from the compose file's defaults, `--env` and an experiment's
-grid, so the launcher applies the same checks (lasp.shared.options) to every
+grid, so the launcher applies the same checks (lasp.shared.settings) to every
 service's command line and LASP_* variables of the plan, and stops with one line
 (exit 2) instead of a service failing later. It also reads a user's results file
 for the replay detector: it must parse, and the played samples it lacks are

@@ -9,9 +9,10 @@
 
 One job per module (measured on eclipse-zenoh 1.10.2, see the tests and bench/):
 ``config`` how to join the network, ``qos`` the per-family QoS of the contract,
-``decoder`` validation of what arrives, ``subscription`` the pump threads,
-``inbox`` the hand-off to a consumer, ``alive`` liveliness, ``sender`` publishing,
-``session`` the :class:`Bus` that ties them to one session.
+``decoder`` validation of what arrives, ``subscription`` a subscriber and its pump
+thread, ``pump`` the daemon thread that drains a Zenoh channel, ``shm_warmup`` the
+shared-memory warm-up, ``inbox`` the hand-off to a consumer, ``alive`` liveliness,
+``sender`` publishing, ``session`` the :class:`Bus` that ties them to one session.
 """
 
 from .alive import AliveWatcher

@@ -4,7 +4,7 @@
   ``lasp/<run>/alive/<service>`` while it is open.
 * **Shared-memory warm-up**: such a bus also sends a few small payloads to every
   other for each liveliness token it sees, so the first real messages between two
-  processes do not pay Zenoh's shared-memory set-up (shared/shm_warmup.py).
+  processes do not pay Zenoh's shared-memory set-up (shared/bus/shm_warmup.py).
 * **Closing**: :meth:`Bus.close` (or the ``with`` block) undeclares everything and
   closes the session; blocked ``recv`` calls raise :class:`BusClosed`.
 """
@@ -23,7 +23,6 @@ import zenoh
 
 from .. import topics as _topics
 from ..messages import Message
-from ..shm_warmup import ShmWarmup
 from ..telemetry import Telemetry
 from ..topics import Topics
 from .alive import AliveWatcher
@@ -33,6 +32,7 @@ from .errors import BusError
 from .inbox import Inbox
 from .qos import KIND_OF, QOS, channel
 from .sender import Sender
+from .shm_warmup import ShmWarmup
 from .subscription import Subscription
 
 log = logging.getLogger(__name__)
@@ -96,7 +96,7 @@ class Bus:
         self._warmup: ShmWarmup | None = None
         if self.service is not None:
             try:
-                if config.shared_memory:  # its sink before the token (shared/shm_warmup.py)
+                if config.shared_memory:  # its sink before the token (shared/bus/shm_warmup.py)
                     self._warmup = ShmWarmup(self.session, self.topics.warmup())
                 self._token = self.session.liveliness().declare_token(
                     self.topics.alive(self.service))

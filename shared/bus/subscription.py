@@ -4,7 +4,7 @@ Why a pump and not ``handler.recv()`` in the caller: it can neither time out nor
 interrupted by Ctrl-C. Why not Zenoh's Python callbacks: they run on a non-daemon
 thread that keeps a process alive if its session is never closed; the direct ones
 (``Callback(indirect=False)``, on Zenoh's network thread) were measured no faster
-for a 92 kB frame and would stall the link on the GIL (shared/pump.py).
+for a 92 kB frame and would stall the link on the GIL (shared/bus/pump.py).
 """
 
 from __future__ import annotations
@@ -15,8 +15,8 @@ from typing import Any
 
 import zenoh
 
-from ..pump import pump_thread
 from .errors import BusError
+from .pump import pump_thread
 
 
 def _nothing() -> None:

@@ -5,7 +5,7 @@ its node loop yields and publishes what it returns. The plugin is built and run
 where the CPU quota is, while receiving and publishing stay outside: a spent
 quota slows the detector, not the receiver. By default (`--isolation process`)
 that is a child process, whole under the quota, with a GIL of its own
-(shared/compute_process.py); `--isolation thread` runs it on a
+(shared/compute/process.py); `--isolation thread` runs it on a
 :class:`ComputeThread` of this process under a per-thread quota, which shares the
 GIL with the receiver. Under a share s the plugin runs ceil(s) compute threads
 unless told otherwise. Frames the worker never took
@@ -23,14 +23,14 @@ import numpy as np
 
 from ..boxes import Boxes
 from ..clock import now_us
-from ..compute_process import ComputeProcess, ComputeProcessDied, compute_cpus, keep_off
-from ..compute_thread import ComputeThread
-from ..cpu_budget import DEFAULT_PERIOD_US, default_threads
-from ..cpu_meter import ShareMeter
+from ..compute.cpu_budget import DEFAULT_PERIOD_US, default_threads
+from ..compute.cpu_meter import ShareMeter
+from ..compute.process import ComputeProcess, ComputeProcessDied, compute_cpus, keep_off
+from ..compute.thread import ComputeThread
+from ..compute.throttle import limit_cpu
 from ..messages import STARTED, Detections, Frame
 from ..profiles import NO_PROFILE, LatencyProfile, load_profile
 from ..settings import DETECTOR, WORKER
-from ..throttle import limit_cpu
 from .base import CameraInput, FrameInput
 from .registry import detector_accepts, make_detector
 
@@ -99,7 +99,7 @@ class ThreadRunner:
     """The plugin on a :class:`ComputeThread` of this process under a per-thread quota.
 
     The receiving threads stay outside the cgroup, but not outside the GIL (see
-    shared/compute_process.py): kept for hosts that cannot spawn a child.
+    shared/compute/process.py): kept for hosts that cannot spawn a child.
     """
 
     def __init__(self, cfg: WorkerConfig) -> None:
@@ -157,7 +157,7 @@ class ProcessRunner:
     """The plugin in a child process under a whole-process quota (the default isolation).
 
     The detector process keeps its GIL to itself: receiving and publishing never
-    wait for a throttled plugin (shared/compute_process.py).
+    wait for a throttled plugin (shared/compute/process.py).
     """
 
     def __init__(self, cfg: WorkerConfig) -> None:

@@ -14,7 +14,7 @@ Queries near the window's start may lose a stale fallback answer that arrived ju
 before it: a small, constant bias of a monitoring figure.
 
 Where it runs: in a child process at the lowest priority (nice 19, through
-shared/compute_process.py) that tails the run log on disk itself (`LogTail`). A
+shared/compute/process.py) that tails the run log on disk itself (`LogTail`). A
 window's score costs about a second of CPU every few seconds; in the scorer's own
 process that second held the GIL its receiving threads need to stamp each arrival
 (the arrival that decides whether an answer was in time), and on a two-core host it
@@ -32,8 +32,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from ..compute_process import ComputeProcess, ComputeProcessDied
-from ..cpu_budget import DEFAULT_PERIOD_US
+from ..compute.cpu_budget import DEFAULT_PERIOD_US
+from ..compute.process import ComputeProcess, ComputeProcessDied
 from ..data.reader import Dataset
 from ..telemetry import Telemetry
 from .records import parse_records

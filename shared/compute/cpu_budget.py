@@ -1,6 +1,6 @@
 """What a CPU share means to the kernel's CFS bandwidth control: a period and a quota.
 
-Pure arithmetic, no cgroup touched: :mod:`lasp.shared.throttle` applies these
+Pure arithmetic, no cgroup touched: :mod:`lasp.shared.compute.throttle` applies these
 numbers to this process, and compose (lasp/experiment/compose.py) writes the same ones
 into a container's `cpu_period`/`cpu_quota`, so a container and a local run get
 the same throttle. The period is short (default 10 ms, not the kernel's 100 ms), so

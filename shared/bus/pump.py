@@ -13,7 +13,7 @@ from typing import Any
 
 import zenoh
 
-from .thread_names import name_os_thread
+from ..compute.thread_names import name_os_thread
 
 
 def pump_thread(handler: Any, on_item: Callable[[Any], None], on_end: Callable[[], None],

@@ -1,10 +1,11 @@
 """A bus message's fields: how each is checked, and how a kind's fields go to and from the wire.
 
-The building blocks of the message kinds (:mod:`lasp.shared.messages`,
-:mod:`lasp.shared.frame_message`): every check raises :class:`MessageError` with a
+The building blocks of the message kinds (:mod:`lasp.shared.messages.kinds`,
+:mod:`lasp.shared.messages.frame`): every check raises :class:`MessageError` with a
 one-line reason naming the field, and normalises what it accepts (numpy scalars
 to Python ones, lists to tuples), so a receiver holds the same values the sender
-built. The underscored names are for those modules only, not for outside callers.
+built. The helpers here are for the modules of :mod:`lasp.shared.messages` only, not
+for outside callers (the package's ``__init__`` exports the public names).
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from .topics import NAME
+from ..topics import NAME
 
 SCHEMA_VERSION = 1
 TIME_MAX = 2**62  # µs; anything above is not a timestamp (year 146,000)
@@ -32,79 +33,79 @@ class MessageError(ValueError):
 _NAME = NAME  # names in messages are key chunks too (topics.NAME)
 
 
-def _fail(where: str, reason: str) -> MessageError:
+def fail(where: str, reason: str) -> MessageError:
     return MessageError(f"{where}: {reason}")
 
 
-def _int(where: str, v: Any, lo: int = 0, hi: int = TIME_MAX) -> int:
+def check_int(where: str, v: Any, lo: int = 0, hi: int = TIME_MAX) -> int:
     if type(v) is int and lo <= v <= hi:  # the common case first: one type test, no isinstance
         return v
     if isinstance(v, bool) or not isinstance(v, int | np.integer):
-        raise _fail(where, f"expected int, got {type(v).__name__}")
+        raise fail(where, f"expected int, got {type(v).__name__}")
     v = int(v)
     if not lo <= v <= hi:
-        raise _fail(where, f"{v} outside [{lo}, {hi}]")
+        raise fail(where, f"{v} outside [{lo}, {hi}]")
     return v
 
 
-def _float(where: str, v: Any, lo: float, hi: float) -> float:
+def check_float(where: str, v: Any, lo: float, hi: float) -> float:
     if isinstance(v, bool) or not isinstance(v, int | float | np.integer | np.floating):
-        raise _fail(where, f"expected float, got {type(v).__name__}")
+        raise fail(where, f"expected float, got {type(v).__name__}")
     v = float(v)
     if not (math.isfinite(v) and lo <= v <= hi):
-        raise _fail(where, f"{v} outside [{lo}, {hi}]")
+        raise fail(where, f"{v} outside [{lo}, {hi}]")
     return v
 
 
-def _bool(where: str, v: Any) -> bool:
+def check_bool(where: str, v: Any) -> bool:
     if not isinstance(v, bool | np.bool_):
-        raise _fail(where, f"expected bool, got {type(v).__name__}")
+        raise fail(where, f"expected bool, got {type(v).__name__}")
     return bool(v)
 
 
-def _name(where: str, v: Any, *, empty: bool = False) -> str:
+def check_name(where: str, v: Any, *, empty: bool = False) -> str:
     """Names that end up in key expressions or metric labels: [A-Za-z0-9_.-]{1,64}."""
     if not isinstance(v, str):
-        raise _fail(where, f"expected str, got {type(v).__name__}")
+        raise fail(where, f"expected str, got {type(v).__name__}")
     if not (empty and v == "") and not _NAME.fullmatch(v):
-        raise _fail(where, f"{v[:80]!r} is not a name ([A-Za-z0-9_.-], 1-64 chars)")
+        raise fail(where, f"{v[:80]!r} is not a name ([A-Za-z0-9_.-], 1-64 chars)")
     return v
 
 
-def _text(where: str, v: Any, *, max_len: int = 256, empty: bool = True) -> str:
+def check_text(where: str, v: Any, *, max_len: int = 256, empty: bool = True) -> str:
     if not isinstance(v, str):
-        raise _fail(where, f"expected str, got {type(v).__name__}")
+        raise fail(where, f"expected str, got {type(v).__name__}")
     if len(v) > max_len or (not empty and not v) or not v.isprintable():
-        raise _fail(where, f"{v[:80]!r} is not printable text of 1-{max_len} chars")
+        raise fail(where, f"{v[:80]!r} is not printable text of 1-{max_len} chars")
     return v
 
 
-_F8 = np.dtype(np.float64)
-_I8 = np.dtype(np.int64)
-_LITTLE = sys.byteorder == "little"
+F8 = np.dtype(np.float64)
+I8 = np.dtype(np.int64)
+LITTLE = sys.byteorder == "little"
 # Arrays up to this many elements are reduced by Python's sum/min over a memoryview:
 # right after a sleep (every frame at 12 Hz) a numpy reduction costs ~65-100 µs of
 # cold dispatch on these VMs, sum() over a few hundred doubles ~10 µs.
 _SMALL = 512
 
 
-def _array(where: str, v: Any, dtype: np.dtype, shape: tuple[int | None, ...]) -> np.ndarray:
+def check_array(where: str, v: Any, dtype: np.dtype, shape: tuple[int | None, ...]) -> np.ndarray:
     """Exact dtype (receivers get views, never silent casts) and shape (None = any)."""
     if not isinstance(v, np.ndarray):
-        raise _fail(where, f"expected array, got {type(v).__name__}")
+        raise fail(where, f"expected array, got {type(v).__name__}")
     if v.dtype is not dtype and v.dtype != dtype:  # builtin dtypes are singletons: `is` hits
-        raise _fail(where, f"dtype {v.dtype}, expected {np.dtype(dtype)}")
+        raise fail(where, f"dtype {v.dtype}, expected {np.dtype(dtype)}")
     if v.ndim != len(shape) or any(
         s is not None and s != d for s, d in zip(shape, v.shape, strict=True)
     ):
         want = tuple("*" if s is None else s for s in shape)
-        raise _fail(where, f"shape {v.shape}, expected {want}")
+        raise fail(where, f"shape {v.shape}, expected {want}")
     return v
 
 
 def _fsum(v: np.ndarray) -> float:
     """The sum of a numeric array as a float (NaN/inf propagate, no FP warnings)."""
-    if v.dtype is _F8 and v.size <= _SMALL and _LITTLE:
+    if v.dtype is F8 and v.size <= _SMALL and LITTLE:
         try:
             return sum(v.data.cast("B").cast("d"))
         except TypeError:  # not C-contiguous
@@ -113,9 +114,9 @@ def _fsum(v: np.ndarray) -> float:
         return float(np.add.reduce(v, axis=None))
 
 
-def _imin(v: np.ndarray) -> int:
+def imin(v: np.ndarray) -> int:
     """The minimum of a non-empty integer array."""
-    if v.dtype is _I8 and v.size <= _SMALL and _LITTLE:
+    if v.dtype is I8 and v.size <= _SMALL and LITTLE:
         try:
             return min(v.data.cast("B").cast("q"))
         except TypeError:
@@ -123,47 +124,47 @@ def _imin(v: np.ndarray) -> int:
     return int(np.minimum.reduce(v, axis=None))
 
 
-def _finite(where: str, v: np.ndarray) -> None:
+def check_finite(where: str, v: np.ndarray) -> None:
     # One reduction, no temporary: a sum is finite iff every element is (barring
     # overflow near 1e308, which is not a sane coordinate either).
     if v.size and not math.isfinite(_fsum(v)):
-        raise _fail(where, "contains NaN or inf (or absurd magnitudes)")
+        raise fail(where, "contains NaN or inf (or absurd magnitudes)")
 
 
-def _scalars(where: str, v: Any, *, ints_only: bool = False) -> dict:
+def check_scalars(where: str, v: Any, *, ints_only: bool = False) -> dict:
     """A small flat dict of str -> scalar (info, counts): easy to log, never nested."""
     if not isinstance(v, Mapping):
-        raise _fail(where, f"expected map, got {type(v).__name__}")
+        raise fail(where, f"expected map, got {type(v).__name__}")
     if len(v) > 256:
-        raise _fail(where, f"{len(v)} entries, at most 256")
+        raise fail(where, f"{len(v)} entries, at most 256")
     out = {}
     for k, x in v.items():
-        _name(f"{where} key", k)
+        check_name(f"{where} key", k)
         if ints_only:
-            out[k] = _int(f"{where}[{k}]", x, 0, 2**63 - 1)
+            out[k] = check_int(f"{where}[{k}]", x, 0, 2**63 - 1)
         elif isinstance(x, bool | int | float | str) or x is None:
             out[k] = x
         elif isinstance(x, np.generic):
             out[k] = x.item()
         else:
-            raise _fail(f"{where}[{k}]", f"expected a scalar, got {type(x).__name__}")
+            raise fail(f"{where}[{k}]", f"expected a scalar, got {type(x).__name__}")
     return out
 
 
-def _set(obj: Any, name: str, value: Any) -> None:
+def set_field(obj: Any, name: str, value: Any) -> None:
     object.__setattr__(obj, name, value)  # frozen dataclasses normalise in __post_init__
 
 
 # -- the field-driven wire conversion ----------------------------------------------------
 
 
-class _Msg:
+class Msg:
     """Base: wire conversion driven by the dataclass fields."""
 
     __slots__ = ()
     KIND: ClassVar[str]
     # fields whose wire value needs conversion: name -> (to_wire, from_wire(value, where))
-    _CODECS: ClassVar[dict[str, tuple[Any, Any]]] = {}
+    CODECS: ClassVar[dict[str, tuple[Any, Any]]] = {}
 
     @classmethod
     def _spec(cls) -> tuple[tuple[str, bool, Any, Any], ...]:
@@ -172,7 +173,7 @@ class _Msg:
         if spec is None:
             spec = tuple(
                 (f.name, f.default is not MISSING or f.default_factory is not MISSING,
-                 *cls._CODECS.get(f.name, (None, None)))
+                 *cls.CODECS.get(f.name, (None, None)))
                 for f in fields(cls)  # type: ignore[arg-type]
             )
             _SPECS[cls] = spec
@@ -186,7 +187,7 @@ class _Msg:
         return d
 
     @classmethod
-    def from_wire(cls, d: Mapping[str, Any]) -> _Msg:
+    def from_wire(cls, d: Mapping[str, Any]) -> Msg:
         kw = {}
         for name, optional, _out, into in cls._spec():
             if name not in d:

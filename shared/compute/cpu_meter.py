@@ -1,6 +1,6 @@
 """Measuring the CPU a throttled worker got: CPU time over wall time, per thread or per process.
 
-The throttle (:mod:`lasp.shared.throttle`) sets a share; what a run reports is
+The throttle (:mod:`lasp.shared.compute.throttle`) sets a share; what a run reports is
 measured here, so a report states the share the work actually received (a
 throttle that failed to bite shows as a share above the one asked for).
 """

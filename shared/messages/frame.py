@@ -15,25 +15,25 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from .message_fields import (
-    _F8,
-    _I8,
-    _LITTLE,
+from ..topics import NAME
+from .fields import (
+    F8,
+    I8,
+    LITTLE,
     SCHEMA_VERSION,
     TIME_MAX,
     MessageError,
-    _array,
-    _bool,
-    _fail,
-    _finite,
-    _imin,
-    _int,
-    _Msg,
-    _name,
-    _set,
-    _text,
+    Msg,
+    check_array,
+    check_bool,
+    check_finite,
+    check_int,
+    check_name,
+    check_text,
+    fail,
+    imin,
+    set_field,
 )
-from .topics import NAME
 
 MAX_CAMERAS = 16
 
@@ -71,23 +71,23 @@ def _known_channels(v: tuple) -> bool:
 
 def _jpegs(where: str, v: Any) -> tuple[bytes, ...]:
     if not isinstance(v, list | tuple):
-        raise _fail(where, f"expected a list of JPEG bytes, got {type(v).__name__}")
+        raise fail(where, f"expected a list of JPEG bytes, got {type(v).__name__}")
     out = []
     for i, j in enumerate(v):
         if isinstance(j, memoryview | bytearray):
             j = bytes(j)
         if not isinstance(j, bytes):
-            raise _fail(f"{where}[{i}]", f"expected bytes, got {type(j).__name__}")
+            raise fail(f"{where}[{i}]", f"expected bytes, got {type(j).__name__}")
         if not j.startswith(b"\xff\xd8"):
-            raise _fail(f"{where}[{i}]", "not JPEG data (no SOI marker)")
+            raise fail(f"{where}[{i}]", "not JPEG data (no SOI marker)")
         out.append(j)
     return tuple(out)
 
 
 def _names(where: str, v: Any) -> tuple[str, ...]:
     if not isinstance(v, list | tuple):
-        raise _fail(where, f"expected a list of names, got {type(v).__name__}")
-    return tuple(_name(f"{where}[{i}]", x) for i, x in enumerate(v))
+        raise fail(where, f"expected a list of names, got {type(v).__name__}")
+    return tuple(check_name(f"{where}[{i}]", x) for i, x in enumerate(v))
 
 
 @dataclass(frozen=True, slots=True)
@@ -103,7 +103,7 @@ class Camera:
 
 
 @dataclass(frozen=True, slots=True, eq=False)
-class Frame(_Msg):
+class Frame(Msg):
     """A multi-camera sweep from the replayer (``lasp/<run>/frames``, droppable).
 
     Calibration travels stacked (one array per quantity, camera-major) — three
@@ -127,7 +127,7 @@ class Frame(_Msg):
     sample_token: str = ""  # the nuScenes sample token if this sweep is a keyframe
 
     KIND: ClassVar[str] = "frame"
-    _CODECS: ClassVar[dict[str, tuple[Any, Any]]] = {
+    CODECS: ClassVar[dict[str, tuple[Any, Any]]] = {
         "channels": (list, None), "jpegs": (list, None),  # __post_init__ checks them
     }
 
@@ -153,14 +153,14 @@ class Frame(_Msg):
                 sample_token=d.get("sample_token", ""),
             )
         except KeyError:
-            return _Msg.from_wire.__func__(cls, d)  # says which field is missing
+            return Msg.from_wire.__func__(cls, d)  # says which field is missing
 
     def __post_init__(self) -> None:
         # Lists from the wire become tuples whichever path checks them.
         if type(self.channels) is list:
-            _set(self, "channels", tuple(self.channels))
+            set_field(self, "channels", tuple(self.channels))
         if type(self.jpegs) is list:
-            _set(self, "jpegs", tuple(self.jpegs))
+            set_field(self, "jpegs", tuple(self.jpegs))
         if not self._plainly_valid():
             self._check()
 
@@ -184,11 +184,11 @@ class Frame(_Msg):
             and type(self.last) is bool
             and type(scene) is str and 0 < len(scene) <= 256 and scene.isprintable()
             and type(token) is str and len(token) <= 256 and token.isprintable()
-            and type(ct) is np.ndarray and ct.dtype is _I8 and ct.shape == (len(ch),)
-            and type(k) is np.ndarray and k.dtype is _F8 and k.shape == (len(ch), 3, 3)
-            and type(s2e) is np.ndarray and s2e.dtype is _F8 and s2e.shape == (len(ch), 4, 4)
-            and type(e2g) is np.ndarray and e2g.dtype is _F8 and e2g.shape == (len(ch), 4, 4)
-            and _LITTLE
+            and type(ct) is np.ndarray and ct.dtype is I8 and ct.shape == (len(ch),)
+            and type(k) is np.ndarray and k.dtype is F8 and k.shape == (len(ch), 3, 3)
+            and type(s2e) is np.ndarray and s2e.dtype is F8 and s2e.shape == (len(ch), 4, 4)
+            and type(e2g) is np.ndarray and e2g.dtype is F8 and e2g.shape == (len(ch), 4, 4)
+            and LITTLE
         ):
             return False
         for j in jp:
@@ -206,30 +206,30 @@ class Frame(_Msg):
 
     def _check(self) -> None:
         """Every rule, one call per field: raises MessageError naming the first failure."""
-        _name("frame.run", self.run)
-        _text("frame.scene", self.scene, empty=False)
-        _set(self, "index", _int("frame.index", self.index))
-        _set(self, "t", _int("frame.t", self.t))
-        _set(self, "wall", _int("frame.wall", self.wall, 1))
-        _set(self, "channels", _names("frame.channels", self.channels))
-        _set(self, "jpegs", _jpegs("frame.jpegs", self.jpegs))
-        _set(self, "last", _bool("frame.last", self.last))
-        _text("frame.sample_token", self.sample_token)
+        check_name("frame.run", self.run)
+        check_text("frame.scene", self.scene, empty=False)
+        set_field(self, "index", check_int("frame.index", self.index))
+        set_field(self, "t", check_int("frame.t", self.t))
+        set_field(self, "wall", check_int("frame.wall", self.wall, 1))
+        set_field(self, "channels", _names("frame.channels", self.channels))
+        set_field(self, "jpegs", _jpegs("frame.jpegs", self.jpegs))
+        set_field(self, "last", check_bool("frame.last", self.last))
+        check_text("frame.sample_token", self.sample_token)
         c = len(self.channels)
         if not 1 <= c <= MAX_CAMERAS:
-            raise _fail("frame.channels", f"{c} cameras, expected 1..{MAX_CAMERAS}")
+            raise fail("frame.channels", f"{c} cameras, expected 1..{MAX_CAMERAS}")
         if len(set(self.channels)) != c:
-            raise _fail("frame.channels", "duplicate camera channel")
+            raise fail("frame.channels", "duplicate camera channel")
         if len(self.jpegs) != c:
-            raise _fail("frame.jpegs", f"{len(self.jpegs)} images for {c} cameras")
-        _array("frame.cam_t", self.cam_t, _I8, (c,))
-        _array("frame.intrinsic", self.intrinsic, _F8, (c, 3, 3))
-        _array("frame.sensor_to_ego", self.sensor_to_ego, _F8, (c, 4, 4))
-        _array("frame.ego_to_global", self.ego_to_global, _F8, (c, 4, 4))
-        if _imin(self.cam_t) < 0:
-            raise _fail("frame.cam_t", "negative data time")
+            raise fail("frame.jpegs", f"{len(self.jpegs)} images for {c} cameras")
+        check_array("frame.cam_t", self.cam_t, I8, (c,))
+        check_array("frame.intrinsic", self.intrinsic, F8, (c, 3, 3))
+        check_array("frame.sensor_to_ego", self.sensor_to_ego, F8, (c, 4, 4))
+        check_array("frame.ego_to_global", self.ego_to_global, F8, (c, 4, 4))
+        if imin(self.cam_t) < 0:
+            raise fail("frame.cam_t", "negative data time")
         for name in ("intrinsic", "sensor_to_ego", "ego_to_global"):
-            _finite(f"frame.{name}", getattr(self, name))
+            check_finite(f"frame.{name}", getattr(self, name))
 
     def camera(self, i: int) -> Camera:
         return Camera(

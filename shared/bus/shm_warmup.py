@@ -25,7 +25,7 @@ import zenoh
 
 from .pump import pump_thread
 
-log = logging.getLogger("lasp.shared.shm_warmup")
+log = logging.getLogger("lasp.shared.bus.shm_warmup")
 
 WARMUP_PUTS = 3
 WARMUP_BYTES = 4096  # over the 3 KB transport_optimization threshold: goes through shm

@@ -1,6 +1,6 @@
 """The one thread that runs a plugin's work, so that a per-thread CPU quota covers all of it.
 
-Per-thread throttling (:func:`lasp.shared.throttle.limit_cpu` with
+Per-thread throttling (:func:`lasp.shared.compute.throttle.limit_cpu` with
 ``per_thread=True``) puts only the threads that enter the quota cgroup under it.
 This thread enters by its own TID before it runs anything, so every thread it
 creates afterwards — torch's OpenMP pool, which libgomp creates on the first

@@ -1,7 +1,7 @@
-"""The bus messages: typed, versioned, validated on construction and on receipt.
+"""The bus message kinds: typed, versioned, validated on construction and on receipt.
 
 Every message is a msgpack map ``{"v": SCHEMA_VERSION, "kind": <kind>, ...}``
-(see :mod:`lasp.shared.wire` for the array extension). One frozen dataclass per
+(see :mod:`lasp.shared.messages.wire` for the array extension). One frozen dataclass per
 kind; constructing one validates it, so a sender finds its own bugs at once and
 a receiver gets the very same checks from :func:`decode`. Anything wrong —
 not msgpack, unknown kind or version, missing field, wrong type, dtype or
@@ -17,11 +17,11 @@ All times are int64 microseconds: ``t``-named fields are *data* time (dataset
 clock), ``wall``/``w_``-named fields are the sender's realtime clock
 (``time.time_ns() // 1000``).
 
-This module is the public API: every kind, :data:`Message`, :func:`encode` and
-:func:`decode`. The field checks and the field-driven wire conversion are in
-:mod:`lasp.shared.message_fields`, boxes on the wire in :mod:`lasp.shared.boxes_wire`,
-and :class:`Frame` (with :class:`Camera`), whose hot path is spelled out, in
-:mod:`lasp.shared.frame_message`.
+This module holds every kind but the frame, :data:`Message`, :func:`encode` and
+:func:`decode`; the package (:mod:`lasp.shared.messages`) exports them. The field
+checks and the field-driven wire conversion are in :mod:`lasp.shared.messages.fields`,
+boxes on the wire in :mod:`lasp.shared.messages.boxes`, and :class:`Frame` (with
+:class:`Camera`), whose hot path is spelled out, in :mod:`lasp.shared.messages.frame`.
 """
 
 from __future__ import annotations
@@ -29,23 +29,23 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any, ClassVar, TypeVar, overload
 
+from ..boxes import Boxes
 from . import wire
-from .boxes import Boxes
-from .boxes_wire import _boxes, _boxes_unchecked, boxes_to_wire
-from .frame_message import Camera, Frame
-from .message_fields import (
+from .boxes import boxes_from_wire_unchecked, boxes_to_wire, checked_boxes
+from .fields import (
     SCHEMA_VERSION,
     MessageError,
-    _bool,
-    _fail,
-    _float,
-    _int,
-    _Msg,
-    _name,
-    _scalars,
-    _set,
-    _text,
+    Msg,
+    check_bool,
+    check_float,
+    check_int,
+    check_name,
+    check_scalars,
+    check_text,
+    fail,
+    set_field,
 )
+from .frame import Camera, Frame
 
 CONTROL_OPS = ("end_of_stream", "shutdown")
 NONE = -1  # Stream.t0 / Stream.seq when no detection was available yet
@@ -75,7 +75,7 @@ __all__ = [
 
 
 @dataclass(frozen=True, slots=True)
-class Tick(_Msg):
+class Tick(Msg):
     """A query time (``lasp/<run>/ticks``): "answer for data time t now"."""
 
     scene: str
@@ -87,20 +87,20 @@ class Tick(_Msg):
     KIND: ClassVar[str] = "tick"
 
     def __post_init__(self) -> None:
-        _text("tick.scene", self.scene, empty=False)
-        _set(self, "index", _int("tick.index", self.index))
-        _set(self, "t", _int("tick.t", self.t))
-        _set(self, "wall", _int("tick.wall", self.wall, 1))
-        _set(self, "last", _bool("tick.last", self.last))
+        check_text("tick.scene", self.scene, empty=False)
+        set_field(self, "index", check_int("tick.index", self.index))
+        set_field(self, "t", check_int("tick.t", self.t))
+        set_field(self, "wall", check_int("tick.wall", self.wall, 1))
+        set_field(self, "last", check_bool("tick.last", self.last))
 
 
 def _check_worker_times(k: str, recv: int, start: int, end: int) -> None:
     if not recv <= start <= end:
-        raise _fail(k, f"wall times out of order: recv {recv}, start {start}, end {end}")
+        raise fail(k, f"wall times out of order: recv {recv}, start {start}, end {end}")
 
 
 @dataclass(frozen=True, slots=True, eq=False)
-class Detections(_Msg):
+class Detections(Msg):
     """A detector worker's answer for one frame (``lasp/<run>/detections/<worker>``).
 
     ``w_recv``/``w_start``/``w_end`` are the worker's wall times (frame received,
@@ -123,24 +123,26 @@ class Detections(_Msg):
     info: dict[str, Any] = field(default_factory=dict)
 
     KIND: ClassVar[str] = "detections"
-    _CODECS: ClassVar[dict[str, tuple[Any, Any]]] = {"boxes": (boxes_to_wire, _boxes_unchecked)}
+    CODECS: ClassVar[dict[str, tuple[Any, Any]]] = {
+        "boxes": (boxes_to_wire, boxes_from_wire_unchecked)}
 
     def __post_init__(self) -> None:
         k = "detections"
-        _name(f"{k}.worker", self.worker)
-        _set(self, "seq", _int(f"{k}.seq", self.seq, 0, 2**63 - 1))
-        _name(f"{k}.detector", self.detector)
-        _text(f"{k}.scene", self.scene, empty=False)
-        _set(self, "index", _int(f"{k}.index", self.index))
+        check_name(f"{k}.worker", self.worker)
+        set_field(self, "seq", check_int(f"{k}.seq", self.seq, 0, 2**63 - 1))
+        check_name(f"{k}.detector", self.detector)
+        check_text(f"{k}.scene", self.scene, empty=False)
+        set_field(self, "index", check_int(f"{k}.index", self.index))
         for name in ("t0", "w_frame", "w_recv", "w_start", "w_end"):
-            _set(self, name, _int(f"{k}.{name}", getattr(self, name), 0 if name == "t0" else 1))
+            lo = 0 if name == "t0" else 1
+            set_field(self, name, check_int(f"{k}.{name}", getattr(self, name), lo))
         _check_worker_times(k, self.w_recv, self.w_start, self.w_end)
-        _boxes(f"{k}.boxes", self.boxes)
-        _set(self, "info", _scalars(f"{k}.info", self.info))
+        checked_boxes(f"{k}.boxes", self.boxes)
+        set_field(self, "info", check_scalars(f"{k}.info", self.info))
 
 
 @dataclass(frozen=True, slots=True, eq=False)
-class Stream(_Msg):
+class Stream(Msg):
     """A compensator's answer at a query time (``lasp/<run>/stream/<method>``).
 
     ``t0``/``seq``/``worker`` identify the detection it was derived from, or are
@@ -158,21 +160,22 @@ class Stream(_Msg):
     worker: str = ""
 
     KIND: ClassVar[str] = "stream"
-    _CODECS: ClassVar[dict[str, tuple[Any, Any]]] = {"boxes": (boxes_to_wire, _boxes_unchecked)}
+    CODECS: ClassVar[dict[str, tuple[Any, Any]]] = {
+        "boxes": (boxes_to_wire, boxes_from_wire_unchecked)}
 
     def __post_init__(self) -> None:
         k = "stream"
-        _name(f"{k}.method", self.method)
-        _text(f"{k}.scene", self.scene, empty=False)
-        _set(self, "index", _int(f"{k}.index", self.index))
-        _set(self, "t", _int(f"{k}.t", self.t))
-        _set(self, "wall", _int(f"{k}.wall", self.wall, 1))
-        _boxes(f"{k}.boxes", self.boxes)
-        _set(self, "t0", _int(f"{k}.t0", self.t0, NONE))
-        _set(self, "seq", _int(f"{k}.seq", self.seq, NONE, 2**63 - 1))
-        _name(f"{k}.worker", self.worker, empty=True)
+        check_name(f"{k}.method", self.method)
+        check_text(f"{k}.scene", self.scene, empty=False)
+        set_field(self, "index", check_int(f"{k}.index", self.index))
+        set_field(self, "t", check_int(f"{k}.t", self.t))
+        set_field(self, "wall", check_int(f"{k}.wall", self.wall, 1))
+        checked_boxes(f"{k}.boxes", self.boxes)
+        set_field(self, "t0", check_int(f"{k}.t0", self.t0, NONE))
+        set_field(self, "seq", check_int(f"{k}.seq", self.seq, NONE, 2**63 - 1))
+        check_name(f"{k}.worker", self.worker, empty=True)
         if (self.seq == NONE) != (self.t0 == NONE):
-            raise _fail(k, "t0 and seq must both be set or both be NONE")
+            raise fail(k, "t0 and seq must both be set or both be NONE")
 
     @property
     def has_source(self) -> bool:
@@ -180,7 +183,7 @@ class Stream(_Msg):
 
 
 @dataclass(frozen=True, slots=True)
-class Control(_Msg):
+class Control(Msg):
     """Run control (``lasp/<run>/control``): ``end_of_stream`` (with counts) or ``shutdown``."""
 
     op: str  # one of CONTROL_OPS
@@ -193,15 +196,15 @@ class Control(_Msg):
 
     def __post_init__(self) -> None:
         if self.op not in CONTROL_OPS:
-            raise _fail("control.op", f"{self.op!r} not one of {CONTROL_OPS}")
-        _name("control.sender", self.sender)
-        _set(self, "wall", _int("control.wall", self.wall, 1))
-        _set(self, "counts", _scalars("control.counts", self.counts, ints_only=True))
-        _text("control.reason", self.reason)
+            raise fail("control.op", f"{self.op!r} not one of {CONTROL_OPS}")
+        check_name("control.sender", self.sender)
+        set_field(self, "wall", check_int("control.wall", self.wall, 1))
+        set_field(self, "counts", check_scalars("control.counts", self.counts, ints_only=True))
+        check_text("control.reason", self.reason)
 
 
 @dataclass(frozen=True, slots=True)
-class ClockProbe(_Msg):
+class ClockProbe(Msg):
     """Query payload on ``lasp/<run>/clock``: the client's send wall time t1."""
 
     t1: int
@@ -209,11 +212,11 @@ class ClockProbe(_Msg):
     KIND: ClassVar[str] = "clock_probe"
 
     def __post_init__(self) -> None:
-        _set(self, "t1", _int("clock_probe.t1", self.t1, 1))
+        set_field(self, "t1", check_int("clock_probe.t1", self.t1, 1))
 
 
 @dataclass(frozen=True, slots=True)
-class ClockReply(_Msg):
+class ClockReply(Msg):
     """The clock's answer: probe times (t1 echoed, t2 receive, t3 send) and the epoch.
 
     ``w0``/``t0``/``rate`` are None until the replayer has fixed the run epoch.
@@ -230,29 +233,29 @@ class ClockReply(_Msg):
 
     def __post_init__(self) -> None:
         for name in ("t1", "t2", "t3"):
-            _set(self, name, _int(f"clock.{name}", getattr(self, name), 1))
+            set_field(self, name, check_int(f"clock.{name}", getattr(self, name), 1))
         if self.t3 < self.t2:
-            raise _fail("clock", "reply sent (t3) before the probe was received (t2)")
+            raise fail("clock", "reply sent (t3) before the probe was received (t2)")
         epoch = (self.w0, self.t0, self.rate)
         if any(x is None for x in epoch):
             if any(x is not None for x in epoch):
-                raise _fail("clock", "w0, t0 and rate must be all set or all None")
+                raise fail("clock", "w0, t0 and rate must be all set or all None")
             return
-        _set(self, "w0", _int("clock.w0", self.w0, 1))
-        _set(self, "t0", _int("clock.t0", self.t0))
-        _set(self, "rate", _float("clock.rate", self.rate, 1e-3, 1e3))
+        set_field(self, "w0", check_int("clock.w0", self.w0, 1))
+        set_field(self, "t0", check_int("clock.t0", self.t0))
+        set_field(self, "rate", check_float("clock.rate", self.rate, 1e-3, 1e3))
 
 
 Message = Frame | Tick | Detections | Stream | Control | ClockProbe | ClockReply
-KINDS: dict[str, type[_Msg]] = {
+KINDS: dict[str, type[Msg]] = {
     c.KIND: c for c in (Frame, Tick, Detections, Stream, Control, ClockProbe, ClockReply)
 }
-M = TypeVar("M", bound=_Msg)
+M = TypeVar("M", bound=Msg)
 
 
 def encode(msg: Message) -> bytes:
     """The msgpack payload of ``msg``."""
-    if not isinstance(msg, _Msg):
+    if not isinstance(msg, Msg):
         raise MessageError(f"cannot encode {type(msg).__name__}: not a message")
     try:
         return wire.pack(msg.to_wire())

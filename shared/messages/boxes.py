@@ -12,9 +12,9 @@ from typing import Any
 
 import numpy as np
 
-from .boxes import Boxes
-from .classes import ATTRIBUTES, DETECTION_CLASSES
-from .message_fields import _F8, _I8, _array, _fail, _finite
+from ..boxes import Boxes
+from ..classes import ATTRIBUTES, DETECTION_CLASSES
+from .fields import F8, I8, check_array, check_finite, fail
 
 MAX_BOXES = 100_000
 
@@ -46,24 +46,24 @@ def boxes_from_wire(d: Any, where: str = "boxes", *, check: bool = True) -> Boxe
     for callers that run :func:`check_boxes` themselves.
     """
     if not isinstance(d, Mapping):
-        raise _fail(where, f"expected map, got {type(d).__name__}")
+        raise fail(where, f"expected map, got {type(d).__name__}")
     arrs = {}
     for name, shape in _BOX_SHAPES.items():
         if name not in d:
-            raise _fail(where, f"missing field {name!r}")
-        dt = _I8 if name in ("label", "attribute") else _F8
-        arrs[name] = _array(f"{where}.{name}", d[name], dt, shape)
+            raise fail(where, f"missing field {name!r}")
+        dt = I8 if name in ("label", "attribute") else F8
+        arrs[name] = check_array(f"{where}.{name}", d[name], dt, shape)
     traj_ndim = {"traj": 4, "traj_prob": 2, "traj_times": 1}
     if any(d.get(k) is not None for k in traj_ndim):
         for k, nd in traj_ndim.items():
-            arrs[k] = _array(f"{where}.{k}", d.get(k), _F8, (None,) * nd)
+            arrs[k] = check_array(f"{where}.{k}", d.get(k), F8, (None,) * nd)
     extra = d.get("extra", {})
     if not isinstance(extra, Mapping) or not all(isinstance(k, str) for k in extra):
-        raise _fail(f"{where}.extra", "expected a map with str keys")
+        raise fail(f"{where}.extra", "expected a map with str keys")
     try:
         boxes = Boxes(**arrs, extra=dict(extra))
     except ValueError as exc:
-        raise _fail(where, str(exc)) from None
+        raise fail(where, str(exc)) from None
     if check:
         check_boxes(boxes, where)
     return boxes
@@ -77,37 +77,37 @@ def check_boxes(b: Boxes, where: str = "boxes") -> None:
 
 def _check_boxes(b: Boxes, where: str) -> None:
     if len(b) > MAX_BOXES:
-        raise _fail(where, f"{len(b)} boxes, at most {MAX_BOXES}")
+        raise fail(where, f"{len(b)} boxes, at most {MAX_BOXES}")
     if not len(b):
         return
     for name in ("center", "size", "yaw", "score"):
-        _finite(f"{where}.{name}", getattr(b, name))
+        check_finite(f"{where}.{name}", getattr(b, name))
     if np.isinf(b.velocity).any():  # nuScenes leaves some velocities NaN; inf is wrong
-        raise _fail(f"{where}.velocity", "contains inf")
+        raise fail(f"{where}.velocity", "contains inf")
     if b.size.min() < 0:
-        raise _fail(f"{where}.size", "negative box size")
+        raise fail(f"{where}.size", "negative box size")
     if b.score.min() < 0 or b.score.max() > 1:
-        raise _fail(f"{where}.score", "outside [0, 1]")
+        raise fail(f"{where}.score", "outside [0, 1]")
     if b.label.min() < 0 or b.label.max() >= len(DETECTION_CLASSES):
-        raise _fail(f"{where}.label", f"outside [0, {len(DETECTION_CLASSES)})")
+        raise fail(f"{where}.label", f"outside [0, {len(DETECTION_CLASSES)})")
     if b.attribute.min() < -1 or b.attribute.max() >= len(ATTRIBUTES):
-        raise _fail(f"{where}.attribute", f"outside [-1, {len(ATTRIBUTES)})")
+        raise fail(f"{where}.attribute", f"outside [-1, {len(ATTRIBUTES)})")
     if b.traj is not None:
         for name in ("traj", "traj_prob", "traj_times"):
-            _finite(f"{where}.{name}", getattr(b, name))
+            check_finite(f"{where}.{name}", getattr(b, name))
         prob = b.traj_prob
         if prob.size and (prob.min() < 0 or np.abs(prob.sum(axis=1) - 1.0).max() > 1e-3):
-            raise _fail(f"{where}.traj_prob", "not probabilities summing to 1 per box")
+            raise fail(f"{where}.traj_prob", "not probabilities summing to 1 per box")
         if len(b.traj_times) > 1 and (b.traj_times[1:] <= b.traj_times[:-1]).any():
-            raise _fail(f"{where}.traj_times", "not strictly increasing")
+            raise fail(f"{where}.traj_times", "not strictly increasing")
 
 
-def _boxes_unchecked(d: Any, where: str) -> Boxes:
+def boxes_from_wire_unchecked(d: Any, where: str) -> Boxes:
     return boxes_from_wire(d, where, check=False)  # __post_init__ checks values once
 
 
-def _boxes(where: str, v: Any) -> Boxes:
+def checked_boxes(where: str, v: Any) -> Boxes:
     if not isinstance(v, Boxes):
-        raise _fail(where, f"expected Boxes, got {type(v).__name__}")
+        raise fail(where, f"expected Boxes, got {type(v).__name__}")
     check_boxes(v, where)
     return v

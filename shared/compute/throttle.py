@@ -6,7 +6,7 @@ quota = share x period — possible as root, or where the cgroup tree is
 delegated. The period is short (default 10 ms, not the kernel's 100 ms). The
 kernel takes periods of 1 ms .. 1 s and quotas of at least 1 ms; a share too
 small for its period's 1 ms quota gets a longer period (stated in `describe()`;
-the arithmetic is :mod:`lasp.shared.cpu_budget`'s).
+the arithmetic is :mod:`lasp.shared.compute.cpu_budget`'s).
 The quota is a cap; under contention the cgroup competes by its weight, and a
 cgroup weighs as much as one task however many threads it runs, so its weight is
 set to that of ceil(share) tasks (`cpu.shares` / `cpu.weight`, best effort): two
@@ -16,7 +16,7 @@ Where the quota goes:
 
 * **per thread** (`limit_cpu(..., per_thread=True)`, the detector worker's
   choice): only the compute thread(s) are under the quota. A
-  :class:`~lasp.shared.compute_thread.ComputeThread` enters the quota cgroup by
+  :class:`~lasp.shared.compute.thread.ComputeThread` enters the quota cgroup by
   its own TID before it runs anything, so every thread it creates afterwards —
   torch's OpenMP pool, which libgomp keeps per thread that opens a parallel region
   and creates on the first one — is created inside and inherits it. All torch work
@@ -48,7 +48,7 @@ Fallback, stated in every report: a duty cycle — after each frame the worker
 idles (compute time) x (1/share - 1), which gives the same average throughput
 but not the kernel's preemption inside a frame.
 
-What the worker got is measured apart from the limit, in :mod:`lasp.shared.cpu_meter`.
+What the worker got is measured apart from the limit, in :mod:`lasp.shared.compute.cpu_meter`.
 """
 
 from __future__ import annotations
@@ -239,10 +239,10 @@ def limit_cpu(
 ) -> Throttle:
     """Put this process (or, `per_thread`, the threads that enter) under a quota of `share` CPUs.
 
-    `period_us` is the CFS period (checked by :func:`~lasp.shared.cpu_budget.check_period`);
+    `period_us` is the CFS period (checked by :func:`~lasp.shared.compute.cpu_budget.check_period`);
     a share whose quota would be under the kernel's 1 ms minimum gets the shortest
     period that allows it. With `per_thread` nothing is under the quota until a thread
-    calls :meth:`Throttle.enter` (a :class:`~lasp.shared.compute_thread.ComputeThread`
+    calls :meth:`Throttle.enter` (a :class:`~lasp.shared.compute.thread.ComputeThread`
     does); where the kernel refuses per-thread placement, the whole process goes under
     it (stated in `describe()`).
     """
