@@ -1,12 +1,13 @@
 """The bus contract in one table: every topic family, its key, message, QoS and who uses it.
 
-DESIGN §2-§4 in code. A family's row says what travels (`message`), how
+docs/architecture.md#3-processes, #4-topics-and-their-delivery and #5-messages in code.
+A family's row says what travels (`message`), how
 (`reliable`: congestion control BLOCK, never dropped; else DROP; `latest`: a
 subscriber keeps only the newest; `priority`: Zenoh's queue priority; `express`:
 sent at once, not batched), and which service roles publish and subscribe. The
 bus takes its QoS from here (shared/bus/qos.py), every service declares its own families in a
-:class:`NodeSpec` that must agree with this table, and a test holds both against
-DESIGN §2.
+:class:`NodeSpec` that must agree with this table, and a test (tests/test_contract.py)
+holds both against the page's tables (docs/architecture.md#3-processes).
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Zenoh key expressions of a run, in one place (DESIGN section 3).
+"""Zenoh key expressions of a run, in one place (docs/architecture.md#4-topics-and-their-delivery).
 
 ``Topics("run1").detections("w0") == "lasp/run1/detections/w0"``. Names are
 restricted to ``[A-Za-z0-9_.-]`` so they can never form wildcards (``*``,

@@ -2,9 +2,9 @@
 
 docs/architecture.md is the repository's own account of the processes, topics,
 messages, latency profiles and run outcomes; its tables marked
-``<!-- contract: NAME -->`` are parsed here and held against the code. DESIGN.md,
-the design contract beside the checkout, is checked against that page only when
-it is there (a clean clone has no such file).
+``<!-- contract: NAME -->`` are parsed here and held against the code. The page is
+the only account checked: nothing here reads a file outside the repository, so a clean
+clone runs every test.
 """
 
 from __future__ import annotations
@@ -27,7 +27,6 @@ from lasp.shared.topics import FAMILIES, Topics
 
 REPO = Path(__file__).resolve().parents[1]
 ARCHITECTURE = REPO / "docs" / "architecture.md"
-DESIGN = REPO.parent / "shared" / "DESIGN.md"
 SPECS = {m.SPEC.role: m.SPEC for m in (router, replayer, detector, compensator, scorer)}
 
 # Data families; control, liveliness and warm-up are the harness's own.
@@ -84,21 +83,6 @@ def _doc_data(role: str) -> tuple[set[str], set[str]]:
             {f for f in row["publishes"] if f in DATA})
 
 
-def _design_rows(text: str) -> dict[str, tuple[set[str], set[str]]]:
-    """The §2 table of DESIGN.md: service -> (subscribes, publishes), data families only."""
-    section = text.split("## 2.", 1)[1].split("## 3.", 1)[0]
-    rows = {}
-    names = {"replayer": "replayer", "detector worker": "detector",
-             "compensator (one per method)": "compensator", "scorer": "scorer"}
-    for line in section.splitlines():
-        cells = [c.strip() for c in line.strip().strip("|").split("|")]
-        if len(cells) >= 3 and cells[0] in names:
-            subs = {w for w in re.findall(r"[a-z]+", cells[1]) if w in DATA} or {""}
-            pubs = {w for w in re.findall(r"[a-z]+", cells[2]) if w in DATA}
-            rows[names[cells[0]]] = (subs, pubs)
-    return rows
-
-
 def _declared_data(role: str) -> tuple[set[str], set[str]]:
     spec = SPECS[role]
     subs = {f for f in spec.subscribes if f in DATA} or {""}
@@ -148,14 +132,6 @@ def test_the_process_table_holds_every_declared_family() -> None:
         assert row["harness"] == set(spec.subscribes) - DATA == set(spec.publishes) - DATA, role
         assert row["subscribes"] | row["queries"] | row["harness"] == set(spec.subscribes), role
         assert row["publishes"] | row["harness"] == set(spec.publishes), role
-
-
-def test_the_architecture_page_agrees_with_the_design_file() -> None:
-    if not DESIGN.is_file():
-        pytest.skip(f"{DESIGN} is not beside this checkout (a clean clone)")
-    design = _design_rows(DESIGN.read_text())
-    assert design == {role: _doc_data(role) for role in design}
-    assert set(design) == set(ROLES) - {"router"}
 
 
 def test_declarations_agree_with_the_table_both_ways() -> None:

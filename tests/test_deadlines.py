@@ -1,5 +1,6 @@
-"""The deadline rule (DESIGN section 6): on time, else the latest earlier answer that had
-arrived (stale), else nothing; arrivals are moved onto the replayer's clock by the run's offset."""
+"""The deadline rule (docs/architecture.md#7-what-is-scored): on time, else the latest
+earlier answer that had arrived (stale), else nothing; arrivals are moved onto the replayer's
+clock by the run's offset."""
 
 from __future__ import annotations
 

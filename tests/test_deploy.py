@@ -187,7 +187,8 @@ def test_compose_file_follows_the_compose_specification() -> None:
         doc = load_compose(COMPOSE, env)
         assert _errors(validator, doc) == [], f"with {env}"
         det = doc["services"]["detector"]
-        assert "cpus" not in det  # its 100 ms period would freeze the container (DESIGN §7)
+        # its 100 ms period would freeze the container (docs/architecture.md#3-processes)
+        assert "cpus" not in det
         share = float(env.get("LASP_CPUS", "1.0"))
         assert int(det["cpu_period"]) == 10_000
         assert int(det["cpu_quota"]) == round(share * 10_000)

@@ -97,7 +97,8 @@ def test_a_killed_compensator_is_marked_and_the_run_is_partial(world: Path,
     report = result.report
     assert report is not None, result.error
     entry = report["methods"]["kalman"]
-    # after its death its last answer serves every query, stale (DESIGN §6)
+    # after its death its last answer serves every query, stale
+    # (docs/architecture.md#7-what-is-scored)
     assert "never back" in entry["marked"] and entry["stale"] > report["methods"]["zero-hold"][
         "stale"]
     assert "marked" not in report["methods"]["zero-hold"]

@@ -17,7 +17,7 @@ The five services live in lasp.services; this package runs them, from outside:
   rebuilt from the experiments that were run.
 
 Methods are not a run axis: the compensators run side by side on the one detector
-stream of a point (DESIGN section 2), so a grid's `methods` chooses which of them are
-started (the others are dropped from the topology, lasp.experiment.compose.derive_compose,
-which frees CPU) and reported.
+stream of a point (docs/architecture.md#1-what-the-system-measures-and-why), so a grid's
+`methods` chooses which of them are started (the others are dropped from the topology,
+lasp.experiment.compose.derive_compose, which frees CPU) and reported.
 """

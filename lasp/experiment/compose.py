@@ -11,7 +11,8 @@ its own period setting, as docker does on the container).
 
 The CPU share has one name, LASP_CPUS. compose's `cpus:` is not used: it fixes the
 kernel's 100 ms period, and a spent quota would freeze the whole container for up to half
-of it (DESIGN §7); the file gives `cpu_period`/`cpu_quota` instead (see `_apply_cpu_share`).
+of it (docs/architecture.md#3-processes); the file gives `cpu_period`/`cpu_quota` instead
+(see `_apply_cpu_share`).
 
 `lasp experiment` rewrites the topology before that (`derive_compose`): only the
 compensators a grid reports are started, which frees CPU for the rest.

@@ -1,5 +1,6 @@
 """The fault table: each fault injected under the engine (swarm_faults.py) beside what the
-run's report says of it, and the design contract's checks on both (DESIGN §10).
+run's report says of it, and the design contract's checks on both
+(docs/architecture.md#8-how-a-run-ends).
 
 Per fault, the contract asks: the run goes on and ends with a report; the outage is
 recorded as an interval with its length (the service came back, so the interval ends);
@@ -85,7 +86,8 @@ def unmatched_outages(rows: list[dict], report: dict) -> list[dict]:
 
 
 def violations(rows: list[dict], report: dict, ledger: DetectionLedger) -> list[str]:
-    """Every way the run failed the contract (empty: it behaved as DESIGN §10 says)."""
+    """Every way the run failed the contract (empty: it behaved as
+    docs/architecture.md#8-how-a-run-ends says)."""
     out = []
     if not report.get("replayer"):
         out.append("the run did not play to its end (no end of stream from the replayer)")

@@ -1,8 +1,8 @@
 """The daemon thread that drains a Zenoh channel into Python.
 
 Why not Zenoh's Python callbacks: they run on a non-daemon thread that keeps a
-process alive if its session is never closed (DESIGN §3), and a direct one would
-stall the link on the GIL.
+process alive if its session is never closed (docs/architecture.md#4-topics-and-their-delivery),
+and a direct one would stall the link on the GIL.
 """
 
 from __future__ import annotations

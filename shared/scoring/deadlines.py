@@ -1,4 +1,5 @@
-"""The deadline rule of streaming scoring (DESIGN section 6): which answer counts for a query.
+"""The deadline rule of streaming scoring (docs/architecture.md#7-what-is-scored): which
+answer counts for a query.
 
 For method m and query time t_q the scorer uses m's answer for t_q if it had
 arrived by w(t_q) + grace, else the latest earlier answer of m that had (stale,

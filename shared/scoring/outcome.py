@@ -1,4 +1,5 @@
-"""A run's outcome: complete, partial (with every reason) or failed (DESIGN §10).
+"""A run's outcome: complete, partial (with every reason) or failed
+(docs/architecture.md#8-how-a-run-ends).
 
 Only a complete run has an exit code of 0 and a plain results table. Partial means
 the numbers stand but something was lost or someone was gone: the replayer ended

@@ -2,7 +2,7 @@
 
 Online applies the deadline rule (deadlines.py) at every query time; offline scores
 the same detections at their own frame times, without latency; the headline figure
-is their ratio (DESIGN section 6). Everything is recomputed from the log, so
+is their ratio (docs/architecture.md#7-what-is-scored). Everything is recomputed from the log, so
 `lasp score --log` gives the numbers the live scorer gave.
 
 Beside the real methods, the analysis-only oracle (shared/compensation/oracle.py):
