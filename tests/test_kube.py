@@ -96,7 +96,8 @@ def test_every_manifest_validates_against_the_kubernetes_schemas(env: dict) -> N
     tree = kube.render_tree(DEFAULT_COMPOSE, env)
     kustomization = yaml.safe_load(tree["kustomization.yaml"])
     assert kustomization["resources"] == list(files)
-    assert all(yaml.safe_load_all(tree[name]) for name in files)  # each file reads back
+    for name, docs in files.items():  # each file reads back as the very manifests, all of them
+        assert list(yaml.safe_load_all(tree[name])) == docs, name
 
 
 def test_the_validator_refuses_a_broken_manifest() -> None:
