@@ -18,7 +18,14 @@ from lasp.client import BoxesError, ClientFrame, DetectorClient, as_boxes
 from lasp.experiment.compose import REPO, ComposeError, load_compose, local_plan, without_detector
 from lasp.experiment.launcher import BenchConfig, BenchResult, run_bench
 from lasp.shared.boxes import Boxes
+from lasp.shared.data.reader import Dataset
+from lasp.shared.detectors.noisy_gt import NoisyGroundTruth
 from lasp.shared.messages import Frame
+from lasp.shared.metrics import DetectionConfig
+from lasp.shared.scoring.detection import detection_metrics
+from lasp.shared.scoring.ground_truth import GroundTruthCache
+from lasp.shared.scoring.records import parse_records
+from lasp.shared.scoring.runlog import iter_log
 
 EXAMPLE = REPO / "examples" / "noisy_gt_client.py"
 
@@ -189,7 +196,52 @@ def test_an_external_client_is_scored_like_the_worker(world: Path, tmp_path: Pat
     assert set(methods) == {"zero-hold", "constant-velocity", "kalman-held", "kalman",
                             "trajectory"}
     for m in methods.values():
-        assert m["online"]["mAP"] is not None  # every method answered from its detections
+        assert m["online"]["mAP"] > 0  # every method answered from its detections
         assert m["offline"]["mAP"] > 0.3  # the noisy ground truth, scored at its frames' times
+    _check_scored_like_a_worker(world, result.run_dir / "run.log", report, name)
     print({k: (round(v["online"]["mAP"], 3), round(v["offline"]["mAP"], 3))
            for k, v in methods.items()}, worker["drop_rate"], worker["processing_ms"]["p50"])
+
+
+TRUE_METRICS = ("mAP", "NDS", "mATE", "mASE", "mAOE", "mAVE", "mAAE")
+
+
+def _check_scored_like_a_worker(world: Path, log: Path, report: dict, name: str) -> None:
+    """What a built-in worker's detections get, the client's got: they reached the run log
+    as the client made them, they are scored offline at their own frames' times, and every
+    compensator answered from them.
+
+    The reference is a hand computation on the same frames: the example's noise model is
+    deterministic by seed and by the sequence of frames taken, so the detections and their
+    offline metrics are recomputed exactly (the same numbers through the same arithmetic:
+    no tolerance beyond float rounding is justified)."""
+    run = parse_records(iter_log(log))
+    sent = sorted((d for _, d in run.detections if d.worker == name), key=lambda d: d.seq)
+    assert [d.seq for d in sent] == list(range(len(sent))) and sent, "a detection was lost"
+    ds = Dataset(world)
+    noisy = NoisyGroundTruth(ds, seed=0)  # the example's default seed, its frames in order
+    want = []
+    for d in sent:
+        gt = noisy.detect(ds.frame_at(d.scene, d.t0))
+        want.append(as_boxes({"center": gt.center, "size": gt.size, "yaw": gt.yaw,
+                              "velocity": gt.velocity, "name": gt.class_names(),
+                              "score": gt.score}))
+    for d, w in zip(sent, want, strict=True):
+        for key in ("center", "size", "yaw", "velocity", "label", "score", "attribute"):
+            np.testing.assert_array_equal(getattr(d.boxes, key), getattr(w, key),
+                                          err_msg=f"seq {d.seq}: {key}")
+    offline = detection_metrics(GroundTruthCache(ds), [(d.scene, d.t0) for d in sent], want,
+                                DetectionConfig(class_names=report["classes"]))
+    for key in TRUE_METRICS:
+        assert report["offline"][name][key] == pytest.approx(offline[key], abs=1e-9), key
+    assert report["offline"][name]["samples"] == offline["samples"] == len(sent)
+    by_seq = {d.seq: d for d in sent}
+    for method in ("zero-hold", "constant-velocity", "kalman-held", "kalman", "trajectory"):
+        answers = [s for _, s in run.streams[method] if s.seq >= 0]
+        assert len(answers) > len(run.ticks) // 2, method  # most ticks answered from it
+        for s in answers:
+            assert s.worker == name and s.t0 == by_seq[s.seq].t0, (method, s.seq)
+    for _, s in run.streams["zero-hold"]:  # the baseline serves the detections untouched
+        if s.seq >= 0:
+            np.testing.assert_array_equal(s.boxes.center, by_seq[s.seq].boxes.center)
+
