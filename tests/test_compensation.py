@@ -94,7 +94,9 @@ def test_empty_inputs_everywhere(name):
     comp.update(make_boxes([[0, 0, 1]], velocity=[[1, 0]]), T0 + 2 * US)
     assert len(comp.predict(T0 + 3 * US)) == 1
     comp.update(Boxes.empty(), T0 + 3 * US)  # an empty result after boxes
-    assert len(comp.predict(T0 + 4 * US)) <= 1  # the Kalman tracker may coast (tentative: not)
+    # the latest result is empty, so the answer is: no old box is kept (the Kalman tracker
+    # coasts confirmed tracks only, and one hit leaves its track tentative)
+    assert len(comp.predict(T0 + 4 * US)) == 0
 
 
 @pytest.mark.parametrize("name", ["zero-hold", "constant-velocity", "kalman-held", "kalman",
