@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from lasp.experiment.dilation import HEADROOM, choose_rate, profile_floor_ms
+from lasp.experiment.dilation import HEADROOM, RATE_STEP, choose_rate, profile_floor_ms
 from lasp.experiment.dilation_plan import Dilations, target_fps
 from lasp.experiment.grid import GridError, load_grid, points
 from lasp.experiment.paper import paper_rows, paper_table
@@ -72,9 +72,15 @@ def test_fig2_latencies_are_1000_over_the_streaming_rate() -> None:
 def test_a_profile_faster_than_the_host_is_played_slower_and_a_slow_one_in_real_time() -> None:
     rtx, orin = load_profile("rtx3090"), load_profile("orin")
     slow = choose_rate(rtx, 123.0)
-    assert slow.rate < 1.0
-    # in data time the padded latency covers the compute with headroom
-    assert 123.0 * HEADROOM * slow.rate <= profile_floor_ms(rtx)
+    floor = profile_floor_ms(rtx)
+    # in data time the padded latency covers the compute with headroom...
+    assert 123.0 * HEADROOM * slow.rate <= floor
+    # ...at the fastest rate of the RATE_STEP grid that does: one step faster would not
+    assert slow.rate == pytest.approx(round(slow.rate / RATE_STEP) * RATE_STEP)
+    assert 123.0 * HEADROOM * (slow.rate + RATE_STEP) > floor
+    # by hand: the 3090's fast tail is under its 41.15 ms median, and 123 ms x 1.5 = 184.5 ms,
+    # so the rate is below 41.15 / 184.5 = 0.223, and not far below (the tail is no freak)
+    assert 0.15 <= slow.rate < 41.15 / (123.0 * 1.5)
     assert choose_rate(orin, 123.0).rate == 1.0
     assert choose_rate(rtx, None).rate == 1.0  # nothing measured (a stand-in): real time
     assert "dilation" in slow.describe()
