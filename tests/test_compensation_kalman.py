@@ -9,6 +9,7 @@ import pytest
 from lasp.shared.boxes import Boxes
 from lasp.shared.classes import CLASS_INDEX
 from lasp.shared.compensation import KalmanCompensator, make_compensator
+from lasp.shared.compensation import ct_model as ct
 
 CAR, PED, BUS = CLASS_INDEX["car"], CLASS_INDEX["pedestrian"], CLASS_INDEX["bus"]
 T0 = 1_533_151_603_547_590
@@ -318,6 +319,43 @@ def test_an_answer_whose_place_is_less_certain_ranks_lower():
     out = comp.predict(t_us + US)
     settled, new = np.argmin(out.center[:, 0]), np.argmax(out.center[:, 0])
     assert out.score[settled] > 0.75 > 0.5 > out.score[new]
-    var = comp._position_variance(1.0)
+    implied, by_hand, still = _score_variance(comp, t_us)
+    assert still[settled] and not still[new]
+    np.testing.assert_allclose(implied, by_hand, rtol=1e-6)
+    # what that means: the settled car's place is known to well under its noise (0.3 m a
+    # look, seven looks) at any horizon; the new car's grows, faster the further ahead
+    assert np.ptp(implied[:, settled]) < 1e-9 and implied[0, settled] < 2 * 0.3**2
+    assert np.all(np.diff(implied[:, new]) > 0)
+    # a car tracked while it moves: its place and velocity errors are correlated, so the
+    # cross term of F P F^T counts too
+    comp = KalmanCompensator(position_var_m2=8.0)
+    for k in range(6):
+        seen = np.array([8.0 * 0.55 * k, 5.0]) + rng.normal(0, 0.3, 2)
+        comp.update(boxes_at([seen], [[8.0, 0.0]], [0], CAR), T0 + k * 550_000)
+    implied, by_hand, still = _score_variance(comp, T0 + 5 * 550_000)
+    assert not still.any() and np.abs(comp._out.cov[:, ct.X, ct.VX]).min() > 1e-3
+    np.testing.assert_allclose(implied, by_hand, rtol=1e-6)
+
+
+def _score_variance(comp: KalmanCompensator, t_us: int, taus=(0.0, 0.5, 1.0, 2.0)):
+    """(implied, by_hand, still): per horizon tau (rows) and answer, the variance that the
+    score factor 1 / (1 + var / position_var_m2) stands for, and the trace of the predicted
+    position covariance worked out by hand from the tracks' covariances: a moving track's
+    is the position block of F P F^T (constant velocity, x += tau vx); a standing one
+    answers where it stands, with the covariance of that place."""
+    var = comp.position_var
+    ranked = [comp.predict(t_us + int(tau * US)).score for tau in taus]
     comp.position_var = None
-    np.testing.assert_allclose(out.score, comp.predict(t_us + US).score / (1 + var / 8.0))
+    plain = [comp.predict(t_us + int(tau * US)).score for tau in taus]
+    comp.position_var = var
+    implied = np.array([var * (p / r - 1.0) for r, p in zip(ranked, plain, strict=True)])
+    tracks = comp._out
+    still = tracks.p_moving < 0.5
+    by_hand = []
+    for tau in taus:
+        f = np.eye(tracks.cov.shape[1])
+        f[ct.X, ct.VX] = f[ct.Y, ct.VY] = tau
+        cov = f @ tracks.cov @ f.T
+        by_hand.append(np.where(still, np.trace(tracks.still_cov, axis1=1, axis2=2),
+                                cov[:, ct.X, ct.X] + cov[:, ct.Y, ct.Y]))
+    return implied, np.array(by_hand), still
