@@ -9,21 +9,63 @@ import textwrap
 
 import pytest
 
+# What other load on the host took from the spinning thread, from the kernel's own
+# accounting: its run-queue wait (schedstat: runnable, not on a CPU) less the time its
+# cgroup was throttled (cpu.stat), which the kernel counts as waiting too. Load can only
+# lower the share of wall time the thread gets (so the quota is its ceiling, loaded or
+# not), and can only raise its share of the time others left it (contention takes the
+# place of throttled time within a period; so the quota is that share's floor).
+_CONTENTION = """
+    def run_delay_s():
+        try:
+            with open("/proc/thread-self/schedstat") as f:
+                return int(f.read().split()[1]) / 1e9
+        except (OSError, ValueError, IndexError):
+            return float("nan")
+
+    def throttled_s(th):
+        if th.path is None:  # the duty-cycle fallback sleeps instead
+            return 0.0
+        stat = dict(line.split() for line in (th.path / "cpu.stat").read_text().splitlines())
+        if "throttled_usec" in stat:
+            return int(stat["throttled_usec"]) / 1e6
+        return int(stat["throttled_time"]) / 1e9
+
+    def contention_s(th):
+        return run_delay_s() - throttled_s(th)
+"""
+
 _CHILD = textwrap.dedent("""
     import json, time
     from lasp.shared.compute.cpu_meter import ShareMeter
     from lasp.shared.compute.throttle import limit_cpu
+""") + textwrap.dedent(_CONTENTION) + textwrap.dedent("""
     th = limit_cpu({share}, "test")
     meter = ShareMeter()
+    waited = 0.0
     for _ in range(6):
         with meter.measure():
+            w = contention_s(th)
             c = time.process_time()
             while time.process_time() - c < 0.1:
                 pass
             th.after_compute(0.1)
+            waited += contention_s(th) - w
     th.release()
-    print(json.dumps({{"mechanism": th.mechanism, "share": meter.share}}))
+    print(json.dumps({{"mechanism": th.mechanism, "share": meter.share,
+                       "contention": waited / meter.wall}}))
 """)
+
+TOL = 0.12  # a quiet host's spread (a few CFS periods of 10 ms over 0.6 s of compute)
+
+
+def assert_share_is_the_quota(out: dict, share: float) -> None:
+    """At most the quota of wall time; at least the quota of the time that other load
+    left the thread (wall less the contention measured)."""
+    contention = out["contention"]
+    assert contention == contention, "no schedstat: the host's load cannot be told"  # not NaN
+    assert out["share"] <= share + TOL, out
+    assert out["share"] / (1.0 - max(contention, 0.0)) >= share - TOL, out
 
 
 @pytest.mark.parametrize("share", [0.5, 0.25])
@@ -33,7 +75,7 @@ def test_achieved_share_matches_the_quota(share: float) -> None:
     assert res.returncode == 0, res.stderr
     out = json.loads(res.stdout.strip().splitlines()[-1])
     assert out["mechanism"] in ("cfs-v2", "cfs-v1", "duty-cycle")
-    assert out["share"] == pytest.approx(share, abs=0.12), out
+    assert_share_is_the_quota(out, share)
 
 
 def test_no_share_means_no_throttle() -> None:
@@ -297,23 +339,27 @@ _SHARE_THREAD_CHILD = textwrap.dedent("""
     from lasp.shared.compute.thread import ComputeThread
     from lasp.shared.compute.cpu_meter import ShareMeter
     from lasp.shared.compute.throttle import limit_cpu
+""") + textwrap.dedent(_CONTENTION) + textwrap.dedent("""
     th = limit_cpu({share}, "test-thread-share", per_thread=True)
     worker = ComputeThread(th)
 
     def spin():
         meter = ShareMeter(th.cpu_time)
+        waited = 0.0
         for _ in range(6):
             with meter.measure():
+                w = contention_s(th)
                 c = time.thread_time()
                 while time.thread_time() - c < 0.1:
                     pass
                 th.after_compute(0.1)
-        return meter.share
+                waited += contention_s(th) - w
+        return meter.share, waited / meter.wall
 
-    share = worker.call(spin)
+    share, waited = worker.call(spin)
     worker.close()
     th.release()
-    print(json.dumps({{"mechanism": th.mechanism, "share": share}}))
+    print(json.dumps({{"mechanism": th.mechanism, "share": share, "contention": waited}}))
 """)
 
 
@@ -324,7 +370,7 @@ def test_the_compute_thread_gets_the_quota(share: float) -> None:
     assert res.returncode == 0, res.stderr
     out = json.loads(res.stdout.strip().splitlines()[-1])
     assert out["mechanism"] in ("cfs-v2-thread", "cfs-v1-thread", "cfs-v2", "cfs-v1", "duty-cycle")
-    assert out["share"] == pytest.approx(share, abs=0.12), out
+    assert_share_is_the_quota(out, share)
 
 
 _FALLBACK_CHILD = textwrap.dedent("""
