@@ -26,6 +26,7 @@ import torch
 
 from lasp.experiment.records import bound, write_bench_record
 from lasp.shared.model import FrameBatch, LASPDetector, ModelConfig
+from lasp.shared.training import TrainConfig, split_config
 
 MODES = ("ode", "mln", "none")
 
@@ -101,10 +102,13 @@ def record(res: dict, out_dir: str) -> None:
 
 
 def load_model_config(path: str) -> ModelConfig:
-    """A ModelConfig JSON, or the `model` of a training config (deploy/train/*.json)."""
+    """A ModelConfig JSON (flat or not), or the `model` of a training config
+    (deploy/train/*.json, its `extends` resolved)."""
     with open(path) as f:
         doc = json.load(f)
-    return ModelConfig.from_dict(doc.get("model", doc))
+    if "model" in doc or "extends" in doc:
+        return TrainConfig.load(path).model
+    return split_config(doc)[0]
 
 
 def main() -> None:

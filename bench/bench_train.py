@@ -33,8 +33,6 @@ import torch
 from lasp.experiment.records import bound, write_bench_record
 from lasp.shared.data.reader import Dataset
 from lasp.shared.model import LASPDetector
-from lasp.shared.model.config import RECIPE_FIELDS
-from lasp.shared.model.losses import LASPCriterion
 from lasp.shared.training.config import TrainConfig
 from lasp.shared.training.loop import (
     clip_tensors,
@@ -42,6 +40,8 @@ from lasp.shared.training.loop import (
     make_optimizer,
     training_step,
 )
+from lasp.shared.training.losses import LASPCriterion
+from lasp.shared.training.recipe import RECIPE_FIELDS
 from lasp.shared.training.sampling import ClipSampler, step_rng
 
 
@@ -80,7 +80,7 @@ SETTINGS: dict[str, Setting] = {
 
 def build(cfg: TrainConfig, init: str | None, names: list[str]) -> dict[str, tuple]:
     torch.manual_seed(cfg.seed)
-    base = LASPDetector(cfg.model, recipe=cfg.recipe)
+    base = LASPDetector(cfg.model)
     if init:
         init_from_checkpoint(base, init)
     runs = {}
@@ -89,12 +89,12 @@ def build(cfg: TrainConfig, init: str | None, names: list[str]) -> dict[str, tup
         model = copy.deepcopy(base).train()
         arch = {k: v for k, v in setting.model.items() if k not in RECIPE_FIELDS}
         model.cfg = replace(model.cfg, **arch)
-        model.recipe = replace(model.recipe, **{k: v for k, v in setting.model.items()
-                                                if k in RECIPE_FIELDS})
+        recipe = replace(cfg.recipe, **{k: v for k, v in setting.model.items()
+                                        if k in RECIPE_FIELDS})
         model.backbone.channels_last = setting.channels_last
         if setting.frozen_bn:
             model.backbone.freeze_batch_norm()
-        runs[name] = (model, LASPCriterion(model.cfg, model.recipe), make_optimizer(model, cfg),
+        runs[name] = (model, LASPCriterion(model.cfg, recipe), make_optimizer(model, cfg),
                       setting.precision)
     return runs
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.optimize import linear_sum_assignment
 
-from lasp.shared.model.assignment import assignment_numpy, solve_assignment
+from lasp.shared.training.assignment import assignment_numpy, solve_assignment
 
 
 @pytest.mark.parametrize("shape", [(1, 1), (3, 7), (7, 3), (20, 20), (60, 300), (300, 40)])

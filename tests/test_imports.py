@@ -170,3 +170,14 @@ def test_the_detector_registry_imports_no_plugin(module: str) -> None:
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True)
     assert out.stdout.strip() == "[]"
+
+
+def test_the_network_imports_nothing_of_its_training() -> None:
+    """shared/model/ is the network; the losses, matching, denoising targets and the
+    recipe live in shared/training/, which imports the model and never the reverse."""
+    graph = import_graph(package_modules())
+    model = [m for m in graph if m == "lasp.shared.model" or m.startswith("lasp.shared.model.")]
+    assert "lasp.shared.model.detector" in model
+    back = {m: sorted(d for d in graph[m] if d.startswith("lasp.shared.training"))
+            for m in model}
+    assert not any(back.values()), {m: d for m, d in back.items() if d}

@@ -12,7 +12,7 @@ from helpers.world import make_world
 
 from lasp.shared.data.reader import Dataset
 from lasp.shared.geometry import invert_pose
-from lasp.shared.model import LASPDetector, make_batch, tiny_config, tiny_recipe
+from lasp.shared.model import LASPDetector, make_batch, tiny_config
 from lasp.shared.model.decode import ranked_queries
 from lasp.shared.model.memory import MemoryQueue
 from lasp.shared.training.diagnostics import (
@@ -35,7 +35,7 @@ def ds(tmp_path_factory: pytest.TempPathFactory) -> Dataset:
 @pytest.fixture(scope="module")
 def model() -> LASPDetector:
     torch.manual_seed(0)
-    return LASPDetector(tiny_config(num_proposals=6), recipe=tiny_recipe()).eval()
+    return LASPDetector(tiny_config(num_proposals=6)).eval()
 
 
 def _stream(model: LASPDetector, frames: list, ablate: frozenset = frozenset(),

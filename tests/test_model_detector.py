@@ -16,20 +16,22 @@ from lasp.shared.data.reader import Dataset
 from lasp.shared.model import (
     LASPDetector,
     ModelConfig,
-    RecipeConfig,
     compute_intention_points,
     decode_boxes,
     frame_targets,
     load_checkpoint,
     make_batch,
+    read_checkpoint,
     save_checkpoint,
-    split_config,
     targets_from_boxes,
     tiny_config,
-    tiny_recipe,
 )
 from lasp.shared.model.intention import IntentionHead, default_intention_points, kmeans, to_ego
-from lasp.shared.model.losses import LASPCriterion
+from lasp.shared.training.denoising import forward_clip, make_denoising
+from lasp.shared.training.losses import LASPCriterion
+from lasp.shared.training.recipe import RecipeConfig, split_config, tiny_recipe
+
+RECIPE = tiny_recipe()  # how the tests below train their tiny models
 
 
 @pytest.fixture(scope="module")
@@ -37,9 +39,9 @@ def world(model_world: Dataset) -> Dataset:
     return model_world
 
 
-def model_for(temporal: str = "ode", recipe: dict | None = None, **cfg) -> LASPDetector:
+def model_for(temporal: str = "ode", **cfg) -> LASPDetector:
     torch.manual_seed(0)
-    return LASPDetector(tiny_config(temporal=temporal, **cfg), recipe=tiny_recipe(**(recipe or {})))
+    return LASPDetector(tiny_config(temporal=temporal, **cfg))
 
 
 @pytest.mark.parametrize("proposals", [0, 8])
@@ -54,9 +56,9 @@ def test_two_training_steps_on_a_clip_give_finite_losses_and_gradients(
     tgts = [[frame_targets(world, f, cfg)] for f in clip]
     assert all(len(t[0]) > 0 for t in tgts)
     opt = torch.optim.AdamW(model.parameters(), lr=1e-3)
-    criterion = LASPCriterion(cfg, model.recipe)
+    criterion = LASPCriterion(cfg, RECIPE)
     for _ in range(2):
-        outputs, memory = model.forward_clip(batches, tgts)
+        outputs, memory = forward_clip(model, batches, tgts, RECIPE)
         losses = criterion.clip(outputs, tgts)
         expected = {"cls", "box", "attr", "dn_cls", "dn_box", "traj", "mode", "dense", "loss"}
         assert set(losses) == expected
@@ -86,7 +88,7 @@ def test_matching_queries_never_see_the_denoising_queries(world: Dataset) -> Non
     batch = make_batch([world.frames[0]], cfg)
     tgt = [frame_targets(world, world.frames[0], cfg)]
     with torch.no_grad():
-        with_dn, _ = model.forward_frame(batch, None, tgt)
+        with_dn, _ = model.forward_frame(batch, None, make_denoising(tgt, cfg, RECIPE))
         without, _ = model.forward_frame(batch, None, None)
     assert with_dn.dn is not None and without.dn is None
     assert torch.allclose(with_dn.logits, without.logits, atol=1e-5)
@@ -155,14 +157,17 @@ def test_decode_then_targets_round_trips_the_ego_frame(world: Dataset) -> None:
 def test_checkpoint_round_trip(world: Dataset, tmp_path: Path) -> None:
     pts = default_intention_points(10, 6, 2.0) + 0.5
     torch.manual_seed(0)
-    model = LASPDetector(tiny_config(temporal="mln"), intention_points=pts,
-                         recipe=tiny_recipe(loss_traj=0.5, traj_train_topk=7)).eval()
+    model = LASPDetector(tiny_config(temporal="mln"), intention_points=pts).eval()
+    recipe = tiny_recipe(loss_traj=0.5, traj_train_topk=7)
     path = tmp_path / "m.pt"
-    save_checkpoint(path, model, extra={"step": 7, "command": "lasp train ..."})
+    save_checkpoint(path, model, extra={"step": 7, "command": "lasp train ..."},
+                    recipe=recipe.to_dict())
     loaded, extra = load_checkpoint(path)
     assert extra == {"step": 7, "command": "lasp train ..."}
     assert loaded.cfg == model.cfg and not loaded.training
-    assert loaded.recipe == model.recipe  # the recipe it was trained with comes back
+    ck = read_checkpoint(path)
+    assert RecipeConfig.from_dict(ck.recipe) == recipe  # the recipe it was trained with
+    assert ck.extra == extra and ck.model.cfg == model.cfg
     assert np.array_equal(loaded.intention_points, pts)
     batch = make_batch([world.frames[0]], model.cfg)
     a, _ = model.step(batch)
@@ -197,19 +202,20 @@ def test_a_checkpoint_of_before_the_recipe_split_loads_the_same(world: Dataset,
                                                                  tmp_path: Path) -> None:
     torch.manual_seed(0)
     recipe = tiny_recipe(loss_vel_moving=1.5, class_weights=(2.0,) * 10, forecast=True)
-    model = LASPDetector(tiny_config(velocity_cue=True), recipe=recipe).eval()
-    save_checkpoint(tmp_path / "new.pt", model, extra={"step": 3})
+    model = LASPDetector(tiny_config(velocity_cue=True)).eval()
+    save_checkpoint(tmp_path / "new.pt", model, extra={"step": 3}, recipe=recipe.to_dict())
     flat = _flat_form(tmp_path / "new.pt", tmp_path / "old.pt")
     assert {"loss_vel_moving", "class_weights", "dn_groups", "embed_dims"} <= set(flat)
-    old, extra = load_checkpoint(tmp_path / "old.pt")
-    assert extra == {"step": 3}
-    assert old.cfg == model.cfg and old.recipe == recipe
+    ck = read_checkpoint(tmp_path / "old.pt")
+    old = ck.model
+    assert ck.extra == {"step": 3}
+    assert old.cfg == model.cfg and RecipeConfig.from_dict(ck.recipe) == recipe
     batch = make_batch([world.frames[0]], model.cfg)
     a, _ = model.step(batch)
     b, _ = old.step(batch)
     assert torch.equal(a.logits, b.logits) and torch.equal(a.code, b.code)
     assert torch.equal(a.traj, b.traj)
-    save_checkpoint(tmp_path / "again.pt", old)  # written again: the split form
+    save_checkpoint(tmp_path / "again.pt", old, recipe=ck.recipe)  # again: the split form
     raw = torch.load(tmp_path / "again.pt", weights_only=True)
     assert "loss_vel_moving" not in json.loads(raw["config"])
     assert json.loads(raw["recipe"])["loss_vel_moving"] == 1.5
@@ -226,17 +232,19 @@ def test_every_shipped_checkpoint_loads_splits_and_round_trips(world: Dataset, p
     into the same network, giving bit-identical outputs."""
     raw = torch.load(path, weights_only=True)
     flat = json.loads(raw["config"])
-    model, extra = load_checkpoint(path)
+    ck = read_checkpoint(path)
+    model, extra, recipe = ck.model, ck.extra, RecipeConfig.from_dict(ck.recipe)
     assert extra == raw["extra"]
-    split = model.cfg.to_dict() | model.recipe.to_dict()
+    split = model.cfg.to_dict() | recipe.to_dict()
     assert set(flat) <= set(split)  # nothing dropped
     assert json.loads(json.dumps(split)) == json.loads(json.dumps(split | flat))  # same values
     assert ModelConfig.from_json(model.cfg.to_json()) == model.cfg
-    assert RecipeConfig.from_json(model.recipe.to_json()) == model.recipe
-    assert (model.cfg, model.recipe) == split_config(flat)
-    save_checkpoint(tmp_path / "split.pt", model, extra=extra, half=True)
-    again, _ = load_checkpoint(tmp_path / "split.pt")
-    assert again.cfg == model.cfg and again.recipe == model.recipe
+    assert RecipeConfig.from_json(recipe.to_json()) == recipe
+    assert (model.cfg, recipe) == split_config(flat)
+    save_checkpoint(tmp_path / "split.pt", model, extra=extra, half=True, recipe=recipe.to_dict())
+    back = read_checkpoint(tmp_path / "split.pt")
+    again = back.model
+    assert again.cfg == model.cfg and RecipeConfig.from_dict(back.recipe) == recipe
     mine, theirs = model.state_dict(), again.state_dict()
     assert mine.keys() == theirs.keys() and all(torch.equal(mine[k], theirs[k]) for k in mine)
     batch = make_batch([world.frames[0]], model.cfg)
@@ -340,7 +348,7 @@ def test_trajectory_loss_is_winner_take_all_on_the_nearest_anchor(world: Dataset
     traj[:, 0, :n] = anchor + 10.0
     logits = torch.zeros_like(out.traj_logits)
     logits[:, 0, :n, 2] = 20.0
-    crit = LASPCriterion(cfg, model.recipe)
+    crit = LASPCriterion(cfg, RECIPE)
     right = traj.clone()
     right[:, 0, :n, 2] = gt
     anchors = out.traj_anchor.clone()
@@ -361,8 +369,8 @@ def test_every_temporal_mode_trains_and_streams(world: Dataset, temporal: str,
     cfg = model.cfg
     clip = [world.frames[0], world.frames[2]]
     tg = [[frame_targets(world, f, cfg)] for f in clip]
-    outs, _ = model.forward_clip([make_batch([f], cfg) for f in clip], tg)
-    loss = LASPCriterion(cfg, model.recipe).clip(outs, tg)["loss"]
+    outs, _ = forward_clip(model, [make_batch([f], cfg) for f in clip], tg, RECIPE)
+    loss = LASPCriterion(cfg, RECIPE).clip(outs, tg)["loss"]
     loss.backward()
     assert torch.isfinite(loss)
     model.eval()
@@ -382,8 +390,8 @@ def test_token_pooling_gives_the_decoder_a_quarter_of_the_keys_and_still_trains(
             lambda _m, args, pool=pool: keys.__setitem__(pool, args[2].shape[1]))
         clip = [world.frames[0], world.frames[2]]
         tg = [[frame_targets(world, f, cfg)] for f in clip]
-        outs, _ = model.forward_clip([make_batch([f], cfg) for f in clip], tg)
-        loss = LASPCriterion(cfg, model.recipe).clip(outs, tg)["loss"]
+        outs, _ = forward_clip(model, [make_batch([f], cfg) for f in clip], tg, RECIPE)
+        loss = LASPCriterion(cfg, RECIPE).clip(outs, tg)["loss"]
         loss.backward()
         hook.remove()
         assert torch.isfinite(loss)
@@ -406,8 +414,8 @@ def test_frozen_batch_norm_keeps_its_statistics_and_affine_while_the_convs_train
     clip = [world.frames[0], world.frames[2]]
     tg = [[frame_targets(world, f, cfg)] for f in clip]
     opt = torch.optim.AdamW([p for p in model.parameters() if p.requires_grad], lr=1e-2)
-    outs, _ = model.forward_clip([make_batch([f], cfg) for f in clip], tg)
-    LASPCriterion(cfg, model.recipe).clip(outs, tg)["loss"].backward()
+    outs, _ = forward_clip(model, [make_batch([f], cfg) for f in clip], tg, RECIPE)
+    LASPCriterion(cfg, RECIPE).clip(outs, tg)["loss"].backward()
     opt.step()
     after = model.backbone.state_dict()
     bn_keys = [k for k in before if any(k.startswith(n + ".") for n, m in
@@ -425,12 +433,13 @@ def test_a_batch_with_an_empty_item_and_per_item_reset(world: Dataset) -> None:
     t = frame_targets(world, f0, cfg)
     empty = replace(t, **{k: getattr(t, k)[:0] for k in t.__dataclass_fields__})
     batch = make_batch([f0, f1], cfg)
-    out, memory = model.forward_frame(batch, None, [t, empty])
-    criterion = LASPCriterion(cfg, model.recipe)
+    out, memory = model.forward_frame(batch, None, make_denoising([t, empty], cfg, RECIPE))
+    criterion = LASPCriterion(cfg, RECIPE)
     losses = criterion(out, [t, empty])
     assert all(torch.isfinite(v) for v in losses.values()) and losses["box"] > 0
     losses["loss"].backward()
-    nothing = criterion(model.forward_frame(batch, None, [empty, empty])[0], [empty, empty])
+    dn = make_denoising([empty, empty], cfg, RECIPE)
+    nothing = criterion(model.forward_frame(batch, None, dn)[0], [empty, empty])
     assert nothing["box"] == 0 and nothing["traj"] == 0 and torch.isfinite(nothing["loss"])
     out, _ = model.forward_frame(make_batch([f1, f0], cfg, reset=[False, True]), memory)
     propagated = out.query_valid[:, cfg.num_current:]
@@ -438,19 +447,28 @@ def test_a_batch_with_an_empty_item_and_per_item_reset(world: Dataset) -> None:
 
 
 def test_training_trajectories_for_the_top_queries_only(world: Dataset) -> None:
-    model = model_for(recipe={"traj_train_topk": 6}).train()
+    model = model_for().train()
     cfg = model.cfg
     f = world.frames[0]
     t = frame_targets(world, f, cfg)
-    out, _ = model.forward_frame(make_batch([f], cfg), None, [t])
+    dn = make_denoising([t], cfg, RECIPE)
+    out, _ = model.forward_frame(make_batch([f], cfg), None, dn, train_traj_topk=6)
     assert out.traj_index.shape == (1, 6) and out.traj.shape[2] == 6
     top = out.scores().topk(6, dim=1).indices
     assert set(out.traj_index[0].tolist()) == set(top[0].tolist())
     # only matched queries among the six get a trajectory loss
-    losses = LASPCriterion(cfg, model.recipe)(out, [t])
+    losses = LASPCriterion(cfg, RECIPE)(out, [t])
     assert torch.isfinite(losses["traj"]) and torch.isfinite(losses["loss"])
-    everyone = model_for().train().forward_frame(make_batch([f], cfg), None, [t])[0]
+    everyone = model_for().train().forward_frame(make_batch([f], cfg), None, dn)[0]
     assert everyone.traj_index.shape[1] == everyone.query_valid.shape[1]  # 0: every query
+    # in eval mode the training inputs change nothing: no denoising, cfg.traj_topk queries
+    model.eval()
+    with torch.no_grad():
+        given, _ = model.forward_frame(make_batch([f], cfg), None, dn, train_traj_topk=6,
+                                       detach_memory=False)
+        plain, _ = model.forward_frame(make_batch([f], cfg))
+    assert given.dn is None and given.traj_index.shape == (1, cfg.traj_topk)
+    assert torch.equal(given.logits, plain.logits) and torch.equal(given.traj, plain.traj)
 
 
 def test_the_motion_gate_stops_boxes_the_attribute_head_calls_still(world: Dataset) -> None:

@@ -1,4 +1,5 @@
-"""Backbone, 3D position embedding, decoder masking, heads, matching, losses, denoising."""
+"""Backbone, 3D position embedding, decoder masking, heads; the training side's matching,
+losses, denoising and recipe."""
 
 from __future__ import annotations
 
@@ -13,26 +14,10 @@ import torch
 import torch.nn.functional as F
 
 from lasp.shared.model.backbone import Backbone
-from lasp.shared.model.config import (
-    RECIPE_FIELDS,
-    ModelConfig,
-    RecipeConfig,
-    split_config,
-    tiny_config,
-    tiny_recipe,
-)
-from lasp.shared.model.decoder import Decoder
-from lasp.shared.model.denoising import attention_allowed, make_denoising
+from lasp.shared.model.config import ModelConfig, tiny_config
+from lasp.shared.model.decoder import Decoder, attention_allowed
 from lasp.shared.model.heads import DetectionHead, decode_code, encode_boxes
 from lasp.shared.model.inputs import FrameTargets, scale_intrinsics
-from lasp.shared.model.losses import (
-    LASPCriterion,
-    dense_targets,
-    gaussian_focal_loss,
-    nearest_mode,
-    sigmoid_focal_loss,
-)
-from lasp.shared.model.matching import hungarian_match
 from lasp.shared.model.outputs import DenseOutput
 from lasp.shared.model.position import (
     PositionEmbedding3D,
@@ -42,6 +27,16 @@ from lasp.shared.model.position import (
     normalize_points,
 )
 from lasp.shared.model.proposals import lift_cells, select_peaks
+from lasp.shared.training.denoising import make_denoising
+from lasp.shared.training.losses import (
+    LASPCriterion,
+    dense_targets,
+    gaussian_focal_loss,
+    nearest_mode,
+    sigmoid_focal_loss,
+)
+from lasp.shared.training.matching import hungarian_match
+from lasp.shared.training.recipe import RECIPE_FIELDS, RecipeConfig, split_config, tiny_recipe
 
 K = torch.tensor([[100.0, 0.0, 80.0], [0.0, 100.0, 45.0], [0.0, 0.0, 1.0]])
 # camera z forward = ego x, camera x right = ego -y, camera y down = ego -z, 1.5 m up, 1 m ahead
@@ -98,9 +93,11 @@ def test_a_flat_config_splits_into_the_same_model_config_and_recipe_as_the_new_f
     assert set(recipe.to_dict()) == RECIPE_FIELDS
     assert split_config(flat) == (cfg, recipe)
     assert split_config(cfg.to_dict(), recipe.to_dict()) == (cfg, recipe)
-    assert ModelConfig.from_dict(flat) == cfg  # the recipe's keys ignored ...
-    assert RecipeConfig.from_flat(flat) == recipe  # ... and picked out here
-    assert ModelConfig.from_json(json.dumps(flat)) == cfg
+    # the network knows none of the recipe's keys: it hands them back untouched ...
+    assert ModelConfig.split(flat) == (cfg, json.loads(json.dumps(recipe.to_dict())))
+    with pytest.raises(ValueError, match="unknown ModelConfig fields"):
+        ModelConfig.from_dict(flat)
+    assert RecipeConfig.from_flat(flat) == recipe  # ... and the recipe picks them out
     some = {k: v for k, v in flat.items() if k not in ("loss_cls", "dn_groups")}
     assert split_config(some, {"loss_cls": 3.0}) == (cfg, replace(recipe, loss_cls=3.0,
                                                                    dn_groups=3))

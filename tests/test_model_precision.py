@@ -15,11 +15,12 @@ from lasp.shared.model import (
     make_batch,
     save_checkpoint,
     tiny_config,
-    tiny_recipe,
 )
-from lasp.shared.model.losses import LASPCriterion
 from lasp.shared.model.precision import check_precision, compute_precision, outputs_to_float
 from lasp.shared.training.config import TrainConfig, TrainConfigError
+from lasp.shared.training.denoising import forward_clip
+from lasp.shared.training.losses import LASPCriterion
+from lasp.shared.training.recipe import tiny_recipe
 
 
 @pytest.fixture(scope="module")
@@ -52,14 +53,15 @@ def test_bf16_inference_is_close_to_fp32_and_hands_back_fp32(world: Dataset) -> 
 
 def test_bf16_training_step_has_fp32_loss_and_finite_gradients(world: Dataset) -> None:
     torch.manual_seed(0)
-    model = LASPDetector(tiny_config(num_proposals=4), recipe=tiny_recipe()).train()
+    model = LASPDetector(tiny_config(num_proposals=4)).train()
+    recipe = tiny_recipe()
     cfg = model.cfg
     clip = [world.frames[0], world.frames[3]]
     tg = [[frame_targets(world, f, cfg)] for f in clip]
     with compute_precision("bf16"):
-        outs, _ = model.forward_clip([make_batch([f], cfg) for f in clip], tg)
+        outs, _ = forward_clip(model, [make_batch([f], cfg) for f in clip], tg, recipe)
     assert outs[0].logits.dtype == torch.bfloat16  # autocast reached the heads
-    losses = LASPCriterion(cfg, model.recipe).clip([outputs_to_float(o) for o in outs], tg)
+    losses = LASPCriterion(cfg, recipe).clip([outputs_to_float(o) for o in outs], tg)
     assert losses["loss"].dtype == torch.float32 and torch.isfinite(losses["loss"])
     losses["loss"].backward()
     grads = [p.grad for p in model.parameters() if p.grad is not None]

@@ -9,11 +9,13 @@ import pytest
 import torch
 
 from lasp.shared.data.reader import Dataset
-from lasp.shared.model import LASPDetector, frame_targets, make_batch, tiny_config, tiny_recipe
+from lasp.shared.model import LASPDetector, frame_targets, make_batch, tiny_config
 from lasp.shared.model.heads import DetectionHead, MotionCue, VelocityFromMotion, associate
-from lasp.shared.model.losses import LASPCriterion
 from lasp.shared.model.memory import MemoryQueue
 from lasp.shared.model.temporal import propagate_reference
+from lasp.shared.training.denoising import forward_clip
+from lasp.shared.training.losses import LASPCriterion
+from lasp.shared.training.recipe import tiny_recipe
 
 
 def ego_pose(x: float, yaw: float = 0.0) -> torch.Tensor:
@@ -118,16 +120,16 @@ def world(model_world: Dataset) -> Dataset:
 
 def test_the_model_gives_every_query_the_memory_of_the_last_frames(world: Dataset) -> None:
     torch.manual_seed(0)
-    model = LASPDetector(tiny_config(velocity_cue=True, num_proposals=4),
-                         recipe=tiny_recipe()).train()
+    model = LASPDetector(tiny_config(velocity_cue=True, num_proposals=4)).train()
+    recipe = tiny_recipe()
     cfg = model.cfg
     clip = [world.frames[0], world.frames[3]]
     tg = [[frame_targets(world, f, cfg)] for f in clip]
     seen: list[MotionCue] = []
     hook = model.heads[0].register_forward_hook(lambda m, args, out: seen.append(args[2]))
-    outs, _ = model.forward_clip([make_batch([f], cfg) for f in clip], tg)
+    outs, _ = forward_clip(model, [make_batch([f], cfg) for f in clip], tg, recipe)
     hook.remove()
-    losses = LASPCriterion(cfg, model.recipe).clip(outs, tg)
+    losses = LASPCriterion(cfg, recipe).clip(outs, tg)
     losses["loss"].backward()
     assert torch.isfinite(losses["loss"])
     first, second = seen

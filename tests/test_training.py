@@ -17,9 +17,10 @@ from helpers.world import make_world
 
 from lasp.shared.data.reader import Dataset
 from lasp.shared.geometry import invert_pose
-from lasp.shared.model import ModelConfig, RecipeConfig, tiny_config, tiny_recipe
+from lasp.shared.model import ModelConfig, tiny_config
 from lasp.shared.training import ClipSampler, IntervalConfig, TrainConfig, TrainConfigError
 from lasp.shared.training.loop import lr_factor
+from lasp.shared.training.recipe import RecipeConfig, tiny_recipe
 from lasp.shared.training.sampling import step_rng
 
 FRAME_MS = 1000.0 / 12
@@ -221,7 +222,7 @@ def test_every_deploy_training_config_loads_with_its_recipe(path: Path, capsys) 
         part = cfg.recipe if hasattr(cfg.recipe, key) else cfg.model
         assert json.loads(json.dumps(getattr(part, key))) == value, key
     assert any(hasattr(cfg.recipe, k) for k in model)  # these are of the flat form
-    assert ModelConfig.from_dict(model) == cfg.model  # bench_model.py reads them so
+    assert ModelConfig.split(model)[0] == cfg.model  # the network's keys alone build it
     assert RecipeConfig.from_flat(model) == cfg.recipe
     assert TrainConfig.from_json(cfg.to_json()) == cfg  # and the split form reads back
     out = capsys.readouterr()
@@ -424,7 +425,7 @@ def test_init_starts_a_new_stage_from_a_run_and_until_stops_on_its_schedule(
     """Staged training: weights (and intention points) carried over, new modules fresh."""
     import torch
 
-    from lasp.shared.model import load_checkpoint
+    from lasp.shared.model import load_checkpoint, read_checkpoint
 
     base = TrainConfig.load(config_file)
     stage = replace(base, steps=4, model=replace(base.model, num_proposals=4), frozen_bn=True,
@@ -449,7 +450,8 @@ def test_init_starts_a_new_stage_from_a_run_and_until_stops_on_its_schedule(
     stats = [k for k in model.state_dict() if k.startswith("backbone") and "running_" in k]
     assert stats and all(torch.equal(model.state_dict()[k], source.state_dict()[k])
                          for k in stats)
-    assert len(model.recipe.class_weights) == model.cfg.num_classes  # class balance recorded
+    recipe = RecipeConfig.from_dict(read_checkpoint(out / "checkpoint_last.pt").recipe)
+    assert len(recipe.class_weights) == model.cfg.num_classes  # class balance recorded
     # the model.pt of a run is float16 on disk; a weight the stage barely moved stays close
     raw = torch.load(out / "model.pt", weights_only=True)["state_dict"]
     assert raw["backbone.neck.weight"].dtype == torch.float16

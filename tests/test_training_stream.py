@@ -14,10 +14,10 @@ import torch
 from helpers.world import make_world
 
 from lasp.shared.data.reader import Dataset
-from lasp.shared.model import LASPDetector, frame_targets, make_batch, tiny_config, tiny_recipe
+from lasp.shared.model import LASPDetector, frame_targets, make_batch, tiny_config
 from lasp.shared.model.detector import suppressed_proposals
 from lasp.shared.model.memory import MemoryQueue
-from lasp.shared.training import IntervalConfig, TrainConfig
+from lasp.shared.training import IntervalConfig, TrainConfig, tiny_recipe
 from lasp.shared.training.sampling import step_rng
 from lasp.shared.training.streaming import StreamSampler, split_segments
 
@@ -65,7 +65,7 @@ def test_memory_is_carried_within_a_segment_and_reset_at_its_start(root: Path) -
     ds = Dataset(root, split="train")
     cfg = tiny_config()
     torch.manual_seed(0)
-    model = LASPDetector(cfg, recipe=tiny_recipe()).eval()
+    model = LASPDetector(cfg).eval()
     sampler = StreamSampler(ds, INTERVALS, batch_size=2, segments_per_scene=3)
     memory = None
     checked = {True: 0, False: 0}
@@ -137,7 +137,7 @@ def test_the_age_embedding_changes_the_output_when_only_the_age_changes(root: Pa
     for age_embedding in (False, True):
         cfg = tiny_config(temporal="none", age_embedding=age_embedding)  # no other use of Δt
         torch.manual_seed(0)
-        model = LASPDetector(cfg, recipe=tiny_recipe()).eval()
+        model = LASPDetector(cfg).eval()
         if model.age is not None:  # trained away from its zero start
             torch.nn.init.normal_(model.age.mlp[-1].weight, std=0.5)
         batch = make_batch([frame], cfg)

@@ -1,14 +1,16 @@
 """LASP: a StreamPETR-style sparse query detector with continuous-time history and trajectories.
 
-Modules, one job each: `config` (ModelConfig: the network; RecipeConfig: its
-training recipe), `backbone` (ResNet-style encoder),
-`position` (PETR 3D PE, sinusoidal codes), `decoder` (query decoder), `memory`
-(memory queue), `temporal` (none / mln / ode alignment), `heads` (class, box,
-velocity, attribute; dense aux head), `intention` (k-means intention points,
-predictive trajectory head), `matching` (Hungarian), `denoising` (DN queries),
-`losses` (LASPCriterion), `inputs` (frames and GT -> tensors), `outputs`
-(FrameOutput, DenseOutput), `detector` (LASPDetector), `decode` (outputs -> global
-Boxes), `checkpoint`.
+This package is the network: what builds and runs it, and nothing of how it is
+trained (the losses, Hungarian matching, denoising targets and the `RecipeConfig`
+live in shared/training/, which imports this package and never the reverse).
+Modules, one job each: `config` (ModelConfig), `backbone` (ResNet-style encoder),
+`position` (PETR 3D PE, sinusoidal codes), `decoder` (query decoder and its attention
+mask), `memory` (memory queue), `temporal` (none / mln / ode alignment), `heads`
+(class, box, velocity, attribute; dense aux head), `intention` (k-means intention
+points, predictive trajectory head), `proposals` (dense-head peaks as queries),
+`inputs` (frames and GT -> tensors), `outputs` (FrameOutput, DenseOutput,
+DenoisingQueries), `detector` (LASPDetector), `decode` (outputs -> global Boxes),
+`precision` (bf16 autocast), `checkpoint`.
 
 Frames of reference. The model works in the ego frame of each frame (the
 reference camera's ego pose, `frame.ego_to_global`); camera extrinsics are
@@ -17,27 +19,34 @@ re-expressed relative to it by `inputs.frame_arrays`. Box codes are
 turns one item's output into global-frame `Boxes` with trajectories
 (N, num_modes, traj_steps, 2) at `cfg.traj_times` seconds after the frame.
 
-Training loop (what `lasp train` must do)::
+Training loop (what `lasp train` does: shared/training/loop.py)::
+
+    from lasp.shared.training.denoising import forward_clip
+    from lasp.shared.training.losses import LASPCriterion
+    from lasp.shared.training.recipe import RecipeConfig
 
     cfg = ModelConfig(...)                        # or ModelConfig.load(path)
     recipe = RecipeConfig(...)                    # loss, matching, denoising, targets
     points = compute_intention_points(Dataset(root, split="train"), cfg.num_modes,
                                       cfg.traj_horizon_s, seed=cfg_seed)
-    model = LASPDetector(cfg, intention_points=points, recipe=recipe).train()
-    criterion = LASPCriterion(cfg, recipe)        # losses.py; held by training, not the model
+    model = LASPDetector(cfg, intention_points=points).train()
+    criterion = LASPCriterion(cfg, recipe)
     for clip in clips:                            # T consecutive frames per item, any intervals
         frames = [make_batch([c[t] for c in clip_items], cfg) for t in range(T)]
         targets = [[frame_targets(ds, c[t], cfg, label_frame=...) for c in clip_items]
                    for t in range(T)]
-        outputs, _ = model.forward_clip(frames, targets)   # memory starts empty per clip
+        outputs, _ = forward_clip(model, frames, targets, recipe)  # memory empty per clip
         losses = criterion.clip(outputs, targets)  # dict: cls, box, attr, dn_cls, dn_box,
         losses["loss"].backward()                 #   traj, mode, dense, loss (weighted sum)
         clip_grad_norm_(...); optimiser.step()
-    save_checkpoint(path, model, extra={"step": ..., "command": ...})
+    save_checkpoint(path, model, extra={"step": ..., "command": ...},
+                    recipe=recipe.to_dict())
 
 - Targets are ego-frame `FrameTargets` per item (`frame_targets` / `targets_from_boxes`:
-  GT boxes inside `pc_range`, future xy at `cfg.traj_times` with validity). Pass the
-  targets to `forward_clip`: they seed the denoising queries (training mode only).
+  GT boxes inside `pc_range`, future xy at `cfg.traj_times` with validity).
+  `forward_clip` draws each training frame's denoising queries from them
+  (`make_denoising`) and passes them to `LASPDetector.forward_frame` with the recipe's
+  `traj_train_topk` and `detach_memory`: the network reads no recipe.
 - `recipe.forecast` (StreamYOLO-style "Forecasting" row) changes nothing in the network:
   the loop supervises frame t with the labels of the frame at t + tau, expressed in
   frame t's ego frame, i.e. `frame_targets(ds, frame_t, cfg, label_frame=frame_at(t+tau))`
@@ -46,8 +55,8 @@ Training loop (what `lasp train` must do)::
   timestamp and ego pose, and is aligned from its time to now.
 - `cfg.aux_dense` adds a per-pixel centre heatmap + depth head (training only unless
   `cfg.num_proposals`); `recipe.dn_groups` the DN query groups; loss weights are
-  `recipe.loss_*`. The model reads its `recipe` (dn_*, traj_train_topk, detach_memory)
-  in training mode only; checkpoints store it beside the config.
+  `recipe.loss_*`. Checkpoints store the recipe beside the config (`read_checkpoint`
+  gives it back as a mapping, `Checkpoint.recipe`).
 
 Streaming plugin (what the `lasp` detector plugin must do)::
 
@@ -66,8 +75,14 @@ clears memory per item. Inference gives trajectories (and so boxes) for the top
 (`torch.set_num_threads`); everything follows `.to(device)`.
 """
 
-from .checkpoint import CHECKPOINT_VERSION, load_checkpoint, save_checkpoint
-from .config import ModelConfig, RecipeConfig, split_config, tiny_config, tiny_recipe
+from .checkpoint import (
+    CHECKPOINT_VERSION,
+    Checkpoint,
+    load_checkpoint,
+    read_checkpoint,
+    save_checkpoint,
+)
+from .config import ModelConfig, tiny_config
 from .decode import decode_boxes
 from .detector import LASPDetector
 from .inputs import (
@@ -81,17 +96,18 @@ from .inputs import (
 )
 from .intention import compute_intention_points
 from .memory import MemoryQueue
-from .outputs import FrameOutput
+from .outputs import DenoisingQueries, FrameOutput
 
 __all__ = [
     "CHECKPOINT_VERSION",
+    "Checkpoint",
+    "DenoisingQueries",
     "FrameBatch",
     "FrameOutput",
     "FrameTargets",
     "LASPDetector",
     "MemoryQueue",
     "ModelConfig",
-    "RecipeConfig",
     "collate",
     "compute_intention_points",
     "decode_boxes",
@@ -99,9 +115,8 @@ __all__ = [
     "frame_targets",
     "load_checkpoint",
     "make_batch",
+    "read_checkpoint",
     "save_checkpoint",
-    "split_config",
     "targets_from_boxes",
     "tiny_config",
-    "tiny_recipe",
 ]

@@ -2,7 +2,9 @@
 cross-attention to every camera's features, L layers, outputs of each layer kept.
 
 Keeping each layer's output lets every layer be supervised (DETR auxiliary
-losses), which is much of what makes these detectors converge.
+losses), which is much of what makes these detectors converge. `attention_allowed`
+is the self-attention's mask: which query may see which (the denoising queries of a
+training frame, DN-DETR, hidden from the matching queries and from each other's groups).
 """
 
 from __future__ import annotations
@@ -10,6 +12,8 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 from torch import nn
+
+from .outputs import DenoisingQueries
 
 
 class Attention(nn.Module):
@@ -97,3 +101,26 @@ class Decoder(nn.Module):
             x = layer(x, query_pos, feat, feat_pos, mem, mem_pos, allowed)
             outs.append(x)
         return torch.stack(outs)
+
+
+def attention_allowed(
+    dn: DenoisingQueries | None, matching_valid: torch.Tensor, memory_valid: torch.Tensor
+) -> torch.Tensor:
+    """(B, D + M, D + M + T) True where query i may attend to key j.
+
+    Keys are [denoising D | matching M | temporal memory T]. Invalid keys are
+    never seen; matching queries never see denoising ones; groups see only
+    themselves (and the matching queries and memory, as in DN-DETR).
+    """
+    b = matching_valid.shape[0]
+    d = 0 if dn is None else dn.size
+    parts = [matching_valid, memory_valid] if dn is None else [dn.valid, matching_valid,
+                                                                memory_valid]
+    key_valid = torch.cat(parts, 1)
+    rows = d + matching_valid.shape[1]
+    allowed = key_valid[:, None, :].expand(b, rows, -1).clone()
+    if dn is not None:
+        allowed[:, d:, :d] = False
+        group = torch.arange(d, device=key_valid.device) // dn.per_group
+        allowed[:, :d, :d] &= group[:, None] == group[None, :]
+    return allowed

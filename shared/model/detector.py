@@ -2,33 +2,32 @@
 
 One frame: cameras -> backbone -> features + 3D PE; queries = [denoising (training)
 | new learnable | propagated from memory, temporally aligned] -> decoder -> heads per
-layer -> trajectories for the final layer's queries -> memory push. `forward_clip`
-runs a training clip through the same code path the streaming `step` uses.
+layer -> trajectories for the final layer's queries -> memory push. Training and the
+streaming `step` run the same `forward_frame`.
 
-The network is `cfg` (ModelConfig); `recipe` (RecipeConfig) is the training recipe the
-forward pass reads in training mode only: the denoising queries (`dn_*`), the queries
-given trajectories (`traj_train_topk`) and `detach_memory`. Training sets it from
-`TrainConfig.recipe`, `load_checkpoint` from the checkpoint; it is no part of the
-state dict, and in eval mode it changes no output.
+The network is `cfg` (ModelConfig); it knows nothing of how it is trained. What a
+training frame adds comes in as arguments of `forward_frame`, read in training mode
+only: the denoising queries (`DenoisingQueries`, built from the frame's targets by
+shared/training/denoising.py) and the queries given trajectories (`train_traj_topk`);
+`detach_memory` keeps the memory's embeddings out of the graph. The training side
+(`shared.training.denoising.forward_clip`) fills them from its recipe; in eval mode
+none of them changes an output.
 """
 
 from __future__ import annotations
-
-from collections.abc import Sequence
 
 import numpy as np
 import torch
 from torch import nn
 
 from .backbone import Backbone, pooled_tokens
-from .config import ModelConfig, RecipeConfig
-from .decoder import Decoder
-from .denoising import attention_allowed, make_denoising
+from .config import ModelConfig
+from .decoder import Decoder, attention_allowed
 from .heads import DenseHead, DetectionHead, MotionCue, decode_code
-from .inputs import FrameBatch, FrameTargets
+from .inputs import FrameBatch
 from .intention import IntentionHead
 from .memory import MemoryQueue, gather_rows
-from .outputs import FrameOutput
+from .outputs import DenoisingQueries, FrameOutput
 from .position import PositionEmbedding3D, QueryPositionEmbedding, normalize_points
 from .precision import compute_precision, outputs_to_float
 from .proposals import ProposalQueries
@@ -51,11 +50,9 @@ def suppressed_proposals(ref_norm: torch.Tensor, anchors: torch.Tensor, owner: t
 
 
 class LASPDetector(nn.Module):
-    def __init__(self, cfg: ModelConfig, intention_points: np.ndarray | None = None,
-                 recipe: RecipeConfig | None = None) -> None:
+    def __init__(self, cfg: ModelConfig, intention_points: np.ndarray | None = None) -> None:
         super().__init__()
         self.cfg = cfg
-        self.recipe = RecipeConfig() if recipe is None else recipe
         c = cfg.embed_dims
         self.backbone = Backbone(cfg)
         self.pe = PositionEmbedding3D(cfg)
@@ -94,10 +91,20 @@ class LASPDetector(nn.Module):
         self,
         batch: FrameBatch,
         memory: MemoryQueue | None = None,
-        targets: Sequence[FrameTargets] | None = None,
+        denoising: DenoisingQueries | None = None,
         traj_index: torch.Tensor | None = None,
+        *,
+        train_traj_topk: int = 0,
+        detach_memory: bool = True,
     ) -> tuple[FrameOutput, MemoryQueue]:
-        """One frame for B items; targets (training) add denoising queries."""
+        """One frame for B items.
+
+        In training mode, `denoising` queries (None: none) join the decoder's, and the
+        `train_traj_topk` best-scoring matching queries get trajectories (0: every one);
+        in eval mode both are ignored and `cfg.traj_topk` queries get them. An explicit
+        `traj_index` (B, P) picks them in either mode. `detach_memory` pushes the
+        frame's embeddings into the memory without their gradient.
+        """
         cfg = self.cfg
         b = batch.batch
         feats = self.backbone(batch.images)  # (B, N, C, h, w)
@@ -144,9 +151,7 @@ class LASPDetector(nn.Module):
         emb_new, pos_new = self.temporal.current(emb_new, self.query_pos(ref_new))
         if age_offset is not None:
             pos_new = pos_new + age_offset(pos_new.shape[1])
-        dn = None
-        if self.training and targets is not None:
-            dn = make_denoising(targets, cfg, self.recipe)
+        dn = denoising if self.training else None
         embs, poss, refs = [emb_new, emb_m[:, :p]], [pos_new, pos_m[:, :p]], [ref_new, ref_m[:, :p]]
         if dn is not None:
             emb_dn, pos_dn = self.temporal.current(self.dn_label(dn.labels),
@@ -177,7 +182,7 @@ class LASPDetector(nn.Module):
         m_logits, m_code = logits[:, :, d:], code[:, :, d:]
         score = m_logits[-1].detach().sigmoid().amax(-1).masked_fill(~matching_valid, -1.0)
         if traj_index is None:
-            k = self.recipe.traj_train_topk if self.training else cfg.traj_topk
+            k = train_traj_topk if self.training else cfg.traj_topk
             if k <= 0 or k >= final.shape[1]:
                 traj_index = torch.arange(final.shape[1], device=feats.device).expand(b, -1)
             else:
@@ -192,7 +197,7 @@ class LASPDetector(nn.Module):
             pick(m_logits[-1].detach().argmax(-1)), pick(boxes.velocity),
         )
         new_memory = memory.push(
-            final.detach() if self.recipe.detach_memory else final, boxes.center, boxes.velocity,
+            final.detach() if detach_memory else final, boxes.center, boxes.velocity,
             score, batch.timestamp, batch.ego_to_global, cfg.memory_topk, matching_valid,
         )
         out = FrameOutput(
@@ -208,21 +213,6 @@ class LASPDetector(nn.Module):
     def forward(self, batch: FrameBatch, memory: MemoryQueue | None = None
                 ) -> tuple[FrameOutput, MemoryQueue]:
         return self.forward_frame(batch, memory)
-
-    # -- training
-    def forward_clip(
-        self,
-        frames: Sequence[FrameBatch],
-        targets: Sequence[Sequence[FrameTargets]] | None = None,
-        memory: MemoryQueue | None = None,
-    ) -> tuple[list[FrameOutput], MemoryQueue]:
-        """A clip of T frame batches (item b of every batch is one clip), memory carried."""
-        outputs = []
-        for t, batch in enumerate(frames):
-            out, memory = self.forward_frame(batch, memory, None if targets is None else targets[t])
-            outputs.append(out)
-        assert memory is not None
-        return outputs, memory
 
     # -- streaming
     def step(self, batch: FrameBatch, memory: MemoryQueue | None = None,

@@ -10,7 +10,7 @@ import torch
 
 @dataclass(frozen=True)
 class DenoisingQueries:
-    """The denoising queries a training frame added (denoising.make_denoising), for its loss."""
+    """The denoising queries of a training frame (shared/training/denoising.py), for its loss."""
 
     ref_norm: torch.Tensor  # (B, D, 3) noised centres over the range, [0, 1]
     labels: torch.Tensor  # (B, D) noised labels (what the query embeds)

@@ -17,8 +17,9 @@ from pathlib import Path
 from typing import Any
 
 from ..config_fields import unknown_fields
-from ..model.config import ModelConfig, RecipeConfig, split_config
+from ..model.config import ModelConfig
 from ..model.precision import PRECISIONS
+from .recipe import RecipeConfig, split_config
 from .sampling import IntervalConfig
 
 

@@ -1,7 +1,8 @@
 """The LASP training loop: clips with jittered intervals, AdamW + warmup/cosine, clipping,
 periodic resumable checkpoints and a per-step JSONL log. The network is built from
 `TrainConfig.model`; `TrainConfig.recipe` gives the targets (forecast), the model's
-training-time forward (denoising, traj_train_topk, detach_memory) and the criterion.
+training-time forward (`denoising.forward_clip`: denoising queries, traj_train_topk,
+detach_memory) and the criterion.
 
 Everything a resumed run needs is in `checkpoint_last.pt` (weights, intention
 points, optimiser, torch RNG, step, the TrainConfig; the lr schedule is a pure
@@ -29,19 +30,21 @@ from ..data.reader import Dataset
 from ..model import (
     LASPDetector,
     ModelConfig,
-    RecipeConfig,
     compute_intention_points,
     frame_targets,
     load_checkpoint,
     make_batch,
+    read_checkpoint,
     save_checkpoint,
 )
-from ..model.losses import LASPCriterion
 from ..model.memory import MemoryQueue
 from ..model.precision import compute_precision, outputs_to_float
 from ..progress import progress_bar
 from .class_balance import class_annotation_counts, class_balanced_weights
 from .config import TrainConfig, TrainConfigError
+from .denoising import forward_clip
+from .losses import LASPCriterion
+from .recipe import RecipeConfig
 from .sampling import Clip, ClipSampler, clip_frames, step_rng
 from .streaming import StreamSampler, StreamWindow
 
@@ -175,12 +178,13 @@ def training_step(
     memory: MemoryQueue | None = None,
 ) -> tuple[dict[str, torch.Tensor], float, bool, MemoryQueue]:
     """Forward (in `precision`) from `memory` (None: empty), fp32 loss, clipped update;
-    (losses, grad norm, finite, the memory after the last frame, detached).
+    (losses, grad norm, finite, the memory after the last frame, detached). The forward
+    pass draws its denoising queries and switches from the criterion's recipe.
 
     A non-finite loss skips the update: it would poison AdamW's moments.
     """
     with compute_precision(precision, device):
-        outputs, memory = model.forward_clip(frames, targets, memory)
+        outputs, memory = forward_clip(model, frames, targets, criterion.recipe, memory)
     losses = criterion.clip([outputs_to_float(o) for o in outputs], targets)
     opt.zero_grad(set_to_none=True)
     finite = bool(torch.isfinite(losses["loss"]))
@@ -227,29 +231,29 @@ def train(
     if resume:
         if not last.is_file():
             raise TrainConfigError(f"{last}: no checkpoint to resume from")
-        model, extra = load_checkpoint(last)  # a flat (pre-split) config splits the same
+        ck = read_checkpoint(last)  # a flat (pre-split) config splits the same
+        model, extra = ck.model, ck.extra
         differ = set()
         for saved, wanted in ((model.cfg.to_dict(), mcfg.to_dict()),
-                              (model.recipe.to_dict(), recipe.to_dict())):
+                              (RecipeConfig.from_dict(ck.recipe).to_dict(), recipe.to_dict())):
             differ |= {k for k, v in wanted.items() if saved.get(k) != v}
         if differ - DECODING_ONLY:
             names = ", ".join(sorted(differ - DECODING_ONLY))
             raise TrainConfigError(f"{last}: its model config or recipe differs from the "
                                    f"training config in {names}")
         model.cfg = mcfg  # fields that only change decoding may be switched on resume
-        model.recipe = recipe
         start = int(extra["step"])
     else:
         torch.manual_seed(cfg.seed)
         if init is not None:  # its intention points come with its weights
-            model = LASPDetector(mcfg, recipe=recipe)
+            model = LASPDetector(mcfg)
             fresh = init_from_checkpoint(model, init, reinit)
             if fresh:
                 print(f"from {init}: fresh {', '.join(fresh)}", file=sys.stderr)
         else:
             points = compute_intention_points(ds, mcfg.num_modes, mcfg.traj_horizon_s,
                                               seed=cfg.seed, frame_stride=cfg.intention_stride)
-            model = LASPDetector(mcfg, intention_points=points, recipe=recipe)
+            model = LASPDetector(mcfg, intention_points=points)
     device = resolve_device(cfg.device)
     model.to(device)
     if cfg.frozen_bn:
@@ -337,13 +341,15 @@ def train(
             if out_of_time:
                 stop = step + 1
             if (step + 1) % cfg.checkpoint_every == 0 or step + 1 == stop:
-                save_checkpoint(last, model, extra_state(step + 1, full=True))
+                save_checkpoint(last, model, extra_state(step + 1, full=True),
+                                recipe=recipe.to_dict())
             if out_of_time:
                 print(f"time budget of {cfg.time_budget_s:.0f} s spent: stopped after step "
                       f"{stop} of {cfg.steps}", file=sys.stderr)
                 break
     bar.close()
-    save_checkpoint(out / MODEL, model, extra_state(stop, full=False), half=True)
+    save_checkpoint(out / MODEL, model, extra_state(stop, full=False), half=True,
+                    recipe=recipe.to_dict())
     return {
         "steps": stop,
         "started_at": start,

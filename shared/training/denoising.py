@@ -4,7 +4,13 @@ Each denoising query knows its target, so it trains the decoder to *refine a
 box near the right place* without waiting for the Hungarian matching to settle —
 the main reason DN speeds up DETR-style convergence. An attention mask keeps
 the matching queries from seeing them (they would leak the answer) and the
-groups from seeing each other.
+groups from seeing each other (`attention_allowed`: the network's own mask, in
+shared/model/decoder.py).
+
+`forward_clip` is the network's forward pass in training mode: frame after frame,
+the memory carried, each frame given the denoising queries of its targets and the
+recipe's training-time switches (`traj_train_topk`, `detach_memory`). The
+detector itself reads no recipe.
 """
 
 from __future__ import annotations
@@ -13,10 +19,13 @@ from collections.abc import Sequence
 
 import torch
 
-from .config import ModelConfig, RecipeConfig
-from .inputs import FrameTargets
-from .outputs import DenoisingQueries
-from .position import normalize_points
+from ..model.config import ModelConfig
+from ..model.detector import LASPDetector
+from ..model.inputs import FrameBatch, FrameTargets
+from ..model.memory import MemoryQueue
+from ..model.outputs import DenoisingQueries, FrameOutput
+from ..model.position import normalize_points
+from .recipe import RecipeConfig
 
 
 def make_denoising(
@@ -54,24 +63,27 @@ def make_denoising(
     )
 
 
-def attention_allowed(
-    dn: DenoisingQueries | None, matching_valid: torch.Tensor, memory_valid: torch.Tensor
-) -> torch.Tensor:
-    """(B, D + M, D + M + T) True where query i may attend to key j.
+def forward_clip(
+    model: LASPDetector,
+    frames: Sequence[FrameBatch],
+    targets: Sequence[Sequence[FrameTargets]] | None,
+    recipe: RecipeConfig,
+    memory: MemoryQueue | None = None,
+) -> tuple[list[FrameOutput], MemoryQueue]:
+    """A clip of T frame batches (item b of every batch is one clip), memory carried.
 
-    Keys are [denoising D | matching M | temporal memory T]. Invalid keys are
-    never seen; matching queries never see denoising ones; groups see only
-    themselves (and the matching queries and memory, as in DN-DETR).
+    In training mode each frame's denoising queries are drawn from its targets
+    (`targets[t]`, None: none) just before its forward pass, and the recipe's
+    `traj_train_topk` and `detach_memory` go with it; in eval mode the targets are unused.
     """
-    b = matching_valid.shape[0]
-    d = 0 if dn is None else dn.size
-    parts = [matching_valid, memory_valid] if dn is None else [dn.valid, matching_valid,
-                                                                memory_valid]
-    key_valid = torch.cat(parts, 1)
-    rows = d + matching_valid.shape[1]
-    allowed = key_valid[:, None, :].expand(b, rows, -1).clone()
-    if dn is not None:
-        allowed[:, d:, :d] = False
-        group = torch.arange(d, device=key_valid.device) // dn.per_group
-        allowed[:, :d, :d] &= group[:, None] == group[None, :]
-    return allowed
+    outputs = []
+    for t, batch in enumerate(frames):
+        dn = None
+        if model.training and targets is not None:
+            dn = make_denoising(targets[t], model.cfg, recipe)
+        out, memory = model.forward_frame(batch, memory, dn,
+                                          train_traj_topk=recipe.traj_train_topk,
+                                          detach_memory=recipe.detach_memory)
+        outputs.append(out)
+    assert memory is not None
+    return outputs, memory

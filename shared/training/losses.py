@@ -21,11 +21,12 @@ from collections.abc import Sequence
 import torch
 import torch.nn.functional as F
 
-from .config import ModelConfig, RecipeConfig
-from .heads import attribute_mask
-from .inputs import FrameTargets
+from ..model.config import ModelConfig
+from ..model.heads import attribute_mask
+from ..model.inputs import FrameTargets
+from ..model.outputs import FrameOutput
 from .matching import hungarian_match
-from .outputs import FrameOutput
+from .recipe import RecipeConfig
 
 
 def sigmoid_focal_loss(logits: torch.Tensor, target: torch.Tensor, alpha: float = 0.25,
