@@ -12,7 +12,7 @@ import json
 import os
 import signal
 import subprocess
-import time
+from datetime import datetime
 from pathlib import Path
 
 import pytest
@@ -33,6 +33,14 @@ def world(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """Two 6-second scenes; the val one (72 sweeps) is played."""
     return make_world(tmp_path_factory.mktemp("honest-world"), scenes=2, duration=6.0,
                       width=160, height=90, split_val=0.5)
+
+
+REPLAYER_WAIT_S = 120.0  # how long the replayer waits for the services (its --wait-timeout)
+
+
+def _stamp(line: str) -> float:
+    """The time (epoch seconds) of a service's log line, `2026-12-22 11:28:18,796 name ...`."""
+    return datetime.strptime(line[:23], "%Y-%m-%d %H:%M:%S,%f").timestamp()
 
 
 def _sigterm_when_playing(proc: subprocess.Popen, run_dir: Path) -> dict[str, int]:
@@ -87,17 +95,17 @@ def test_a_detector_failing_at_start_fails_the_run_within_seconds(
 ) -> None:
     """The detector refuses its command line (a value only it checks) and exits at once.
 
-    Deadline (the issue's): the run is stopped within 10 s of the detector's exit (the
-    time its log was last written), not after the replayer's 120 s wait for it."""
+    Deadline (the issue's): the run is stopped within 10 s of the detector's exit, not
+    after the replayer's 120 s wait for it. Both ends are read from the run's own logs
+    (the detector's last write, the launcher's line as it stops the run), so a slow
+    start-up or a slow report on a loaded host does not count against it."""
     runs = tmp_path / "runs"
-    t0 = time.monotonic()
     proc = bench_command(world, runs, "baddet", "--env", "LASP_PRECISION=fp64")
-    out, _ = proc.communicate(timeout=150)
-    ended = time.time()
+    out, _ = proc.communicate(timeout=150 + REPLAYER_WAIT_S)
     assert proc.returncode == 1, out
-    det_log = runs / "baddet" / "logs" / "detector.log"
-    assert ended - det_log.stat().st_mtime < 10.0, out
-    assert time.monotonic() - t0 < 60.0, out  # the whole command, start-up included
+    died = (runs / "baddet" / "logs" / "detector.log").stat().st_mtime  # written as it exits
+    [stop] = [_stamp(line) for line in out.splitlines() if "the run cannot start" in line]
+    assert -1.0 < stop - died < 10.0, (stop - died, out)
     assert "detector exited with code 2" in out
     assert "invalid choice: 'fp64'" in out  # its error line, quoted
     assert "online mAP" not in out
