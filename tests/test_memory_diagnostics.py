@@ -138,3 +138,17 @@ def test_the_report_counts_every_box_in_one_group(ds: Dataset, model: LASPDetect
     assert boxes == report["frames"] * model.cfg.traj_topk  # every decoded box, once
     text = format_diagnostics(report)
     assert "propagated" in text and "3-8 m/s" in text
+
+
+def test_proposals_are_suppressed_by_propagated_queries_unless_those_are_masked(
+        ds: Dataset) -> None:
+    torch.manual_seed(0)
+    cfg = tiny_config(num_proposals=6, proposal_suppress_m=500.0, proposal_suppress_score=0.0)
+    model = LASPDetector(cfg).eval()
+    frames = ds.scenes[0].frames[:6:3]
+    proposals = slice(cfg.num_queries, cfg.num_current)
+    first, second = _stream(model, frames)
+    assert first.query_valid[0, proposals].all()  # no memory yet: nothing owns an object
+    assert not second.query_valid[0, proposals].any()  # every proposal within 500 m of one
+    _, masked = _stream(model, frames, frozenset({"propagated"}))
+    assert masked.query_valid[0, proposals].all()

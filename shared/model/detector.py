@@ -161,7 +161,9 @@ class LASPDetector(nn.Module):
             embs, poss, refs = [emb_dn, *embs], [pos_dn, *poss], [dn.ref_norm, *refs]
         query, pos, ref = torch.cat(embs, 1), torch.cat(poss, 1), torch.cat(refs, 1)
         current_valid = usable.new_ones(b, cfg.num_current)
-        if self.proposals is not None and cfg.proposal_suppress_m > 0:
+        # no propagated query owns an object while they are masked out (--ablate propagated)
+        if (self.proposals is not None and cfg.proposal_suppress_m > 0
+                and "propagated" not in self.ablate):
             owner = usable[:, :p] & (memory.score[:, :p] >= cfg.proposal_suppress_score)
             current_valid[:, cfg.num_queries:] = ~suppressed_proposals(
                 ref_new[:, cfg.num_queries:], anchor_m[:, :p], owner, cfg.pc_range,
