@@ -13,6 +13,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -27,6 +28,7 @@ from helpers.zenoh import wait_for
 
 from lasp.experiment.launcher import BenchResult
 from lasp.shared.scoring.ledger import detection_ledger
+from lasp.shared.settings import SETTINGS
 
 pytestmark = pytest.mark.slow
 
@@ -126,20 +128,29 @@ def test_a_stopped_detector_is_an_outage(world: Path, tmp_path: Path) -> None:
     assert report["outcome"]["status"] == "partial"
 
 
+UPSTREAM_S = float(SETTINGS["LASP_UPSTREAM_TIMEOUT"].default)  # 5 s
+ENDING = re.compile(r"the replayer has been gone (\d+\.\d) s without its end of stream: ending")
+
+
 def test_without_the_replayer_every_service_ends_by_itself(world: Path, tmp_path: Path) -> None:
     th, box, _ = start_bench(world, tmp_path, "norep")
     pids = _playing(tmp_path, "norep")
-    t_kill = time.monotonic()
     os.kill(pids["replayer"], signal.SIGKILL)
     others = {k: v for k, v in pids.items() if k not in ("replayer", "router", "inputs")}
 
     def all_gone() -> bool:
         return all(not _running(p) for p in others.values())
 
-    assert wait_for(all_gone, 60), {k: _running(p) for k, p in others.items()}
-    ended_s = time.monotonic() - t_kill
+    # a hang guard only: how soon each one ended is read from its own log below
+    assert wait_for(all_gone, 120), {k: _running(p) for k, p in others.items()}
     result = _finish(th, box)
-    assert ended_s < 30, ended_s  # upstream timeout 5 s + drain + finish wait
+    # each ended by itself, for that reason, once the upstream timeout had run out: the
+    # node's own clock says how long after the token went (its loop looks every 0.2 s)
+    for name in others:
+        text = (result.run_dir / "logs" / f"{name}.log").read_text()
+        gone = [float(s) for s in ENDING.findall(text)]
+        assert gone, (name, text[-1500:])
+        assert UPSTREAM_S <= gone[0] < UPSTREAM_S + 5.0, (name, gone)
     report = result.report
     assert report is not None, result.error
     assert report["outcome"]["status"] == "partial"
