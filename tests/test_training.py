@@ -17,10 +17,10 @@ from helpers.world import make_world
 
 from lasp.shared.data.reader import Dataset
 from lasp.shared.geometry import invert_pose
-from lasp.shared.model import ModelConfig, tiny_config
+from lasp.shared.model import tiny_config
 from lasp.shared.training import ClipSampler, IntervalConfig, TrainConfig, TrainConfigError
 from lasp.shared.training.loop import lr_factor
-from lasp.shared.training.recipe import RecipeConfig, tiny_recipe
+from lasp.shared.training.recipe import RECIPE_FIELDS, RecipeConfig, tiny_recipe
 from lasp.shared.training.sampling import step_rng
 
 FRAME_MS = 1000.0 / 12
@@ -210,23 +210,95 @@ def _write(path: Path, doc: dict) -> Path:
     return path
 
 
-DEPLOY_CONFIGS = sorted((Path(__file__).resolve().parents[1] / "deploy" / "train").glob("*.json"))
+DEPLOY = Path(__file__).resolve().parents[1] / "deploy" / "train"
+DEPLOY_CONFIGS = sorted(DEPLOY.glob("*.json"))
+# every deploy/train config as TrainConfig.load resolves it (to_json), recorded from the
+# full flat files before they were rewritten to extend their predecessors
+RECORDED = Path(__file__).resolve().parent / "data" / "train_configs.json"
+
+
+def record_deploy_configs() -> None:
+    """Record the resolved deploy/train configs again, after a change made on purpose:
+    `.venv/bin/python tests/test_training.py`."""
+    docs = {p.name: json.loads(TrainConfig.load(p).to_json()) for p in DEPLOY_CONFIGS}
+    lines = [f" {json.dumps(k)}: {json.dumps(v, sort_keys=True)}" for k, v in docs.items()]
+    RECORDED.write_text("{\n" + ",\n".join(lines) + "\n}\n")
+
+
+def test_the_recorded_deploy_configs_are_those_of_deploy_train() -> None:
+    assert sorted(json.loads(RECORDED.read_text())) == [p.name for p in DEPLOY_CONFIGS]
 
 
 @pytest.mark.parametrize("path", DEPLOY_CONFIGS, ids=[p.name for p in DEPLOY_CONFIGS])
-def test_every_deploy_training_config_loads_with_its_recipe(path: Path, capsys) -> None:
-    doc = json.loads(path.read_text())
+def test_every_deploy_training_config_resolves_to_its_recorded_run(path: Path, capsys) -> None:
+    """Each config, its `extends` chain resolved, is the run recorded for it: rewriting a
+    stage to list only what differs from the one before changed no value. Each is written
+    in the split form (no recipe key inside `model`), and every key it writes wins."""
     cfg = TrainConfig.load(path)
-    model = doc["model"]
-    for key, value in model.items():  # every field kept, in the config that has it
-        part = cfg.recipe if hasattr(cfg.recipe, key) else cfg.model
-        assert json.loads(json.dumps(getattr(part, key))) == value, key
-    assert any(hasattr(cfg.recipe, k) for k in model)  # these are of the flat form
-    assert ModelConfig.split(model)[0] == cfg.model  # the network's keys alone build it
-    assert RecipeConfig.from_flat(model) == cfg.recipe
-    assert TrainConfig.from_json(cfg.to_json()) == cfg  # and the split form reads back
+    assert json.loads(cfg.to_json()) == json.loads(RECORDED.read_text())[path.name]
+    doc = json.loads(path.read_text())
+    assert not set(doc.get("model", {})) & RECIPE_FIELDS
+    resolved = json.loads(cfg.to_json())
+    for key, value in doc.items():
+        if key in ("model", "recipe", "intervals"):
+            assert {k: resolved[key][k] for k in value} == value, key
+        elif key != "extends":
+            assert resolved[key] == value, key
+    assert TrainConfig.from_json(cfg.to_json()) == cfg  # the resolved form reads back
     out = capsys.readouterr()
     assert not out.out and not out.err  # silently
+
+
+def test_extends_lays_a_config_over_its_parent(tmp_path: Path) -> None:
+    """A child lists what differs: `model`, `recipe` and `intervals` merge key by key (the
+    flat parent's recipe keys may be overridden in either place), other keys replace;
+    the parent is found relative to the child's folder, JSON under YAML alike."""
+    base = {"steps": 7, "clip_len": 4, "seed": 3,
+            "model": tiny_config(temporal="mln", extra={"a": 1, "b": 2}).to_dict()
+            | {"loss_traj": 0.5, "dn_groups": 2},  # flat: recipe keys among the model's
+            "intervals": {"latency_ms": 250.0, "sigma": 0.1}}
+    _write(tmp_path / "base.json", base)
+    (tmp_path / "sub").mkdir()
+    _write(tmp_path / "sub" / "child.json",
+           {"extends": "../base.json", "steps": 9,
+            "model": {"temporal": "ode", "extra": {"b": 3}, "dn_groups": 1},
+            "recipe": {"loss_traj": 0.7}, "intervals": {"sigma": 0.2}})
+    (tmp_path / "sub" / "grandchild.yaml").write_text(
+        "extends: child.json\nseed: 4\nrecipe: {forecast: true}\n")
+    expected = TrainConfig(model=tiny_config(temporal="ode", extra={"a": 1, "b": 3}),
+                           recipe=RecipeConfig(loss_traj=0.7, dn_groups=1),
+                           steps=9, clip_len=4, seed=3,
+                           intervals=IntervalConfig(latency_ms=250.0, sigma=0.2))
+    assert TrainConfig.load(tmp_path / "sub" / "child.json") == expected
+    assert TrainConfig.load(tmp_path / "sub" / "grandchild.yaml") == replace(
+        expected, seed=4, recipe=replace(expected.recipe, forecast=True))
+    assert TrainConfig.load(tmp_path / "base.json").steps == 7  # the parent is untouched
+    assert "extends" not in json.loads(expected.to_json())  # a run records the resolved form
+
+
+@pytest.mark.parametrize(("files", "match"), [
+    ({"a.json": {"extends": "b.json"}, "b.json": {"extends": "a.json"}},
+     r"b.json: extends a.json: a cycle \(a.json -> b.json -> a.json\)"),
+    ({"a.json": {"extends": "a.json"}}, r"extends a.json: a cycle \(a.json -> a.json\)"),
+    ({"a.json": {"extends": "b.json"}, "b.json": {"extends": "c.json", "steps": 2},
+      "c.json": {"extends": "b.json"}}, r"c.json: extends b.json: a cycle"),
+    ({"a.json": {"extends": "missing.json", "steps": 2}}, r"extends missing.json: no such file"),
+    ({"a.json": {"extends": 3}}, "extends must be a file name"),
+    ({"a.json": {"extends": "b.json"}, "b.json": {"stepz": 2}}, "stepz"),
+    ({"a.json": {"extends": "b.json", "model": {"loss_traj": 1.0},
+                 "recipe": {"loss_traj": 2.0}}, "b.json": {}}, "both"),
+])
+def test_an_extends_cycle_or_a_missing_parent_is_a_clear_error(tmp_path: Path, files: dict,
+                                                               match: str) -> None:
+    for name, doc in files.items():
+        _write(tmp_path / name, doc)
+    with pytest.raises(TrainConfigError, match=match):
+        TrainConfig.load(tmp_path / "a.json")
+
+
+def test_extends_needs_a_file() -> None:
+    with pytest.raises(TrainConfigError, match=r"TrainConfig\.load"):
+        TrainConfig.from_dict({"extends": "lasp_small.json", "steps": 3})
 
 
 def test_class_balance_weights_rare_classes_up_and_keeps_the_mean_box_weight(root: Path
@@ -610,3 +682,7 @@ def test_a_forecasting_target_is_the_box_at_t_plus_tau(root: Path) -> None:
         now = ds.ground_truth(frame).boxes
         moved = np.linalg.norm(centre[:, None, :2] - now.center[None, :, :2], axis=-1).min(1)
         assert moved.max() > 0.5  # something moved over tau: the target is not frame t's box
+
+
+if __name__ == "__main__":
+    record_deploy_configs()

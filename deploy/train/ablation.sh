@@ -17,8 +17,9 @@ for seed in $seeds; do
     if [ ! -f "$out/model.pt" ]; then
       python - "$prefix" "$t" "$seed" <<'PY'
 import json, sys
+from lasp.shared.training.config import read_document  # its `extends` chain resolved
 prefix, t, seed = sys.argv[1], sys.argv[2], int(sys.argv[3])
-c = json.load(open(f"deploy/train/{prefix}_{t}.json"))
+c = read_document(f"deploy/train/{prefix}_{t}.json")
 c["seed"] = seed
 json.dump(c, open(f"/tmp/{prefix}_{t}_s{seed}.json", "w"))
 PY

@@ -41,7 +41,8 @@ lasp data synth --out "$work/train" --seed 12 --scenes "${LASP_GPU_SCENES:-64}" 
 config="$work/train_config.json"
 "$py" - "$repo/deploy/train/${LASP_GPU_CONFIG:-lasp_small_gpu.json}" "$config" <<'PY'
 import json, os, sys
-cfg = json.load(open(sys.argv[1]))
+from lasp.shared.training.config import read_document  # its `extends` chain resolved
+cfg = read_document(sys.argv[1])
 for env, key, cast in (("LASP_GPU_STEPS", "steps", int), ("LASP_GPU_BATCH", "batch_size", int),
                        ("LASP_GPU_BUDGET_S", "time_budget_s", float)):
     if os.environ.get(env):

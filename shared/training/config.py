@@ -7,6 +7,10 @@ denoising, targets: a RecipeConfig dict) inline as `recipe`. Configs written bef
 the split keep the recipe's keys inside `model` (so do their ModelConfig files):
 they move to the recipe, silently; a key given in both places is an error.
 Unknown keys are an error, so a typo never silently trains the default.
+
+A config may extend another and list only what differs (`"extends": "other.json"`,
+relative to its own folder): `read_document` resolves the chain, merging `model`,
+`recipe` and `intervals` key by key; a cycle or a missing parent is an error.
 """
 
 from __future__ import annotations
@@ -19,12 +23,18 @@ from typing import Any
 from ..config_fields import unknown_fields
 from ..model.config import ModelConfig
 from ..model.precision import PRECISIONS
-from .recipe import RecipeConfig, split_config
+from .recipe import RECIPE_FIELDS, RecipeConfig, split_config
 from .sampling import IntervalConfig
 
 
 class TrainConfigError(ValueError):
     """A training config that cannot be read or holds bad values."""
+
+
+EXTENDS = "extends"
+# the mappings a child config merges into its parent's key by key (deeply); any other key
+# it gives replaces the parent's value whole
+MERGED = ("model", "recipe", "intervals")
 
 
 @dataclass
@@ -117,6 +127,9 @@ class TrainConfig:
         """
         if not isinstance(data, dict):
             raise TrainConfigError("a training config must be a mapping")
+        if EXTENDS in data:
+            raise TrainConfigError(f"{EXTENDS} names a file: read the config with "
+                                   "TrainConfig.load (or read_document)")
         unknown = unknown_fields(cls, data)
         if unknown:
             raise TrainConfigError(f"unknown training config keys: {unknown}")
@@ -144,20 +157,9 @@ class TrainConfig:
 
     @classmethod
     def load(cls, path: str | Path) -> TrainConfig:
+        """The config a file describes, its `extends` chain resolved (`read_document`)."""
         path = Path(path)
-        try:
-            text = path.read_text()
-        except OSError as exc:
-            raise TrainConfigError(f"{path}: {exc.strerror}") from None
-        try:
-            if path.suffix.lower() in (".yaml", ".yml"):
-                import yaml
-
-                data = yaml.safe_load(text) or {}
-            else:
-                data = json.loads(text)
-        except Exception as exc:  # JSON and YAML parse errors, one line either way
-            raise TrainConfigError(f"{path}: cannot parse: {str(exc).splitlines()[0]}") from None
+        data = read_document(path)  # its errors name the file they are about
         try:
             return cls.from_dict(data, base=path.parent)
         except TrainConfigError as exc:
@@ -165,3 +167,95 @@ class TrainConfig:
 
     def save(self, path: str | Path) -> None:
         Path(path).write_text(self.to_json() + "\n")
+
+
+def read_document(path: str | Path) -> dict[str, Any]:
+    """The mapping a config file describes, its `extends` chain resolved.
+
+    `"extends": "other.json"` (relative to the file's own folder; JSON or YAML) takes
+    that config and lays this file's keys over it: `model`, `recipe` and `intervals`
+    are merged key by key (deeply, so `model.extra` too), every other key replaces the
+    parent's. To go back to a default, give it. A string `model` (a ModelConfig file,
+    relative to the file that names it) is read in, and recipe keys written inside
+    `model` (the flat form of before the split) join `recipe` file by file, so a child
+    may override a flat parent's recipe key in either place. A cycle or a missing
+    parent is a TrainConfigError.
+    """
+    return _resolve(Path(path), ())
+
+
+def _parse(path: Path) -> Any:
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise TrainConfigError(f"{path}: {exc.strerror}") from None
+    try:
+        if path.suffix.lower() in (".yaml", ".yml"):
+            import yaml
+
+            return yaml.safe_load(text) or {}
+        return json.loads(text)
+    except Exception as exc:  # JSON and YAML parse errors, one line either way
+        raise TrainConfigError(f"{path}: cannot parse: {str(exc).splitlines()[0]}") from None
+
+
+def _resolve(path: Path, chain: tuple[Path, ...]) -> dict[str, Any]:
+    """`path`'s mapping over its parents'; `chain` holds the files that extend it."""
+    data = _parse(path)
+    if not isinstance(data, dict):
+        raise TrainConfigError(f"{path}: a training config must be a mapping")
+    doc = _split_form(dict(data), path)
+    parent = doc.pop(EXTENDS, None)
+    if parent is None:
+        return doc
+    if not isinstance(parent, str) or not parent:
+        raise TrainConfigError(f"{path}: extends must be a file name, not {parent!r}")
+    source = path.parent / parent
+    if not source.is_file():
+        raise TrainConfigError(f"{path}: extends {parent}: no such file {source}")
+    chain = (*chain, path.resolve())
+    if source.resolve() in chain:
+        loop = chain[chain.index(source.resolve()):]
+        names = " -> ".join(p.name for p in (*loop, source))
+        raise TrainConfigError(f"{path}: extends {parent}: a cycle ({names})")
+    return _merge(_resolve(source, chain), doc)
+
+
+def _split_form(doc: dict[str, Any], path: Path) -> dict[str, Any]:
+    """One file's mapping with a string `model` read in and its recipe keys moved out."""
+    model = doc.get("model")
+    if isinstance(model, str):
+        source = Path(model) if Path(model).is_absolute() else path.parent / model
+        model = _parse(source)
+        if not isinstance(model, dict):
+            raise TrainConfigError(f"{source}: a model config must be a mapping")
+        doc["model"] = model
+    if isinstance(model, dict):
+        recipe = doc.get("recipe", {})
+        flat = {k: v for k, v in model.items() if k in RECIPE_FIELDS}
+        if flat and isinstance(recipe, dict):
+            twice = sorted(set(flat) & set(recipe))
+            if twice:
+                raise TrainConfigError(f"{path}: recipe fields given both in the model config "
+                                       f"and the recipe: {twice}")
+            doc["model"] = {k: v for k, v in model.items() if k not in RECIPE_FIELDS}
+            doc["recipe"] = flat | recipe
+    return doc
+
+
+def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for key, value in over.items():
+        if key in MERGED and isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = _deep(out[key], value)
+        else:
+            out[key] = value
+    return out
+
+
+def _deep(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for key, value in over.items():
+        out[key] = (_deep(out[key], value) if isinstance(value, dict)
+                    and isinstance(out.get(key), dict) else value)
+    return out
