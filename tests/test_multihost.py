@@ -35,6 +35,7 @@ from lasp.experiment.netns import (
 pytestmark = pytest.mark.slow
 
 RATE_MBIT = 8.0
+OFFSET = re.compile(r"clock offset to the replayer (-?\d+) us \(delay (\d+) us\)")
 FRAMES = 72  # the val scene: 6 s at 12 Hz
 
 
@@ -166,7 +167,9 @@ def test_detector_on_its_own_host_behind_a_rate_limited_link(
         f"{free.report['methods']['zero-hold']['detection_age_ms']['p50']:.0f} / "
         f"{slow.report['methods']['zero-hold']['detection_age_ms']['p50']:.0f} ms"
     )
-    assert f50 < 20.0
+    # the free link costs a frame far less than the shaped link's wire time alone (a
+    # figure of the run, not of the host: load delays both runs' receivers alike)
+    assert f50 < 0.5 * wire_ms
     assert s50 > f50 + 0.5 * wire_ms
     assert s50 > 0.5 * wire_ms
     # the link delay shows downstream too: answers are built from older frames
@@ -174,14 +177,14 @@ def test_detector_on_its_own_host_behind_a_rate_limited_link(
         slow.report["methods"]["zero-hold"]["detection_age_ms"]["p50"]
         > free.report["methods"]["zero-hold"]["detection_age_ms"]["p50"]
     )
-    # the clock probe crossed the namespaces: the worker's offset is recorded, and it is
-    # small, since both hosts read one kernel clock (the slack is the probe's own delay)
-    for w in (fw, sw):
-        assert w["clock_offset_us"] is not None
-    assert abs(fw["clock_offset_us"]) < 5_000
-    assert abs(sw["clock_offset_us"]) < 5_000 + wire_ms * 1e3 / 2
-    log = (free.run_dir / "logs" / "detector.log").read_text()
-    assert "clock offset to the replayer" in log
+    # the clock probe crossed the namespaces: the worker's offset is recorded, and since
+    # both hosts read one kernel clock it is only the probe's asymmetry, at most half its
+    # round trip (the delay the detector logged with it), whatever the host's load
+    for run, w in ((free, fw), (slow, sw)):
+        log = (run.run_dir / "logs" / "detector.log").read_text()
+        probes = {int(o): int(d) for o, d in OFFSET.findall(log)}
+        assert w["clock_offset_us"] in probes, (w["clock_offset_us"], probes)
+        assert abs(w["clock_offset_us"]) <= probes[w["clock_offset_us"]] / 2 + 100
 
 
 def test_netem_delay_between_hosts(
