@@ -556,6 +556,25 @@ def test_eval_reports_detection_and_trajectory_metrics(root: Path, trained: Path
         for k in ("mAP", "NDS", "mATE", "minADE", "minFDE"):
             assert k in e
         assert 0.0 <= e["mAP"] <= 1.0 and e["samples"] == e["frames"]
+    # minADE / minFDE for value: every frame's predictions scored again, by hand
+    from helpers.trajectories import min_ade_fde_by_hand
+
+    from lasp.shared.model import load_checkpoint
+    from lasp.shared.scoring.ground_truth import GroundTruthCache
+    from lasp.shared.training.evaluate import predict_scene
+
+    model, _ = load_checkpoint(str(trained / "model.pt"))
+    model.eval()
+    val, times = Dataset(root, split="val"), np.asarray(model.cfg.traj_times, np.float64)
+    cache, pairs = GroundTruthCache(val), []
+    for scene in val.scenes:
+        for f, pred in zip(scene.frames, predict_scene(model, scene.frames, 0.0), strict=True):
+            pairs.append((cache.with_future(f.scene_token, f.timestamp, times), pred))
+    ade, fde, n = min_ade_fde_by_hand(*zip(*[(g, p) for g, p in pairs if g is not None],
+                                           strict=True))
+    assert regular["trajectory"]["count"] == n > 0
+    assert regular["minADE"] == pytest.approx(ade, rel=1e-4)
+    assert regular["minFDE"] == pytest.approx(fde, rel=1e-4)
 
 
 @pytest.mark.slow
