@@ -63,6 +63,21 @@ def _rounded_lognormal_pmf(median_ms: float, sigma: float, ks: np.ndarray) -> np
                      for k in ks])
 
 
+def _profile_gap_pmf(prof, top: int) -> np.ndarray:
+    """P(gap = k) for k = 1..top, by hand from what the profile file declares: a lognormal
+    latency (median, sigma) clipped to [min_ms, max_ms], rounded to whole sweeps, clipped
+    to [1, top] sweeps."""
+    def below(x: float) -> float:  # P(clipped latency < x)
+        if x <= prof.min_ms:
+            return 0.0
+        if x > prof.max_ms:
+            return 1.0
+        return 0.5 * (1 + math.erf(math.log(x / prof.median_ms) / (prof.sigma * math.sqrt(2))))
+
+    at_most = [below((k + 0.5) * FRAME_MS) for k in range(1, top)] + [1.0]
+    return np.diff(np.r_[0.0, at_most])
+
+
 def test_gaps_follow_the_configured_latency_distribution() -> None:
     iv = IntervalConfig(latency_ms=250.0, sigma=0.25, max_gap=20)
     gaps = iv.draw_gaps(np.random.default_rng(0), 40_000, FRAME_MS)
@@ -83,8 +98,8 @@ def test_profile_intervals_are_drawn_from_the_profile() -> None:
     prof = load_profile("orin")
     gaps = IntervalConfig(profile="orin", max_gap=10).draw_gaps(np.random.default_rng(0), 5000,
                                                                 FRAME_MS)
-    lat = prof.sample_ms(np.random.default_rng(0), 5000)
-    assert np.array_equal(gaps, np.clip(np.rint(lat / FRAME_MS), 1, 10).astype(int))
+    freq = np.array([(gaps == k).mean() for k in range(1, 11)])
+    assert np.allclose(freq, _profile_gap_pmf(prof, 10), atol=0.02)  # 5000 draws: ~3 sd
 
 
 def test_profile_intervals_without_max_gap_reach_the_profiles_slowest_frame() -> None:
@@ -98,8 +113,8 @@ def test_profile_intervals_without_max_gap_reach_the_profiles_slowest_frame() ->
     gaps = iv.draw_gaps(np.random.default_rng(0), 20_000, FRAME_MS)
     assert np.median(gaps) == round(prof.median_ms / FRAME_MS)
     assert gaps.max() > 6  # what the old max_gap cut off
-    lat = prof.sample_ms(np.random.default_rng(0), 20_000)
-    assert np.array_equal(gaps, np.clip(np.rint(lat / FRAME_MS), 1, 13).astype(int))
+    freq = np.array([(gaps == k).mean() for k in range(1, 14)])
+    assert np.allclose(freq, _profile_gap_pmf(prof, 13), atol=0.01)  # 20 000 draws: ~3 sd
     no_profile = IntervalConfig(latency_ms=250.0, sigma=0.2, max_gap=None)
     assert no_profile.longest_gap(FRAME_MS) == round(250.0 * math.exp(0.6) / FRAME_MS)
     with pytest.raises(ValueError, match="min_gap <= max_gap"):
