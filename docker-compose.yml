@@ -89,7 +89,7 @@ services:
     environment:
       <<: *lasp-env
       LASP_CPUS: ${LASP_CPUS:-1.0}  # the share it must find itself under (else it refuses)
-    # The CPU share as a CFS quota with a short period (DESIGN §7): `cpus:` would take the
+    # The CPU share as a CFS quota with a short period (docs/architecture.md#3-processes): `cpus:` would take the
     # kernel's 100 ms period, and a spent quota would freeze the whole container (its
     # receiving threads too) for up to half of it. Literal numbers, 1 CPU (compose v1 and v2
     # read an interpolated quota differently); another share: `lasp compose cpus 0.5`
