@@ -31,6 +31,8 @@ def test_gpu_script_trains_two_steps_without_the_optional_packages(tmp_path: Pat
         "PYTHON": sys.executable, "PYTHONPATH": str(block), "TMPDIR": str(tmp_path),
         "LASP_GPU_SCENES": "1", "LASP_GPU_DURATION": "4", "LASP_GPU_STEPS": "2",
         "LASP_GPU_BATCH": "1",
+        # the config's bf16 autocast is emulated, 9x slower, on a CPU without bf16 units
+        "LASP_GPU_PRECISION": "fp32",
     }
     out = tmp_path / "out"
     run = subprocess.run(["bash", str(REPO / "deploy/train/gpu.sh"), str(out)], env=env,
@@ -42,6 +44,7 @@ def test_gpu_script_trains_two_steps_without_the_optional_packages(tmp_path: Pat
     assert all(len(r["gaps"]) == 1 for r in log)  # batch 1, as asked
     config = json.loads((out / "train_config.json").read_text())
     assert config["device"] == "auto" and config["steps"] == 2
+    assert config["precision"] == "fp32"
     payload = torch.load(out / "model.pt", weights_only=True)
     assert payload["extra"]["step"] == 2
     assert all(v.dtype != torch.float32 for v in payload["state_dict"].values()

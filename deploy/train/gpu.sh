@@ -9,9 +9,10 @@
 # ~10 minutes of device time with the defaults; the knobs are environment variables:
 #   LASP_GPU_SCENES (64)  LASP_GPU_DURATION (20 s)  LASP_GPU_CONFIG (lasp_small_gpu.json)
 #   LASP_GPU_STEPS (the config's)  LASP_GPU_BATCH (the config's)  LASP_GPU_BUDGET_S (the config's)
-#   LASP_GPU_INIT (deploy/models/lasp_small.pt)  PYTHON (python3)
+#   LASP_GPU_INIT (deploy/models/lasp_small.pt)  LASP_GPU_PRECISION (the config's: bf16)
+#   PYTHON (python3)
 set -euo pipefail
-[ $# -eq 1 ] || { sed -n '2,12p' "$0" >&2; exit 2; }
+[ $# -eq 1 ] || { sed -n '2,13p' "$0" >&2; exit 2; }
 repo=$(cd "$(dirname "$0")/../.." && pwd)
 out=$(mkdir -p "$1" && cd "$1" && pwd)
 py=${PYTHON:-python3}
@@ -44,7 +45,8 @@ import json, os, sys
 from lasp.shared.training.config import read_document  # its `extends` chain resolved
 cfg = read_document(sys.argv[1])
 for env, key, cast in (("LASP_GPU_STEPS", "steps", int), ("LASP_GPU_BATCH", "batch_size", int),
-                       ("LASP_GPU_BUDGET_S", "time_budget_s", float)):
+                       ("LASP_GPU_BUDGET_S", "time_budget_s", float),
+                       ("LASP_GPU_PRECISION", "precision", str)):
     if os.environ.get(env):
         cfg[key] = cast(os.environ[env])
 cfg["threads"] = min(cfg.get("threads", 8), os.cpu_count() or 1)
