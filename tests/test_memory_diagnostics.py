@@ -16,7 +16,6 @@ from lasp.shared.model import LASPDetector, make_batch, tiny_config
 from lasp.shared.model.decode import ranked_queries
 from lasp.shared.model.memory import MemoryQueue
 from lasp.shared.training.diagnostics import (
-    _Frame,
     anchor_errors,
     format_diagnostics,
     memory_diagnostics,
@@ -116,7 +115,7 @@ def _entry_memory(model: LASPDetector, frame, gt, k: int, velocity_scale: float)
 def test_the_anchor_check_measures_displacement_against_the_ground_truth(
         ds: Dataset, model: LASPDetector) -> None:
     a, b, ga, gb, k = _moving_object(ds)
-    past = {a.timestamp: _Frame(ga)}
+    past = {a.timestamp: ga}
     true_velocity = anchor_errors(model, _entry_memory(model, a, ga, k, 1.0), b.timestamp,
                                   b.ego_to_global, past, gb, 0.3, 2.0)
     standing = anchor_errors(model, _entry_memory(model, a, ga, k, 0.0), b.timestamp,

@@ -15,9 +15,6 @@ Streams a checkpoint over a dataset as `evaluate` does (same schedules). Per fra
 
 from __future__ import annotations
 
-from collections import defaultdict
-from dataclasses import dataclass
-
 import numpy as np
 import torch
 
@@ -62,15 +59,8 @@ def match_true_positives(centres: np.ndarray, labels: np.ndarray, gt: GroundTrut
     return hit
 
 
-@dataclass
-class _Frame:
-    """What the diagnostics keep of a past frame: its GT, in global coordinates."""
-
-    gt: GroundTruth
-
-
 def anchor_errors(model: LASPDetector, memory: MemoryQueue, now_us: int, now_pose: np.ndarray,
-                  past: dict[int, _Frame], gt_now: GroundTruth, score_floor: float,
+                  past: dict[int, GroundTruth], gt_now: GroundTruth, score_floor: float,
                   match_m: float) -> list[tuple[float, float, float]]:
     """(GT speed, |true displacement|, |anchor - true displacement|, |true|·(anchor cover))
     for each propagated entry tied to an object annotated then and now."""
@@ -94,15 +84,15 @@ def anchor_errors(model: LASPDetector, memory: MemoryQueue, now_us: int, now_pos
             continue
         pose_then = memory.ego_pose[0, e].numpy()
         centre = pose_then[:3, :3] @ memory.ref[0, e].double().numpy() + pose_then[:3, 3]
-        d = np.linalg.norm(then.gt.boxes.center[:, :2] - centre[:2], axis=1)
+        d = np.linalg.norm(then.boxes.center[:, :2] - centre[:2], axis=1)
         if not len(d) or d.min() > match_m:
             continue
-        inst = int(then.gt.instance[int(np.argmin(d))])
+        inst = int(then.instance[int(np.argmin(d))])
         k_now = now_by_instance.get(inst)
         if k_now is None:
             continue
-        k_then = int(np.flatnonzero(then.gt.instance == inst)[0])
-        true_g = gt_now.boxes.center[k_now] - then.gt.boxes.center[k_then]
+        k_then = int(np.flatnonzero(then.instance == inst)[0])
+        true_g = gt_now.boxes.center[k_now] - then.boxes.center[k_then]
         true = (inv_now[:3, :3] @ true_g)[:2]
         speed = float(np.linalg.norm(gt_now.boxes.velocity[k_now]))
         norm = float(np.linalg.norm(true))
@@ -123,7 +113,7 @@ def memory_diagnostics(model: LASPDetector, ds: Dataset, spec: IntervalSpec, see
     frames = 0
     for scene in ds.scenes:
         memory = None
-        past: dict[int, _Frame] = {}
+        past: dict[int, GroundTruth] = {}
         for frame in spec.schedule(scene.frames, frame_ms, rng):
             gt = ds.ground_truth(frame)
             batch = make_batch([frame], model.cfg)
@@ -131,7 +121,7 @@ def memory_diagnostics(model: LASPDetector, ds: Dataset, spec: IntervalSpec, see
                 anchors += anchor_errors(model, memory, frame.timestamp, frame.ego_to_global,
                                          past, gt, score_floor, match_m)
             out, memory = model.step(batch, memory)
-            past[frame.timestamp] = _Frame(gt)
+            past[frame.timestamp] = gt
             rows = ranked_queries(out, 0, score_floor)
             group = query_groups(model, rows)
             code = out.code[-1, 0, rows].float()
@@ -180,7 +170,7 @@ def format_diagnostics(report: dict) -> str:
     lines += ["propagated anchors against the true displacement (medians):",
               f"  {'GT speed':<12}{'entries':>8}{'true m':>8}{'error m':>9}{'held m':>8}"
               f"{'covered':>9}"]
-    cells = defaultdict(str)
+    cells: dict[str, str] = {}
     for label, r in report["anchors_by_speed"].items():
         for k in ("true_disp_m", "anchor_error_m", "held_error_m", "covered_fraction"):
             cells[k] = "-" if r[k] is None else f"{r[k]:.2f}"
