@@ -1,0 +1,99 @@
+"""The command line of every service and of `lasp bench`, pinned.
+
+tests/data/service_options.json was recorded from the parsers as they were before the
+options became declarations in shared/settings.py (issue 30 item 1): every flag, its
+parsed default, type, choices and action, and which `LASP_*` variable moves which
+default. Compose files, manifests and users' scripts call these flags; a refactor of
+how they are declared must not change one of them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from lasp.commands import bench
+from lasp.commands.serve import SERVICES, service_parser
+from lasp.shared.settings import SETTINGS
+
+PINS = json.loads((Path(__file__).parent / "data" / "service_options.json").read_text())
+
+# one valid value per variable of the table, each unlike its default
+VALUES = {
+    "LASP_RUN": "r9", "LASP_METRICS_PORT": "9101", "LASP_METRICS_ADDR": "127.0.0.2",
+    "LASP_LOG_LEVEL": "DEBUG", "LASP_UPSTREAM_TIMEOUT": "7", "LASP_DATA": "/d",
+    "LASP_SPLIT": "val", "LASP_RATE": "0.5", "LASP_WAIT_FOR": "a,b",
+    "LASP_REPLAYER_NICE": "3", "LASP_REPLAYER_RT_PRIORITY": "4", "LASP_OUT": "/o",
+    "LASP_GRACE_MS": "70", "LASP_LIVE_EVERY": "2", "LASP_DETECTOR_LABEL": "lab",
+    "LASP_METHOD": "kalman", "LASP_WORKER": "w7", "LASP_DETECTOR": "replay",
+    "LASP_RESULTS": "/r.json", "LASP_CHECKPOINT": "/c.pt", "LASP_CPUS": "0.5",
+    "LASP_PROFILE": "none", "LASP_THREADS": "3", "LASP_CFS_PERIOD_US": "20000",
+    "LASP_PRECISION": "bf16", "LASP_PIN_COMPUTE": "0", "LASP_ISOLATION": "thread",
+}
+
+
+@pytest.fixture(autouse=True)
+def _no_lasp_environment(monkeypatch: pytest.MonkeyPatch) -> None:
+    import os
+
+    for key in list(os.environ):
+        if key.startswith("LASP_"):
+            monkeypatch.delenv(key)
+
+
+def _parser(name: str) -> argparse.ArgumentParser:
+    if name == "bench":
+        sub = argparse.ArgumentParser().add_subparsers()
+        bench.register(sub)
+        return sub.choices["bench"]
+    return service_parser(name)[0]
+
+
+def _parsed(name: str) -> dict[str, Any]:
+    ns = vars(_parser(name).parse_args([]))
+    return {k: v for k, v in ns.items() if k != "func"}
+
+
+def _options(name: str) -> dict[str, dict[str, Any]]:
+    parsed = _parsed(name)
+    out = {}
+    for a in _parser(name)._actions:
+        if isinstance(a, argparse._HelpAction):
+            continue
+        out[a.dest] = {
+            "flags": list(a.option_strings), "default": parsed.get(a.dest, a.default),
+            "type": getattr(a.type, "__name__", None) if a.type else None,
+            "choices": list(a.choices) if a.choices else None,
+            "action": type(a).__name__, "nargs": a.nargs}
+    return out
+
+
+NAMES = [*SERVICES, "bench"]
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_every_flag_default_type_and_choice_is_as_recorded(name: str) -> None:
+    have, want = _options(name), PINS[name]["options"]
+    assert sorted(have) == sorted(want)
+    for dest in want:
+        assert have[dest] == want[dest], dest
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_each_variable_moves_the_defaults_it_moved(name: str,
+                                                   monkeypatch: pytest.MonkeyPatch) -> None:
+    assert set(VALUES) == set(SETTINGS)  # a new variable needs a value here
+    base = _parsed(name)
+    moved: dict[str, dict[str, Any]] = {}
+    for env, value in VALUES.items():
+        with monkeypatch.context() as m:
+            m.setenv(env, value)
+            now = _parsed(name)
+        changed = {k: v for k, v in now.items() if v != base[k]}
+        if changed:
+            moved[env] = changed
+    assert moved == PINS[name]["env"]
