@@ -20,7 +20,7 @@ import time
 
 import numpy as np
 
-from lasp.experiment.records import bound, write_bench_record
+from lasp.results.records import bound, write_bench_record
 from lasp.shared.boxes import Boxes
 from lasp.shared.classes import DETECTION_CLASSES
 from lasp.shared.compensation import available_methods, make_compensator

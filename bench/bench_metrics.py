@@ -31,7 +31,7 @@ sys.path.insert(0, str(REPO / "tests"))
 from helpers.devkit import devkit_python, run_devkit_detection  # noqa: E402
 from helpers.metrics_cases import random_case  # noqa: E402
 
-from lasp.experiment.records import bound, write_bench_record  # noqa: E402
+from lasp.results.records import bound, write_bench_record  # noqa: E402
 from lasp.shared.metrics import evaluate_detection  # noqa: E402
 from lasp.shared.metrics.results_io import load_results, write_results  # noqa: E402
 

@@ -24,7 +24,7 @@ from dataclasses import replace
 import numpy as np
 import torch
 
-from lasp.experiment.records import bound, write_bench_record
+from lasp.results.records import bound, write_bench_record
 from lasp.shared.model import FrameBatch, LASPDetector, ModelConfig
 from lasp.shared.training import TrainConfig, split_config
 

@@ -30,9 +30,9 @@ from typing import Any
 
 import numpy as np
 
-from lasp.experiment.launcher import BenchConfig, run_bench
+from lasp.launch.launcher import BenchConfig, run_bench
+from lasp.launch.ports import free_port
 from lasp.shared.messages import Detections, Frame, MessageError, decode
-from lasp.shared.ports import free_port
 from lasp.shared.scoring.latency import stats_ms
 from lasp.shared.scoring.records import parse_records
 from lasp.shared.scoring.runlog import read_log

@@ -30,12 +30,12 @@ import time
 
 import numpy as np
 
-from lasp.experiment.records import bound, write_bench_record
+from lasp.launch.ports import free_port
+from lasp.results.records import bound, write_bench_record
 from lasp.shared.boxes import Boxes
 from lasp.shared.bus import Bus, BusConfig
 from lasp.shared.clock import now_us
 from lasp.shared.messages import Detections, Tick, encode
-from lasp.shared.ports import free_port
 
 RUN = "bench-route"
 WARMUP = 10  # first ticks while the links settle

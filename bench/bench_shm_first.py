@@ -24,9 +24,9 @@ import time
 
 import numpy as np
 
-from lasp.experiment.records import write_bench_record
+from lasp.launch.ports import free_port
+from lasp.results.records import write_bench_record
 from lasp.shared.bus import Bus, BusConfig
-from lasp.shared.ports import free_port
 
 RUN = "bench-shm"
 

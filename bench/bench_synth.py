@@ -18,7 +18,7 @@ import time
 import cv2
 import numpy as np
 
-from lasp.experiment.records import write_bench_record
+from lasp.results.records import write_bench_record
 from lasp.shared.synth.generate import FPS, SynthConfig, generate
 from lasp.shared.synth.population import populate
 from lasp.shared.synth.render import ObjectModel, Renderer

@@ -77,7 +77,8 @@ from pathlib import Path
 
 import numpy as np
 
-from lasp.experiment.records import bound, write_bench_record
+from lasp.launch.ports import free_port
+from lasp.results.records import bound, write_bench_record
 from lasp.shared.bus import Bus, BusConfig
 from lasp.shared.clock import now_us
 from lasp.shared.compute.cpu_budget import DEFAULT_PERIOD_US, check_period
@@ -86,7 +87,6 @@ from lasp.shared.compute.process import ComputeProcess, compute_cpus, keep_off
 from lasp.shared.compute.thread import ComputeThread
 from lasp.shared.compute.throttle import limit_cpu
 from lasp.shared.messages import Tick
-from lasp.shared.ports import free_port
 
 RUN = "bench-throttle"
 SIZE = 384  # matmul side: ~0.1 GFLOP per op

@@ -30,7 +30,7 @@ from typing import NamedTuple
 import numpy as np
 import torch
 
-from lasp.experiment.records import bound, write_bench_record
+from lasp.results.records import bound, write_bench_record
 from lasp.shared.data.reader import Dataset
 from lasp.shared.model import LASPDetector
 from lasp.shared.training.config import TrainConfig
@@ -54,6 +54,7 @@ class Setting(NamedTuple):
     channels_last: bool
     model: dict
     frozen_bn: bool = False
+    compile_decoder: bool = False
 
 
 SETTINGS: dict[str, Setting] = {
@@ -75,6 +76,14 @@ SETTINGS: dict[str, Setting] = {
                                       frozen_bn=True),
     "bf16-traj100-fbn": Setting("bf16", True, {"traj_train_topk": 100}, frozen_bn=True),
     "fp32-traj100-fbn": Setting("fp32", True, {"traj_train_topk": 100}, frozen_bn=True),
+    # the stage-15 recipe (fp32 on CPUs without bf16 units) with one of item 8's speed-ups:
+    # one denoising group instead of 3, 2x2-pooled image tokens, the decoder compiled
+    "fp32-traj100-fbn-dn1": Setting("fp32", True, {"traj_train_topk": 100, "dn_groups": 1},
+                                    frozen_bn=True),
+    "fp32-traj100-fbn-pool2": Setting("fp32", True, {"traj_train_topk": 100, "token_pool": 2},
+                                      frozen_bn=True),
+    "fp32-traj100-fbn-compile": Setting("fp32", True, {"traj_train_topk": 100},
+                                        frozen_bn=True, compile_decoder=True),
 }
 
 
@@ -94,6 +103,9 @@ def build(cfg: TrainConfig, init: str | None, names: list[str]) -> dict[str, tup
         model.backbone.channels_last = setting.channels_last
         if setting.frozen_bn:
             model.backbone.freeze_batch_norm()
+        if setting.compile_decoder:
+            # dynamic: the query count changes with the proposals and denoising groups
+            model.decoder = torch.compile(model.decoder, dynamic=True)
         runs[name] = (model, LASPCriterion(model.cfg, recipe), make_optimizer(model, cfg),
                       setting.precision)
     return runs

@@ -58,12 +58,12 @@ import msgpack
 import numpy as np
 import zenoh
 
-from lasp.experiment.records import bound, write_bench_record
+from lasp.launch.ports import free_port
+from lasp.results.records import bound, write_bench_record
 from lasp.shared import messages as m
 from lasp.shared.bus import Bus, BusClosed, BusConfig
 from lasp.shared.clock import now_us, sleep_until
 from lasp.shared.messages import wire
-from lasp.shared.ports import free_port
 from lasp.shared.topics import Topics
 
 RUN = "bench"

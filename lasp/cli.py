@@ -12,7 +12,7 @@ import pkgutil
 import sys
 
 from . import commands
-from .experiment.orphans import die_with_launcher
+from .launch.orphans import die_with_launcher
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -27,7 +27,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    die_with_launcher()  # started by `lasp bench`: end with it (lasp/experiment/orphans.py)
+    die_with_launcher()  # started by `lasp bench`: end with it (lasp/launch/orphans.py)
     parser = build_parser()
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):

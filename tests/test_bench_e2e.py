@@ -18,7 +18,7 @@ from helpers.reports import assert_every_tick_answered
 from helpers.world import fixed_profile, make_world
 from helpers.zenoh import wait_for
 
-from lasp.experiment.launcher import BenchResult
+from lasp.launch.launcher import BenchResult
 
 pytestmark = pytest.mark.slow
 

@@ -15,8 +15,8 @@ from helpers.world import make_world
 from helpers.zenoh import free_port, wait_for
 
 from lasp.client import BoxesError, ClientFrame, DetectorClient, as_boxes
-from lasp.experiment.compose import REPO, ComposeError, load_compose, local_plan, without_detector
-from lasp.experiment.launcher import BenchConfig, BenchResult, run_bench
+from lasp.launch.compose import REPO, ComposeError, load_compose, local_plan, without_detector
+from lasp.launch.launcher import BenchConfig, BenchResult, run_bench
 from lasp.shared.boxes import Boxes
 from lasp.shared.data.reader import Dataset
 from lasp.shared.detectors.noisy_gt import NoisyGroundTruth

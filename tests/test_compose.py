@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from lasp.experiment.compose import REPO, ComposeError, interpolate, load_compose, local_plan
+from lasp.launch.compose import REPO, ComposeError, interpolate, load_compose, local_plan
 
 
 def test_interpolation_follows_compose_rules() -> None:

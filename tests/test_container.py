@@ -24,7 +24,7 @@ from helpers.reports import compensator_rows
 from helpers.world import make_world
 from helpers.zenoh import free_port
 
-from lasp.experiment.compose import REPO
+from lasp.launch.compose import REPO
 
 COMPOSE = REPO / "docker-compose.yml"
 METHODS = {"zero-hold", "constant-velocity", "kalman-held", "kalman", "trajectory"}

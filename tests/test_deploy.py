@@ -38,8 +38,8 @@ import yaml
 from helpers.world import make_world
 from helpers.zenoh import connect_config, free_port, wait_for
 
-from lasp.experiment.compose import REPO, load_compose
-from lasp.experiment.launcher import BenchConfig, BenchResult, run_bench
+from lasp.launch.compose import REPO, load_compose
+from lasp.launch.launcher import BenchConfig, BenchResult, run_bench
 
 COMPOSE = REPO / "docker-compose.yml"
 DEPLOY = REPO / "deploy"

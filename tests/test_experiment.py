@@ -12,9 +12,9 @@ import yaml
 from helpers.reports import compensator_rows
 from helpers.world import fixed_profile, make_world
 
-from lasp.experiment.compose import ComposeError, derive_compose
 from lasp.experiment.grid import GridError, load_grid, points
 from lasp.experiment.run import run_experiment
+from lasp.launch.compose import ComposeError, derive_compose
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -68,7 +68,7 @@ def test_bad_grids_are_refused_with_the_reason(tmp_path: Path, doc: dict, messag
 
 
 def test_link_shapes_become_tc_commands() -> None:
-    from lasp.experiment.netns import LinkShape
+    from lasp.launch.netns import LinkShape
 
     assert LinkShape().tc_commands("v") == []  # the bare veth
     assert LinkShape(rate_mbit=8).tc_commands("v") == [

@@ -6,16 +6,16 @@ from __future__ import annotations
 
 import copy
 
-from lasp.experiment.compose import REPO
-from lasp.experiment.fault_table import (
+from lasp.engines.fault_table import (
     MARKERS,
     fault_rows,
     markdown,
     unmatched_outages,
     violations,
 )
-from lasp.experiment.records import between
-from lasp.experiment.swarm_faults import Injected, standard_faults
+from lasp.engines.swarm_faults import Injected, standard_faults
+from lasp.launch.compose import REPO
+from lasp.results.records import between
 from lasp.shared.scoring.ledger import DetectionLedger
 
 ORIGIN = 1_700_000_000_000_000  # the first tick's receipt, µs

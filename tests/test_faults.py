@@ -26,7 +26,7 @@ from helpers.bench_run import run_pids, start_bench
 from helpers.world import make_world
 from helpers.zenoh import wait_for
 
-from lasp.experiment.launcher import BenchResult
+from lasp.launch.launcher import BenchResult
 from lasp.shared.scoring.ledger import detection_ledger
 from lasp.shared.settings import SETTINGS
 
@@ -193,7 +193,7 @@ def test_a_killed_scorers_log_with_garbage_appended_still_scores(world: Path,
 def test_a_launcher_killed_with_sigkill_leaves_no_service_running(world: Path,
                                                                   tmp_path: Path) -> None:
     """SIGKILL cannot be caught, so the launcher cannot stop its services: each dies with
-    it by itself (the kernel's parent-death signal, lasp/experiment/orphans.py), and so does
+    it by itself (the kernel's parent-death signal, lasp/launch/orphans.py), and so does
     what they started (the detector's compute child, in the detector's process group)."""
     runs = tmp_path / "runs"
     proc = bench_command(world, runs, "orphans")

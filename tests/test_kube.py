@@ -1,4 +1,4 @@
-"""The Kubernetes manifests generated from docker-compose.yml (lasp/experiment/kube.py),
+"""The Kubernetes manifests generated from docker-compose.yml (lasp/engines/kube.py),
 without a cluster: every manifest validates against the Kubernetes schemas of a pinned
 version (kubernetes-validate, strict: an unknown field is an error), the committed
 deploy/kubernetes is what a fresh render gives, and the topology's properties hold (every
@@ -19,14 +19,14 @@ import kubernetes_validate
 import pytest
 import yaml
 
-from lasp.experiment import kube
-from lasp.experiment import stack as st
-from lasp.experiment.compose import (
+from lasp.engines import kube
+from lasp.engines import stack as st
+from lasp.launch.compose import (
     DEFAULT_COMPOSE,
     REPO,
     ComposeError,
-    _cpu_share_of,
-    _depends,
+    cpu_share_of,
+    depends_of,
     load_compose,
 )
 from lasp.shared.profiles import PROFILE_DIR
@@ -175,13 +175,13 @@ def test_a_compose_key_without_translation_is_refused(tmp_path: Path) -> None:
 def test_detector_cpu_limit_is_the_compose_share() -> None:
     for env, share in (({}, "1"), (ENV, "0.5"), ({"LASP_CPUS": "1.5"}, "1.5")):
         compose = load_compose(DEFAULT_COMPOSE, env)
-        assert _cpu_share_of(compose["services"]["detector"]) == share
+        assert cpu_share_of(compose["services"]["detector"]) == share
         works = _workloads(kube.manifests(DEFAULT_COMPOSE, env))
         detector = _pod(works["detector"])["containers"][0]
         assert detector["resources"] == {"limits": {"cpu": share}, "requests": {"cpu": share}}
         assert float(_env(works["detector"])["LASP_CPUS"]) == float(share)
         for name, work in works.items():
-            if _cpu_share_of(compose["services"][name]) is None:
+            if cpu_share_of(compose["services"][name]) is None:
                 assert "resources" not in _pod(work)["containers"][0], name
 
 
@@ -227,15 +227,15 @@ def test_the_router_service_and_port_match_compose(port: str) -> None:
     files = kube.manifests(DEFAULT_COMPOSE, {"LASP_ROUTER_PORT": port})
     services = {d["metadata"]["name"]: d for d in _docs(files) if d["kind"] == "Service"}
     router = services["router"]["spec"]
-    listen = st._listen_port(compose["services"]["router"])
-    published = [st._port(p) for p in compose["services"]["router"]["ports"]]
+    listen = st.listen_port(compose["services"]["router"])
+    published = [st.host_port(p) for p in compose["services"]["router"]["ports"]]
     assert listen == int(port) and [p["target"] for p in published] == [int(port)]
     assert {"name": "zenoh", "port": int(port), "targetPort": "zenoh",
             "protocol": "TCP"} in router["ports"]
     assert router["selector"] == {"app.kubernetes.io/name": "router"}
     works = _workloads(files)
     for name, svc in compose["services"].items():
-        if "router" in _depends(svc):  # waits for the router's port, as the stack does
+        if "router" in depends_of(svc):  # waits for the router's port, as the stack does
             [init] = _pod(works[name])["initContainers"]
             assert init["command"][:2] == ["python", "-c"], name
             assert init["command"][3:] == ["router", port, "true"], name

@@ -14,7 +14,7 @@ import pytest
 from helpers.world import make_world
 from helpers.zenoh import connect_config, free_port, listen_config, wait_for
 
-from lasp.experiment.launcher import BenchConfig, BenchResult, run_bench
+from lasp.launch.launcher import BenchConfig, BenchResult, run_bench
 from lasp.shared.bus import Bus, BusConfig, BusError
 
 SHM = Path("/dev/shm")

@@ -1,7 +1,7 @@
 """Services on separate hosts: the detector worker in one network namespace, the rest in
 another, a veth pair between them, the link constrained with tc.
 
-The test hosts are built here (lasp.experiment.netns: 10.203.0.1/30 and 10.203.0.2/30,
+The test hosts are built here (lasp.launch.netns: 10.203.0.1/30 and 10.203.0.2/30,
 nothing routed beyond them; Zenoh scouting off, so only those addresses and loopback
 are ever dialled). Each run is the compose topology (`run_bench` with a placement),
 every service started with `ip netns exec` and shared memory off, so frames really
@@ -22,9 +22,9 @@ from helpers.reports import assert_every_tick_answered, compensator_rows
 from helpers.world import make_world
 from helpers.zenoh import free_port, wait_for
 
-from lasp.experiment.compose import REPO, derive_compose
-from lasp.experiment.launcher import BenchConfig, BenchResult, run_bench
-from lasp.experiment.netns import (
+from lasp.launch.compose import REPO, derive_compose
+from lasp.launch.launcher import BenchConfig, BenchResult, run_bench
+from lasp.launch.netns import (
     LinkShape,
     Placement,
     TwoHosts,

@@ -164,7 +164,7 @@ def test_the_paper_table_puts_ours_beside_theirs_and_says_what_is_missing() -> N
 def test_results_are_published_from_the_experiment_files(tmp_path: Path) -> None:
     import json
 
-    from lasp.experiment.publish import PublishError, publish, render
+    from lasp.results.publish import PublishError, publish, render
 
     grid = load_grid(EXPERIMENTS / "paper_table3.yaml")
     summary = {"methods": {"trajectory": {"online_mAP": 0.123, "online_mATE": 0.8,

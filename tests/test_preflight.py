@@ -14,8 +14,8 @@ import pytest
 from helpers.world import make_world
 from helpers.zenoh import free_port
 
-from lasp.experiment.compose import REPO, load_compose, local_plan
-from lasp.experiment.preflight import PreflightError, preflight
+from lasp.launch.compose import REPO, load_compose, local_plan
+from lasp.launch.preflight import PreflightError, preflight
 from lasp.shared import settings
 from lasp.shared.data.errors import DatasetError
 from lasp.shared.data.playback import encode_sweep, result_key

@@ -10,8 +10,8 @@ import json
 import shutil
 from pathlib import Path
 
-from lasp.experiment.publish import load_records, render
-from lasp.experiment.records import between, rendered_readme, write_record
+from lasp.results.publish import load_records, render
+from lasp.results.records import between, rendered_readme, write_record
 
 REPO = Path(__file__).resolve().parents[1]
 PAGE = REPO / "docs" / "results.md"
@@ -93,7 +93,7 @@ def test_the_table_check_fails_on_a_copy_with_a_changed_number(tmp_path: Path) -
 
 
 def test_the_readme_headline_is_the_published_table_iv(tmp_path: Path) -> None:
-    from lasp.experiment.publish import HEADLINE, rendered_headline
+    from lasp.results.publish import HEADLINE, rendered_headline
 
     front = REPO / "README.md"
     assert between(front.read_text(), *HEADLINE) == between(

@@ -15,9 +15,9 @@ import numpy as np
 import pytest
 
 from lasp.cli import main as lasp
-from lasp.experiment.provenance import REPO, git_state, machine
-from lasp.experiment.publish import publish, reduce, render, section
-from lasp.experiment.records import (
+from lasp.launch.provenance import REPO, git_state, machine
+from lasp.results.publish import publish, reduce, render, section
+from lasp.results.records import (
     BEGIN,
     END,
     RecordError,

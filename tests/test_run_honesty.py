@@ -23,8 +23,8 @@ from helpers.world import fixed_profile, make_world
 from helpers.zenoh import wait_for
 
 from lasp.commands.bench import _verdict
-from lasp.experiment.launcher import BenchResult
 from lasp.experiment.report import summarise, table
+from lasp.launch.launcher import BenchResult
 from lasp.shared.scoring.report import format_table
 
 

@@ -1,4 +1,4 @@
-"""The Docker Swarm stack file generated from docker-compose.yml (lasp/experiment/stack.py),
+"""The Docker Swarm stack file generated from docker-compose.yml (lasp/engines/stack.py),
 without Docker: every service there, limits, placement, secrets and endpoint mode as
 docs/deploy.md says, and no Zenoh credentials in any environment."""
 
@@ -14,8 +14,8 @@ from pathlib import Path
 import pytest
 import yaml
 
-from lasp.experiment import stack as st
-from lasp.experiment.compose import DEFAULT_COMPOSE, REPO, ComposeError, load_compose
+from lasp.engines import stack as st
+from lasp.launch.compose import DEFAULT_COMPOSE, REPO, ComposeError, load_compose
 from lasp.shared.bus import BusConfig
 
 ENV = {"LASP_DETECTOR": "replay", "LASP_CPUS": "0.5", "LASP_DATA_HOST": "/srv/world"}

@@ -27,7 +27,7 @@ from helpers.reports import compensator_rows
 from helpers.swarm import edge_nodes, lasp_cli, service_logs, single_node_swarm, stack_env
 from helpers.world import make_world
 
-from lasp.experiment import stack as st
+from lasp.engines import stack as st
 
 METHODS = {"zero-hold", "constant-velocity", "kalman-held", "kalman", "trajectory"}
 SERVICES = ["router", "inputs", "scorer", "detector", "compensator-zero-hold",

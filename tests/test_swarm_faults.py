@@ -24,7 +24,7 @@ from helpers.docker_engine import require_engine
 from helpers.swarm import lasp_cli, single_node_swarm, stack_env
 from helpers.world import make_world
 
-from lasp.experiment import stack as st
+from lasp.engines import stack as st
 
 SCENE_S = 45.0  # the faults take about 30 s of it here, recovery included
 DEADLINE_S = 600.0

@@ -1,7 +1,7 @@
 """Two swarm nodes on one machine: the stack across a link that tc rate-limits.
 
 The engine .ci/run started is the manager; a second `dockerd` in a network namespace of its
-own (lasp/experiment/netns_engine.py: its own data root, exec root, socket and cgroup
+own (lasp/engines/netns_engine.py: its own data root, exec root, socket and cgroup
 parent, one veth pair to this host) joins as a worker labelled lasp.role=edge and gets the
 image `deploy/container/build.sh` made (`docker save | docker load`). `lasp swarm up
 --routers per-host` places the detector, `inputs` and the edge's own Zenoh router on the
@@ -30,9 +30,9 @@ from helpers.reports import compensator_rows
 from helpers.swarm import lasp_cli, service_logs, stack_env
 from helpers.world import make_world
 
-from lasp.experiment import stack as st
-from lasp.experiment.netns import LinkShape
-from lasp.experiment.netns_engine import EngineError, TwoNodeSwarm, engine_unavailable
+from lasp.engines import stack as st
+from lasp.engines.netns_engine import EngineError, TwoNodeSwarm, engine_unavailable
+from lasp.launch.netns import LinkShape
 
 IMAGE = "lasp-stream:latest"
 SERVICES = ["router", "inputs", "scorer", "detector", "compensator-zero-hold",

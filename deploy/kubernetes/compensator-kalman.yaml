@@ -1,4 +1,4 @@
-# Generated from docker-compose.yml by `lasp kube render` (lasp/experiment/kube.py): edit that file, not this one.
+# Generated from docker-compose.yml by `lasp kube render` (lasp/engines/kube.py): edit that file, not this one.
 apiVersion: batch/v1
 kind: Job
 metadata:

@@ -26,7 +26,7 @@ from lasp.shared.settings import (
 )
 
 if TYPE_CHECKING:
-    from lasp.experiment.launcher import BenchResult
+    from lasp.launch.launcher import BenchResult
 
 BENCH_WORLD = {"scenes": 6, "seed": 0, "split_val": 1 / 3}
 
@@ -86,9 +86,9 @@ def _auto_rate(args: argparse.Namespace) -> float:
 
 
 def _bench(args: argparse.Namespace) -> int:
-    from lasp.experiment.compose import DEFAULT_COMPOSE, ComposeError
-    from lasp.experiment.launcher import BenchConfig, run_bench
-    from lasp.experiment.signals import Interrupted, owned_signals
+    from lasp.launch.compose import DEFAULT_COMPOSE, ComposeError
+    from lasp.launch.launcher import BenchConfig, run_bench
+    from lasp.launch.signals import Interrupted, owned_signals
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s bench %(message)s")
     data = Path(args.data)

@@ -25,7 +25,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _cpus(args: argparse.Namespace) -> int:
-    from lasp.experiment.compose import DEFAULT_COMPOSE, OVERRIDE, ComposeError, cpu_override
+    from lasp.launch.compose import DEFAULT_COMPOSE, OVERRIDE, ComposeError, cpu_override
 
     try:
         text = cpu_override(args.share)

@@ -38,7 +38,7 @@ def _experiment(args: argparse.Namespace) -> int:
     from lasp.experiment.grid import GridError, check_prerequisites, grid_summary, load_grid
     from lasp.experiment.report import table
     from lasp.experiment.run import run_experiment
-    from lasp.experiment.signals import Interrupted, owned_signals
+    from lasp.launch.signals import Interrupted, owned_signals
 
     logging.basicConfig(
         level=logging.INFO if args.verbose else logging.WARNING,

@@ -1,6 +1,6 @@
 """`lasp kube render`: docker-compose.yml's topology as a kustomize tree for Kubernetes.
 
-It writes the manifests generated from docker-compose.yml (lasp/experiment/kube.py; the
+It writes the manifests generated from docker-compose.yml (lasp/engines/kube.py; the
 same variables as compose, from the environment, --profile and --env) and, once, the
 Zenoh credentials in DIR/secrets (git-ignored), which kustomize's secretGenerator turns
 into the Secret at `kubectl apply -k DIR`. The committed deploy/kubernetes is rendered
@@ -44,9 +44,9 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _render(args: argparse.Namespace) -> int:
-    from lasp.experiment import kube
-    from lasp.experiment.compose import DEFAULT_COMPOSE, ComposeError, load_compose
-    from lasp.experiment.stack import make_secrets
+    from lasp.engines import kube
+    from lasp.engines.stack import make_secrets
+    from lasp.launch.compose import DEFAULT_COMPOSE, ComposeError, load_compose
 
     compose = Path(args.compose).resolve() if args.compose else DEFAULT_COMPOSE
     env = {} if args.defaults else dict(os.environ)

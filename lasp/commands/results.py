@@ -80,7 +80,7 @@ def _page_args(p: argparse.ArgumentParser) -> None:
 
 
 def _page_paths(args: argparse.Namespace) -> tuple[Path, Path | None, Path]:
-    from ..experiment.publish import default_records
+    from ..results.publish import default_records
 
     out = Path(args.out)
     return (out, Path(args.reading) if args.reading else None,
@@ -107,7 +107,7 @@ def _noisy(args: argparse.Namespace) -> int:
 
 
 def _publish(args: argparse.Namespace) -> int:
-    from ..experiment.publish import PublishError, publish
+    from ..results.publish import PublishError, publish
 
     out, reading, records = _page_paths(args)
     try:
@@ -119,7 +119,7 @@ def _publish(args: argparse.Namespace) -> int:
 
 
 def _render(args: argparse.Namespace) -> int:
-    from ..experiment.publish import PublishError, render
+    from ..results.publish import PublishError, render
 
     out, reading, records = _page_paths(args)
     try:
@@ -130,8 +130,8 @@ def _render(args: argparse.Namespace) -> int:
 
 
 def _headline(args: argparse.Namespace) -> int:
-    from ..experiment.publish import PublishError, rendered_headline
-    from ..experiment.records import RecordError
+    from ..results.publish import PublishError, rendered_headline
+    from ..results.records import RecordError
 
     readme = Path(args.readme)
     try:
@@ -142,7 +142,7 @@ def _headline(args: argparse.Namespace) -> int:
 
 
 def _bench_table(args: argparse.Namespace) -> int:
-    from ..experiment.records import RecordError, rendered_readme
+    from ..results.records import RecordError, rendered_readme
 
     readme = Path(args.readme)
     try:

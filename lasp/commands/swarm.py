@@ -1,6 +1,6 @@
 """`lasp swarm up / down / report`: the topology of docker-compose.yml on Docker Swarm.
 
-`up` writes the stack file generated from docker-compose.yml (lasp/experiment/stack.py;
+`up` writes the stack file generated from docker-compose.yml (lasp/engines/stack.py;
 the same variables as compose: LASP_DETECTOR, LASP_CPUS, LASP_DATA_HOST, ...), makes the
 Zenoh secrets once, labels the node of a single-node swarm lasp.role=edge when no node
 has the label, and runs `docker stack deploy --resolve-image never` (the local images).
@@ -10,11 +10,11 @@ router of their own, linked to the router, as Zenoh is deployed across hosts.
 summary; `down` runs `docker stack rm` and waits until the stack is gone.
 Plain `docker stack` commands do the same on the written file (docs/deploy.md).
 `faults` deploys the run's services, kills, freezes and cuts off tasks while the run
-plays (lasp/experiment/swarm_faults.py), waits for the report, removes the stack and
-prints the fault table (lasp/experiment/fault_table.py); 1 if the run broke the contract.
+plays (lasp/engines/swarm_faults.py), waits for the report, removes the stack and
+prints the fault table (lasp/engines/fault_table.py); 1 if the run broke the contract.
 `netns-node up / down` (root) brings up, or takes down, a second node on this machine: a
 Docker engine in a network namespace of its own, joined as a worker labelled for the edge
-(lasp/experiment/netns_engine.py), to try the stack on two nodes without a second host.
+(lasp/engines/netns_engine.py), to try the stack on two nodes without a second host.
 """
 
 from __future__ import annotations
@@ -108,7 +108,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _paths(args: argparse.Namespace) -> tuple[Path, Path]:
-    from lasp.experiment.compose import DEFAULT_COMPOSE
+    from lasp.launch.compose import DEFAULT_COMPOSE
 
     compose = Path(args.compose).resolve() if args.compose else DEFAULT_COMPOSE
     return compose, Path(args.dir).resolve() if args.dir else compose.parent / STATE
@@ -119,7 +119,7 @@ def _write_stack(args: argparse.Namespace, names: list[str],
                  ) -> tuple[Path, dict]:
     """The stack file of `names` (compose variables from `env`, default the environment)
     written to the state folder (secrets made once); `edge_router`: one router per host."""
-    from lasp.experiment import stack as st
+    from lasp.engines import stack as st
 
     compose, state = _paths(args)
     secret_files = st.make_secrets(state)
@@ -133,7 +133,7 @@ def _write_stack(args: argparse.Namespace, names: list[str],
 def _deploy(stack_file: Path, stack: str) -> None:
     """Deploy on this engine, a swarm manager (SwarmError otherwise), labelling the node of
     a single-node swarm for the detector."""
-    from lasp.experiment import stack as st
+    from lasp.engines import stack as st
 
     node_state, manager = st.swarm_state()
     if node_state != "active" or not manager:
@@ -148,7 +148,7 @@ def _deploy(stack_file: Path, stack: str) -> None:
 def _per_host(routers: str) -> bool:
     """Whether the stack gets one Zenoh router per host: asked for, or (auto) this engine
     manages a swarm of more than one node (one node: its one router serves the host)."""
-    from lasp.experiment import stack as st
+    from lasp.engines import stack as st
 
     if routers != "auto":
         return routers == "per-host"
@@ -160,8 +160,8 @@ def _per_host(routers: str) -> bool:
 
 
 def _up(args: argparse.Namespace) -> int:
-    from lasp.experiment import stack as st
-    from lasp.experiment.compose import ComposeError, load_compose
+    from lasp.engines import stack as st
+    from lasp.launch.compose import ComposeError, load_compose
 
     compose, _ = _paths(args)
     try:
@@ -188,7 +188,7 @@ def _up(args: argparse.Namespace) -> int:
 
 
 def _down(args: argparse.Namespace) -> int:
-    from lasp.experiment import stack as st
+    from lasp.engines import stack as st
 
     try:
         took = st.remove(args.stack)
@@ -201,7 +201,7 @@ def _down(args: argparse.Namespace) -> int:
 def _report(args: argparse.Namespace) -> int:
     import yaml
 
-    from lasp.experiment import stack as st
+    from lasp.engines import stack as st
 
     _, state = _paths(args)
     stack_file = state / f"{args.stack}.yml"
@@ -234,9 +234,9 @@ def _report(args: argparse.Namespace) -> int:
 
 
 def _faults(args: argparse.Namespace) -> int:
-    from lasp.experiment import stack as st
-    from lasp.experiment.compose import ComposeError, load_compose
-    from lasp.experiment.signals import Interrupted, owned_signals
+    from lasp.engines import stack as st
+    from lasp.launch.compose import ComposeError, load_compose
+    from lasp.launch.signals import Interrupted, owned_signals
 
     compose, _ = _paths(args)
     # the replay detector unless told otherwise: the table is about the engine, not a model
@@ -271,7 +271,7 @@ def _faults(args: argparse.Namespace) -> int:
 
 def _remove_quietly(stack: str) -> None:
     """`docker stack rm` and the wait, saying (not raising) what went wrong."""
-    from lasp.experiment import stack as st
+    from lasp.engines import stack as st
 
     try:
         print(f"stack {stack} removed in {st.remove(stack):.1f} s")
@@ -281,8 +281,8 @@ def _remove_quietly(stack: str) -> None:
 
 def _inject_and_wait(args: argparse.Namespace, run_dir: Path) -> tuple:
     """The faults injected into the deployed stack's run, and the scorer's end."""
-    from lasp.experiment import stack as st
-    from lasp.experiment import swarm_faults as sf
+    from lasp.engines import stack as st
+    from lasp.engines import swarm_faults as sf
 
     faults = sf.standard_faults(args.hold, args.compensator)
     try:
@@ -302,9 +302,9 @@ def _tabulate(args: argparse.Namespace, run_dir: Path, injected: list, origin_us
               ended: str, engine: str) -> int:
     """Print (and write beside the report, and into --doc) the fault table; 1 if the run
     broke the contract."""
-    from lasp.experiment import fault_table as ft
-    from lasp.experiment.provenance import provenance
-    from lasp.experiment.records import replace_between
+    from lasp.engines import fault_table as ft
+    from lasp.launch.provenance import provenance
+    from lasp.results.records import replace_between
     from lasp.shared.scoring.ledger import detection_ledger
 
     path = run_dir / "report.json"
@@ -330,17 +330,17 @@ def _tabulate(args: argparse.Namespace, run_dir: Path, injected: list, origin_us
 
 
 def _node_root(args: argparse.Namespace) -> Path:
-    from lasp.experiment.compose import DEFAULT_COMPOSE
+    from lasp.launch.compose import DEFAULT_COMPOSE
 
     compose = Path(args.compose).resolve() if args.compose else DEFAULT_COMPOSE
     return Path(args.root).resolve() if args.root else compose.parent / STATE / "netns-node"
 
 
 def _node_up(args: argparse.Namespace) -> int:
-    from lasp.experiment import netns_engine as ne
-    from lasp.experiment import stack as st
-    from lasp.experiment.compose import DEFAULT_COMPOSE, ComposeError, load_compose
-    from lasp.experiment.netns import LinkShape, NetnsError
+    from lasp.engines import netns_engine as ne
+    from lasp.engines import stack as st
+    from lasp.launch.compose import DEFAULT_COMPOSE, ComposeError, load_compose
+    from lasp.launch.netns import LinkShape, NetnsError
 
     root = _node_root(args)
     if (root / ne.STATE_FILE).exists():
@@ -369,7 +369,7 @@ def _node_up(args: argparse.Namespace) -> int:
 
 
 def _node_down(args: argparse.Namespace) -> int:
-    from lasp.experiment import netns_engine as ne
+    from lasp.engines import netns_engine as ne
 
     try:
         ne.TwoNodeSwarm.attach(_node_root(args)).down()

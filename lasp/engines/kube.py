@@ -1,8 +1,8 @@
 """docker-compose.yml as a kustomize tree for Kubernetes: `lasp kube render`.
 
 The tree is generated from the compose file (read with
-:func:`~lasp.experiment.compose.load_compose`, like the swarm stack of
-:mod:`lasp.experiment.stack`, whose rules it shares), so the three cannot drift. Per
+:func:`~lasp.launch.compose.load_compose`, like the swarm stack of
+:mod:`lasp.engines.stack`, whose rules it shares), so the three cannot drift. Per
 compose service:
 
 * A **Job** for every service that ends by itself: the lasp services end with the run
@@ -15,7 +15,7 @@ compose service:
 * A **Deployment** (`Recreate`, one replica) for what serves until it is stopped: the
   router, and the services with no Zenoh session (Prometheus, Grafana).
 * `resources.limits.cpu` and `requests.cpu` = the CPU share of `cpu_period`/`cpu_quota`
-  (:func:`~lasp.experiment.compose._cpu_share_of`, LASP_CPUS): the kubelet applies it with
+  (:func:`~lasp.launch.compose.cpu_share_of`, LASP_CPUS): the kubelet applies it with
   the kernel's 100 ms period, as swarm does (docs/deploy.md).
 * A **Service** (ClusterIP, named as the compose service, so `tcp/router:7447` and the
   scrape targets of deploy/prometheus/prometheus.yml resolve unchanged) for every service
@@ -23,18 +23,18 @@ compose service:
   scrapes, and compose's published `ports`.
 * Zenoh authentication through the **Secret** `zenoh-auth`, made by kustomize's
   secretGenerator at apply time from `secrets/` (`lasp kube render` writes it with
-  :func:`~lasp.experiment.stack.make_secrets`; no password is ever in the tree). It is
+  :func:`~lasp.engines.stack.make_secrets`; no password is ever in the tree). It is
   mounted at /run/secrets as the stack mounts its Docker secrets
-  (:func:`~lasp.experiment.stack.session_env`): every session reads LASP_ZENOH_PASSWORD_FILE,
+  (:func:`~lasp.engines.stack.session_env`): every session reads LASP_ZENOH_PASSWORD_FILE,
   the router also LASP_ZENOH_AUTH_FILE; no password in any environment variable.
 * A **ConfigMap** `latency-profile` with the deploy/profiles/NAME.json that a `--profile
   NAME` names, mounted read-only, and `--profile` pointed at it: a profile can be changed in
   the cluster without rebuilding the image.
-* Placement (:func:`~lasp.experiment.stack.placement_role`): the detector and `inputs`,
+* Placement (:func:`~lasp.engines.stack.placement_role`): the detector and `inputs`,
   which writes the file it reads, on nodes labelled `lasp.role=edge`; the router and the
   scorer on a control-plane node (swarm's manager), so the report lands on a known node.
 * `depends_on` on the router becomes an init container that waits for its port
-  (:data:`~lasp.experiment.stack.WAIT_PY`). A one-shot others need complete (`inputs`) is
+  (:data:`~lasp.engines.stack.WAIT_PY`). A one-shot others need complete (`inputs`) is
   not waited for: its dependants fail and are restarted until its output is there.
 * Bind mounts become hostPath volumes under HOST_ROOT (the compose file's folder as it is
   on each node; an absolute compose source is kept), named volumes PersistentVolumeClaims
@@ -55,16 +55,16 @@ from pathlib import Path
 
 import yaml
 
-from lasp.shared.profiles import NO_PROFILE, PROFILE_DIR, RATE_PREFIX
-
-from .compose import (
+from lasp.launch.compose import (
     DEFAULT_COMPOSE,
     ComposeError,
-    _command,
-    _cpu_share_of,
-    _serves,
+    command_of,
+    cpu_share_of,
     load_compose,
+    serves,
 )
+from lasp.shared.profiles import NO_PROFILE, PROFILE_DIR, RATE_PREFIX
+
 from .stack import (
     EDGE,
     EDGE_LABEL,
@@ -72,15 +72,15 @@ from .stack import (
     SECRETS_MOUNT,
     USERS_SECRET,
     WAIT_PY,
-    _escape,
-    _ids,
-    _listen_port,
-    _port,
-    _volume,
+    escape_dollars,
+    host_port,
+    listen_port,
     placement_role,
     router_wait,
     selected,
     session_env,
+    stack_volume,
+    user_ids,
 )
 
 NAMESPACE = "lasp"
@@ -93,7 +93,7 @@ CONTROL_PLANE = "node-role.kubernetes.io/control-plane"
 CLAIM_SIZE = "1Gi"
 CLAIM_GROUP = 65534  # fsGroup of a pod with a claim and no compose `user`: a supplementary
 #                      group that makes the claim writable for the image's own user
-GENERATED = "# Generated from {source} by `lasp kube render` (lasp/experiment/kube.py)"
+GENERATED = "# Generated from {source} by `lasp kube render` (lasp/engines/kube.py)"
 HEADER = GENERATED + ": edit that file, not this one.\n"
 _DNS_LABEL = re.compile(r"[a-z]([-a-z0-9]{0,61}[a-z0-9])?")
 # compose keys translated below, or with no meaning under Kubernetes (build: the image is
@@ -146,14 +146,14 @@ def _profile(command: list[str], profiles: dict[str, str]) -> bool:
 
 def _ports(svc: dict) -> list[dict]:
     """The container ports: Zenoh's --listen, the --metrics-port, compose's published ports."""
-    c = _command(svc)
+    c = command_of(svc)
     found: dict[int, str] = {}
-    if (listen := _listen_port(svc)) is not None:
+    if (listen := listen_port(svc)) is not None:
         found[listen] = "zenoh"
     if "--metrics-port" in c and c.index("--metrics-port") + 1 < len(c):
         found.setdefault(int(c[c.index("--metrics-port") + 1]), "metrics")
     for p in svc.get("ports") or []:
-        target = int(_port(p)["target"])
+        target = int(host_port(p)["target"])
         found.setdefault(target, f"tcp-{target}")
     return [{"name": n, "containerPort": p, "protocol": "TCP"} for p, n in found.items()]
 
@@ -164,11 +164,11 @@ def _volumes(svc: dict, name: str, project_dir: Path, host_root: Path,
     as claims of the same name."""
     vols, mounts = [], []
     for v in svc.get("volumes") or []:
-        there = _volume(v, host_root, named)
+        there = stack_volume(v, host_root, named)
         if there.get("type") == "volume":
             vname, spec = there["source"], {"persistentVolumeClaim": {"claimName": there["source"]}}
         elif there.get("type") == "bind":
-            here = Path(_volume(v, project_dir, named)["source"])
+            here = Path(stack_volume(v, project_dir, named)["source"])
             kind = ("File" if here.is_file() else "Directory") if there.get("read_only") \
                 else "DirectoryOrCreate"
             vname = re.sub(r"[^a-z0-9]+", "-", there["target"].lower()).strip("-")[:63] or "root"
@@ -186,7 +186,7 @@ def _security(svc: dict, name: str, claims: bool) -> dict:
     claims are readable/writable by it."""
     if svc.get("user") is None:
         return {"fsGroup": CLAIM_GROUP, "fsGroupChangePolicy": "OnRootMismatch"} if claims else {}
-    uid, gid = _ids(svc["user"])
+    uid, gid = user_ids(svc["user"])
     if not (uid.isdigit() and gid.isdigit()):
         raise ComposeError(f"service {name}: user {svc['user']!r} is not numeric uid:gid "
                            "(Kubernetes' runAsUser takes numbers)")
@@ -203,11 +203,11 @@ def _workload(name: str, services: Mapping[str, dict], project_dir: Path, host_r
                            "digits and '-', starting with a letter, at most 63)")
     if unknown := sorted(set(svc) - _KNOWN):
         raise ComposeError(f"service {name}: compose keys {unknown} have no Kubernetes "
-                           "translation in lasp/experiment/kube.py")
+                           "translation in lasp/engines/kube.py")
     if "image" not in svc:
         raise ComposeError(f"service {name} has no image")
     env, mounted = session_env(svc)
-    args = _command(svc)
+    args = command_of(svc)
     has_profile = _profile(args, profiles)
     vols, mounts = _volumes(svc, name, project_dir, host_root, named)
     if mounted:
@@ -222,16 +222,16 @@ def _workload(name: str, services: Mapping[str, dict], project_dir: Path, host_r
     container: dict = {"name": name, "image": svc["image"], "imagePullPolicy": "IfNotPresent"}
     if svc.get("entrypoint"):
         ep = svc["entrypoint"]
-        container["command"] = _escape(ep.split() if isinstance(ep, str) else list(ep))
+        container["command"] = escape_dollars(ep.split() if isinstance(ep, str) else list(ep))
     if args:
-        container["args"] = _escape(args)
+        container["args"] = escape_dollars(args)
     if env:
-        container["env"] = [{"name": k, "value": _escape(v)} for k, v in env.items()]
+        container["env"] = [{"name": k, "value": escape_dollars(v)} for k, v in env.items()]
     if ports:
         container["ports"] = ports
-    if (listen := _listen_port(svc)) is not None and svc.get("healthcheck"):
+    if (listen := listen_port(svc)) is not None and svc.get("healthcheck"):
         container["readinessProbe"] = {"tcpSocket": {"port": listen}, "periodSeconds": 2}
-    share = _cpu_share_of(svc)
+    share = cpu_share_of(svc)
     if share is not None and float(share) > 0:
         container["resources"] = {"limits": {"cpu": share}, "requests": {"cpu": share}}
     if mounts:
@@ -253,20 +253,20 @@ def _workload(name: str, services: Mapping[str, dict], project_dir: Path, host_r
         pod["initContainers"] = [{
             "name": f"wait-for-{wait[0]}", "image": svc["image"],
             "imagePullPolicy": "IfNotPresent",
-            "command": _escape(["python", "-c", WAIT_PY, wait[0], str(wait[1]), "true"])}]
+            "command": escape_dollars(["python", "-c", WAIT_PY, wait[0], str(wait[1]), "true"])}]
     pod["containers"] = [container]
     if vols:
         pod["volumes"] = vols
     meta = _meta(name, namespace)
     template = {"metadata": {"labels": dict(meta["labels"])}, "spec": pod}
-    if _serves(svc, "router") or not mounted:  # serves until stopped: no Zenoh run to end
+    if serves(svc, "router") or not mounted:  # serves until stopped: no Zenoh run to end
         pod["restartPolicy"] = "Always"
         work = {"apiVersion": "apps/v1", "kind": "Deployment", "metadata": meta, "spec": {
             "replicas": 1, "strategy": {"type": "Recreate"},
             "selector": {"matchLabels": {"app.kubernetes.io/name": name}},
             "template": template}}
     else:
-        report_job = _serves(svc, "scorer")
+        report_job = serves(svc, "scorer")
         pod["restartPolicy"] = "Never" if report_job else "OnFailure"
         work = {"apiVersion": "batch/v1", "kind": "Job", "metadata": meta, "spec": {
             "backoffLimit": 0 if report_job else 6, "template": template}}

@@ -4,7 +4,7 @@ docs/deploy.md "Docker Swarm (two nodes)").
 
 `EdgeLink` makes the namespace and joins it to this host's own namespace by a veth pair
 (the host end 10.204.0.1/30, the namespace end .2): the one link between the two "hosts",
-which tc can rate-limit (:class:`~lasp.experiment.netns.LinkShape`) as
+which tc can rate-limit (:class:`~lasp.launch.netns.LinkShape`) as
 tests/test_multihost.py does. Only routes to the pair's own /30 and to the swarm manager's
 address exist in the namespace, so nothing else is reached from it.
 
@@ -38,7 +38,8 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
-from .netns import LinkShape, NetnsError, _check, _run, netns_unavailable
+from lasp.launch.netns import LinkShape, NetnsError, check_tool, netns_unavailable, run_tool
+
 from .stack import SwarmError, docker
 
 HOST_ADDR, NODE_ADDR, PREFIX_LEN = "10.204.0.1", "10.204.0.2", 30
@@ -63,14 +64,14 @@ def engine_unavailable() -> str | None:
         if shutil.which(tool) is None:
             return f"no {tool} command (install Debian's {package})"
     probe = f"laspvx{os.getpid()}"
-    _check(["ip", "netns", "add", probe])
+    check_tool(["ip", "netns", "add", probe])
     try:
-        r = _run(["ip", "-n", probe, "link", "add", "lvx", "type", "vxlan", "id", "42",
+        r = run_tool(["ip", "-n", probe, "link", "add", "lvx", "type", "vxlan", "id", "42",
                   "dstport", "4789"])
         if r.returncode != 0:
             return f"no VXLAN links here (an overlay network needs them): {r.stderr.strip()}"
     finally:
-        _run(["ip", "netns", "del", probe])
+        run_tool(["ip", "netns", "del", probe])
     return None
 
 
@@ -97,17 +98,17 @@ class EdgeLink:
 
     def up(self) -> EdgeLink:
         try:
-            _check(["ip", "netns", "add", self.ns])
+            check_tool(["ip", "netns", "add", self.ns])
             self._up = True
-            _check(self._host(["ip", "link", "add", self.host_dev, "type", "veth", "peer",
+            check_tool(self._host(["ip", "link", "add", self.host_dev, "type", "veth", "peer",
                                "name", self.node_dev, "netns", self.ns]))
-            _check(self._host(["ip", "addr", "add", f"{self.host_addr}/{PREFIX_LEN}", "dev",
+            check_tool(self._host(["ip", "addr", "add", f"{self.host_addr}/{PREFIX_LEN}", "dev",
                                self.host_dev]))
-            _check(self._host(["ip", "link", "set", self.host_dev, "up"]))
-            _check(["ip", "-n", self.ns, "addr", "add", f"{self.node_addr}/{PREFIX_LEN}",
+            check_tool(self._host(["ip", "link", "set", self.host_dev, "up"]))
+            check_tool(["ip", "-n", self.ns, "addr", "add", f"{self.node_addr}/{PREFIX_LEN}",
                     "dev", self.node_dev])
-            _check(["ip", "-n", self.ns, "link", "set", self.node_dev, "up"])
-            _check(["ip", "-n", self.ns, "link", "set", "lo", "up"])
+            check_tool(["ip", "-n", self.ns, "link", "set", self.node_dev, "up"])
+            check_tool(["ip", "-n", self.ns, "link", "set", "lo", "up"])
         except (NetnsError, OSError, subprocess.TimeoutExpired):
             self.down()
             raise
@@ -116,41 +117,41 @@ class EdgeLink:
     def route_to(self, address: str) -> None:
         """Reach `address` (one of this host's own, e.g. the swarm manager's) over the veth."""
         if address != self.host_addr:
-            _check(["ip", "-n", self.ns, "route", "replace", f"{address}/32", "via",
+            check_tool(["ip", "-n", self.ns, "route", "replace", f"{address}/32", "via",
                     self.host_addr, "dev", self.node_dev])
 
     def shape(self, link: LinkShape) -> None:
         """Constrain both directions of the link with `link` (replacing what was there)."""
         self.unshape()
         for argv in link.tc_commands(self.host_dev):
-            _check(self._host(argv))
+            check_tool(self._host(argv))
         for argv in link.tc_commands(self.node_dev):
-            _check([*self.prefix(), *argv])
+            check_tool([*self.prefix(), *argv])
 
     def unshape(self) -> None:
-        _run(self._host(["tc", "qdisc", "del", "dev", self.host_dev, "root"]))
-        _run([*self.prefix(), "tc", "qdisc", "del", "dev", self.node_dev, "root"])
+        run_tool(self._host(["tc", "qdisc", "del", "dev", self.host_dev, "root"]))
+        run_tool([*self.prefix(), "tc", "qdisc", "del", "dev", self.node_dev, "root"])
 
     def qdiscs(self) -> dict[str, str]:
         """`tc -s qdisc show` of each end ("host", "node"): what is in force, its counters."""
         show = ["tc", "-s", "qdisc", "show", "dev"]
-        return {"host": _run(self._host([*show, self.host_dev])).stdout,
-                "node": _run([*self.prefix(), *show, self.node_dev]).stdout}
+        return {"host": run_tool(self._host([*show, self.host_dev])).stdout,
+                "node": run_tool([*self.prefix(), *show, self.node_dev]).stdout}
 
     def pids(self) -> list[int]:
-        out = _run(["ip", "netns", "pids", self.ns]).stdout
+        out = run_tool(["ip", "netns", "pids", self.ns]).stdout
         return [int(x) for x in out.split()]
 
     def down(self, timeout: float = 15.0) -> None:
         """Delete the namespace (its veth end, hence the pair, goes with it), and wait until
         the kernel has freed the host's end (it does so a moment later)."""
         if self._up:
-            r = _run(["ip", "netns", "del", self.ns])
+            r = run_tool(["ip", "netns", "del", self.ns])
             if r.returncode != 0 and "No such file" not in r.stderr:
                 raise NetnsError(f"could not delete namespace {self.ns}: {r.stderr.strip()}")
         self._up = False
         deadline = time.monotonic() + timeout
-        while _run(self._host(["ip", "link", "show", self.host_dev])).returncode == 0:
+        while run_tool(self._host(["ip", "link", "show", self.host_dev])).returncode == 0:
             if time.monotonic() > deadline:
                 raise NetnsError(f"{self.host_dev} still exists {timeout:g} s after its "
                                  f"namespace {self.ns} was deleted")

@@ -2,7 +2,7 @@
 
 `docker stack deploy` reads a compose file but ignores or refuses much of what
 docker-compose.yml says for one host, so the stack file is generated from it (read with
-:func:`~lasp.experiment.compose.load_compose`, the reader `lasp bench` uses) and the two
+:func:`~lasp.launch.compose.load_compose`, the reader `lasp bench` uses) and the two
 cannot drift. Per service:
 
 * `cpu_period`/`cpu_quota` (which stack deploy does not know) become
@@ -47,17 +47,17 @@ from pathlib import Path
 
 import yaml
 
-from .compose import (
+from lasp.launch.compose import (
     DEFAULT_COMPOSE,
     ComposeError,
-    _command,
-    _cpu_share_of,
-    _depends,
-    _environment,
-    _mounts,
-    _serves,
+    command_of,
+    cpu_share_of,
+    depends_of,
+    environment_of,
     host_path,
     load_compose,
+    mounts_of,
+    serves,
 )
 
 STACK = "lasp"  # the default stack name
@@ -106,8 +106,8 @@ def make_secrets(folder: Path, user: str = ZENOH_USER) -> dict[str, Path]:
     return {USERS_SECRET: users.resolve(), PASSWORD_SECRET: password.resolve()}
 
 
-def _listen_port(svc: dict) -> int | None:
-    c = _command(svc)
+def listen_port(svc: dict) -> int | None:
+    c = command_of(svc)
     if "--listen" in c and c.index("--listen") + 1 < len(c):
         endpoint = c[c.index("--listen") + 1]
         if endpoint.startswith("tcp/") and endpoint.rsplit(":", 1)[-1].isdigit():
@@ -115,7 +115,7 @@ def _listen_port(svc: dict) -> int | None:
     return None
 
 
-def _volume(v: object, project_dir: Path, named: set[str]) -> dict:
+def stack_volume(v: object, project_dir: Path, named: set[str]) -> dict:
     if isinstance(v, dict):
         return dict(v)
     parts = str(v).split(":")
@@ -131,7 +131,7 @@ def _volume(v: object, project_dir: Path, named: set[str]) -> dict:
     return out
 
 
-def _port(p: object) -> dict:
+def host_port(p: object) -> dict:
     if isinstance(p, dict):
         return {**p, "mode": "host"}
     published, _, target = str(p).rpartition(":")
@@ -139,7 +139,7 @@ def _port(p: object) -> dict:
             "protocol": "tcp", "mode": "host"}
 
 
-def _ids(user: object) -> tuple[str, str]:
+def user_ids(user: object) -> tuple[str, str]:
     uid, _, gid = str(user or "0").partition(":")
     return uid, gid or uid
 
@@ -159,7 +159,7 @@ def session_env(svc: dict) -> tuple[dict[str, str], list[str]]:
     """A service's environment under an orchestrator, and the secrets it must mount at
     SECRETS_MOUNT (none for a service with no Zenoh session): every credential variable
     replaced by the secrets' files, shared memory off (no shared IPC namespace)."""
-    senv = _environment(svc)
+    senv = environment_of(svc)
     zenoh = "LASP_ZENOH_MODE" in senv
     for k in _AUTH_ENV:
         senv.pop(k, None)
@@ -178,8 +178,8 @@ def session_env(svc: dict) -> tuple[dict[str, str], list[str]]:
 def router_wait(svc: dict, all_services: Mapping[str, dict]) -> tuple[str, int] | None:
     """(service, port) that `svc` must find accepting TCP before its command starts: its
     first dependency that must be healthy and listens on a port (the router), else None."""
-    for dep, cond in _depends(svc).items():
-        port = _listen_port(all_services.get(dep, {}))
+    for dep, cond in depends_of(svc).items():
+        port = listen_port(all_services.get(dep, {}))
         if cond == "service_healthy" and port is not None:
             return dep, port
     return None
@@ -196,14 +196,14 @@ def placement_role(name: str, all_services: Mapping[str, dict]) -> str | None:
     """EDGE for the detector and the one-shots that feed it (they share its files), and for
     a service labelled lasp.role=edge (the edge router); "manager" for the router and the
     scorer (the report lands on a known node), else None."""
-    feeds = {dep: n for n, s in all_services.items() for dep, cond in _depends(s).items()
+    feeds = {dep: n for n, s in all_services.items() for dep, cond in depends_of(s).items()
              if cond == "service_completed_successfully"}
-    if _serves(all_services[feeds.get(name, name)], "detector"):
+    if serves(all_services[feeds.get(name, name)], "detector"):
         return EDGE
     if _labels(all_services[name]).get(EDGE_LABEL) == EDGE:
         return EDGE
     svc = all_services[name]
-    return "manager" if _serves(svc, "router") or _serves(svc, "scorer") else None
+    return "manager" if serves(svc, "router") or serves(svc, "scorer") else None
 
 
 def with_edge_router(services: Mapping[str, dict]) -> dict[str, dict]:
@@ -213,8 +213,8 @@ def with_edge_router(services: Mapping[str, dict]) -> dict[str, dict]:
     that accepts connections, with a name of its own and no published port; the edge
     services dial it instead of the router and wait for it. Unchanged when there is no
     router or nothing is placed on the edge."""
-    router = next((n for n, s in services.items() if _serves(s, "router")), None)
-    port = _listen_port(services[router]) if router else None
+    router = next((n for n, s in services.items() if serves(s, "router")), None)
+    port = listen_port(services[router]) if router else None
     edge = [n for n in services if placement_role(n, services) == EDGE]
     if router is None or port is None or not edge or EDGE_ROUTER in services:
         return dict(services)
@@ -222,15 +222,15 @@ def with_edge_router(services: Mapping[str, dict]) -> dict[str, dict]:
     for name, svc in services.items():
         if name in edge:
             svc = copy.deepcopy(svc)
-            svc["environment"] = {**_environment(svc),
+            svc["environment"] = {**environment_of(svc),
                                   "LASP_ZENOH_CONNECT": f"tcp/{EDGE_ROUTER}:{port}"}
             svc["depends_on"] = {EDGE_ROUTER if d == router else d: {"condition": c}
-                                 for d, c in _depends(svc).items()}
+                                 for d, c in depends_of(svc).items()}
         out[name] = svc
         if name == router:
             r = {k: copy.deepcopy(v) for k, v in svc.items() if k != "ports"}
-            r["command"] = [*_command(svc), "--name", EDGE_ROUTER]
-            r["environment"] = {**_environment(svc),
+            r["command"] = [*command_of(svc), "--name", EDGE_ROUTER]
+            r["environment"] = {**environment_of(svc),
                                 "LASP_ZENOH_CONNECT": f"tcp/{router}:{port}"}
             r["depends_on"] = {router: {"condition": "service_healthy"}}
             r["labels"] = {**_labels(svc), EDGE_LABEL: EDGE}
@@ -256,9 +256,9 @@ def stack_doc(compose: Path = DEFAULT_COMPOSE, env: Mapping[str, str] | None = N
     names = selected(all_services, services, compose)
     dials = f"tcp/{EDGE_ROUTER}:"
     if EDGE_ROUTER not in names and any(
-            _environment(all_services[n]).get("LASP_ZENOH_CONNECT", "").startswith(dials)
+            environment_of(all_services[n]).get("LASP_ZENOH_CONNECT", "").startswith(dials)
             for n in names):  # the edge services' router goes where they go
-        routers = [i for i, n in enumerate(names) if _serves(all_services[n], "router")]
+        routers = [i for i, n in enumerate(names) if serves(all_services[n], "router")]
         names.insert(routers[0] + 1 if routers else 0, EDGE_ROUTER)
     named = set(doc.get("volumes") or {})
     if secret_files is None:
@@ -268,10 +268,10 @@ def stack_doc(compose: Path = DEFAULT_COMPOSE, env: Mapping[str, str] | None = N
     for name in names:
         svc = all_services[name]
         out: dict = {k: v for k, v in svc.items() if k not in _DROPPED}
-        command = _command(svc)
+        command = command_of(svc)
         senv, mounted = session_env(svc)
         if mounted:
-            uid, gid = _ids(svc.get("user"))
+            uid, gid = user_ids(svc.get("user"))
             out["secrets"] = [{"source": s, "target": s, "uid": uid, "gid": gid, "mode": 0o400}
                               for s in mounted]
         wait = router_wait(svc, all_services)
@@ -282,19 +282,19 @@ def stack_doc(compose: Path = DEFAULT_COMPOSE, env: Mapping[str, str] | None = N
         if senv:
             out["environment"] = senv
         if svc.get("volumes"):
-            out["volumes"] = [_volume(v, project_dir, named) for v in svc["volumes"]]
+            out["volumes"] = [stack_volume(v, project_dir, named) for v in svc["volumes"]]
         if svc.get("ports"):
-            out["ports"] = [_port(p) for p in svc["ports"]]
+            out["ports"] = [host_port(p) for p in svc["ports"]]
         out["init"] = True
         deploy: dict = {"mode": "replicated", "replicas": 1, "endpoint_mode": "dnsrr",
                         "restart_policy": {"condition": "on-failure", "delay": RESTART_DELAY}}
-        share = _cpu_share_of(svc)
+        share = cpu_share_of(svc)
         if share is not None and float(share) > 0:
             deploy["resources"] = {"limits": {"cpus": share}}
         # not on the edge: on a manager (the server), never where the detector's CPU is
         deploy["placement"] = {"constraints": [
             ON_EDGE if placement_role(name, all_services) == EDGE else ON_MANAGER]}
-        if _serves(svc, "scorer"):
+        if serves(svc, "scorer"):
             deploy["restart_policy"] = {"condition": "none"}  # the one-shot report job
         out["deploy"] = deploy
         out["networks"] = [NETWORK]
@@ -310,21 +310,21 @@ def stack_doc(compose: Path = DEFAULT_COMPOSE, env: Mapping[str, str] | None = N
     return stack
 
 
-def _escape(x: object) -> object:
+def escape_dollars(x: object) -> object:
     """`$` as `$$`: docker stack deploy interpolates the file again."""
     if isinstance(x, str):
         return x.replace("$", "$$")
     if isinstance(x, list):
-        return [_escape(v) for v in x]
+        return [escape_dollars(v) for v in x]
     if isinstance(x, dict):
-        return {k: _escape(v) for k, v in x.items()}
+        return {k: escape_dollars(v) for k, v in x.items()}
     return x
 
 
 def render(stack: dict, source: Path = DEFAULT_COMPOSE) -> str:
-    head = (f"# Generated from {source.name} by `lasp swarm up` (lasp/experiment/stack.py): "
+    head = (f"# Generated from {source.name} by `lasp swarm up` (lasp/engines/stack.py): "
             "edit that file, not this one.\n")
-    return head + yaml.safe_dump(_escape(stack), sort_keys=False, width=100)
+    return head + yaml.safe_dump(escape_dollars(stack), sort_keys=False, width=100)
 
 
 # --- the engine --------------------------------------------------------------------------
@@ -421,7 +421,7 @@ def report_path(stack: dict) -> Path:
     out = c[c.index("--out") + 1]
     binds = [{"source": v["source"].replace("$$", "$"), "target": v["target"]}
              for v in scorer.get("volumes", []) if v.get("type") == "bind"]
-    host = host_path(out, _mounts(binds, Path("/")))
+    host = host_path(out, mounts_of(binds, Path("/")))
     if host is None:
         raise SwarmError(f"the scorer's --out {out} is on no bind mount")
     return Path(host) / "report.json"

@@ -26,7 +26,7 @@ experiments that pair settings rather than cross them (a checkpoint with its own
       - {name: lasp-orin, profile: orin, cpus: 1.0}
 
 A `net` entry other than `local` puts the detector worker on its own test host (a
-Linux network namespace joined to the rest by a veth pair, lasp.experiment.netns; root
+Linux network namespace joined to the rest by a veth pair, lasp.launch.netns; root
 only): `{name: veth}` is the bare link, `rate_mbit: 8` adds a tbf rate limit and
 `delay_ms: 20` a netem delay, which needs the kernel's sch_netem: on a kernel without
 it the grid is refused before anything runs, with that reason. Network delay is
@@ -43,9 +43,8 @@ from pathlib import Path
 
 import yaml
 
+from lasp.launch.netns import LinkShape, netem_unavailable, netns_unavailable
 from lasp.shared.profiles import RATE_PREFIX, ProfileError, load_profile
-
-from .netns import LinkShape, netem_unavailable, netns_unavailable
 
 KNOWN_KEYS = {
     "name", "description", "cpus", "profiles", "net", "methods", "vary", "env", "timeout_s",

@@ -15,7 +15,12 @@ from pathlib import Path
 
 import yaml
 
-from .compose import DEFAULT_COMPOSE, ComposeError, derive_compose
+from lasp.launch.compose import DEFAULT_COMPOSE, ComposeError, derive_compose
+from lasp.launch.launcher import BenchConfig, run_bench
+from lasp.launch.netns import NetnsError, Placement, TwoHosts
+from lasp.launch.provenance import provenance
+from lasp.launch.signals import Interrupted
+
 from .dilation_plan import Dilations, target_fps
 from .grid import (
     Grid,
@@ -26,11 +31,7 @@ from .grid import (
     missing_checkpoint,
     points,
 )
-from .launcher import BenchConfig, run_bench
-from .netns import NetnsError, Placement, TwoHosts
-from .provenance import provenance
 from .report import fmt, summarise, write
-from .signals import Interrupted
 
 
 def _record(grid: Grid, point: Point, out: Path) -> dict:

@@ -31,8 +31,8 @@ from pathlib import Path
 
 import yaml
 
+from lasp.launch.ports import free_port
 from lasp.shared.compute.cpu_budget import DEFAULT_PERIOD_US, cfs_budget, check_period
-from lasp.shared.ports import free_port
 from lasp.shared.settings import WORKER, cpu_share
 from lasp.shared.topics import NAME
 
@@ -133,7 +133,7 @@ def cpu_override(share: str, service: str = "detector") -> str:
             f"    environment:\n      LASP_CPUS: \"{share}\"\n")
 
 
-def _cpu_share_of(svc: dict) -> str | None:
+def cpu_share_of(svc: dict) -> str | None:
     """LASP_CPUS for a service's `cpu_quota`/`cpu_period`, if it has them."""
     if "cpu_quota" not in svc:
         return None
@@ -159,7 +159,7 @@ def local_plan(doc: dict, project_dir: Path, keep_ports: bool = False) -> list[L
     one_shot = {
         dep
         for s in services.values()
-        for dep, cond in _depends(s).items()
+        for dep, cond in depends_of(s).items()
         if cond == "service_completed_successfully"
     }
     hosts = set(services)
@@ -171,8 +171,8 @@ def local_plan(doc: dict, project_dir: Path, keep_ports: bool = False) -> list[L
             command = command.split()
         if not command:
             raise ComposeError(f"service {name} has no command")
-        mounts = _mounts(svc.get("volumes") or [], project_dir)
-        env = {k: _localise(str(v), mounts, hosts) for k, v in _environment(svc).items()}
+        mounts = mounts_of(svc.get("volumes") or [], project_dir)
+        env = {k: _localise(str(v), mounts, hosts) for k, v in environment_of(svc).items()}
         argv = [_localise(str(a), mounts, hosts) for a in command]
         port = None
         if "--metrics-port" in argv:
@@ -180,20 +180,20 @@ def local_plan(doc: dict, project_dir: Path, keep_ports: bool = False) -> list[L
             port = int(argv[i]) if keep_ports else free_port()
             argv[i] = str(port)
         env["LASP_METRICS_ADDR"] = LOOPBACK
-        share = _cpu_share_of(svc)
+        share = cpu_share_of(svc)
         if share is not None and "--cpus" not in argv:
             env["LASP_CPUS"] = share
         if argv[0] == "lasp":
             argv = [sys.executable, "-m", "lasp.cli", *argv[1:]]
         out.append(
             LocalService(
-                name, argv, env, name in one_shot, [d for d in _depends(svc) if d in names], port
+                name, argv, env, name in one_shot, [d for d in depends_of(svc) if d in names], port
             )
         )
     return out
 
 
-def _depends(svc: dict) -> dict[str, str]:
+def depends_of(svc: dict) -> dict[str, str]:
     d = svc.get("depends_on") or {}
     if isinstance(d, list):
         return {k: "service_started" for k in d}
@@ -210,7 +210,7 @@ def _order(names: list[str], services: dict) -> list[str]:
         if n in visiting:
             raise ComposeError(f"dependency cycle at {n}")
         visiting.add(n)
-        for d in _depends(services[n]):
+        for d in depends_of(services[n]):
             if d in names:
                 visit(d)
         visiting.discard(n)
@@ -221,7 +221,7 @@ def _order(names: list[str], services: dict) -> list[str]:
     return done
 
 
-def _environment(svc: dict) -> dict[str, str]:
+def environment_of(svc: dict) -> dict[str, str]:
     env = svc.get("environment") or {}
     if isinstance(env, list):
         env = dict(
@@ -230,7 +230,7 @@ def _environment(svc: dict) -> dict[str, str]:
     return {k: "" if v is None else str(v) for k, v in env.items()}
 
 
-def _mounts(volumes: list, project_dir: Path) -> list[tuple[str, str]]:
+def mounts_of(volumes: list, project_dir: Path) -> list[tuple[str, str]]:
     out = []
     for v in volumes:
         if isinstance(v, dict):
@@ -248,7 +248,7 @@ def _mounts(volumes: list, project_dir: Path) -> list[tuple[str, str]]:
 
 
 def host_path(value: str, mounts: list[tuple[str, str]]) -> str | None:
-    """The host path of container path `value` under `mounts` (:func:`_mounts`, longest
+    """The host path of container path `value` under `mounts` (:func:`mounts_of`, longest
     first); None when no mount holds it."""
     for dst, src in mounts:
         if value == dst or value.startswith(dst + "/"):
@@ -263,18 +263,18 @@ def _localise(value: str, mounts: list[tuple[str, str]], hosts: set[str]) -> str
     return value
 
 
-def _command(svc: dict) -> list[str]:
+def command_of(svc: dict) -> list[str]:
     c = svc.get("command") or []
     return c.split() if isinstance(c, str) else [str(x) for x in c]
 
 
-def _serves(svc: dict, what: str) -> bool:
-    c = _command(svc)
+def serves(svc: dict, what: str) -> bool:
+    c = command_of(svc)
     return "serve" in c and c.index("serve") + 1 < len(c) and c[c.index("serve") + 1] == what
 
 
-def _method_of(svc: dict) -> str | None:
-    c = _command(svc)
+def method_of(svc: dict) -> str | None:
+    c = command_of(svc)
     if "--method" in c and c.index("--method") + 1 < len(c):
         return c[c.index("--method") + 1]
     return None
@@ -291,7 +291,7 @@ def derive_compose(methods: list[str], compose: Path = DEFAULT_COMPOSE) -> tuple
     except (OSError, yaml.YAMLError) as exc:
         raise ComposeError(f"{compose}: cannot read the topology: {exc}") from None
     services = doc.get("services") or {}
-    comps = {n: _method_of(s) for n, s in services.items() if _serves(s, "compensator")}
+    comps = {n: method_of(s) for n, s in services.items() if serves(s, "compensator")}
     missing = [m for m in methods if m not in comps.values()]
     if missing:
         raise ComposeError(
@@ -307,13 +307,13 @@ def derive_compose(methods: list[str], compose: Path = DEFAULT_COMPOSE) -> tuple
             i = cmd.index("--wait-for") + 1
             cmd[i] = ",".join(x for x in str(cmd[i]).split(",") if x not in dropped)
         _drop_dependencies(svc, dropped)
-    detectors = [n for n, s in services.items() if _serves(s, "detector")]
+    detectors = [n for n, s in services.items() if serves(s, "detector")]
     return doc, detectors
 
 
 def _worker_of(svc: dict) -> str:
     """A detector service's worker name (its --name, else the worker's default)."""
-    c = _command(svc)
+    c = command_of(svc)
     return c[c.index("--name") + 1] if "--name" in c and c.index("--name") + 1 < len(c) else WORKER
 
 
@@ -331,21 +331,21 @@ def without_detector(doc: dict, worker: str) -> dict:
                            "([A-Za-z0-9_.-], 1-64 chars)")
     doc = copy.deepcopy(doc)
     services = doc["services"]
-    detectors = [n for n, s in services.items() if _serves(s, "detector")]
+    detectors = [n for n, s in services.items() if serves(s, "detector")]
     if not detectors:
         raise ComposeError("the topology has no detector service to replace")
     if worker in services:
         raise ComposeError(f"external detector name {worker!r} is a service of the topology")
     replaced = {_worker_of(services[n]) for n in detectors}
-    needed_by_them = {dep for n in detectors for dep, cond in _depends(services[n]).items()
+    needed_by_them = {dep for n in detectors for dep, cond in depends_of(services[n]).items()
                       if cond == "service_completed_successfully"}
     for n in detectors:
         del services[n]
-    still_needed = {dep for s in services.values() for dep in _depends(s)}
+    still_needed = {dep for s in services.values() for dep in depends_of(s)}
     dropped = set(detectors) | (needed_by_them - still_needed)
     for n in needed_by_them - still_needed:
         del services[n]
-    replayers = [s for s in services.values() if _serves(s, "replayer")]
+    replayers = [s for s in services.values() if serves(s, "replayer")]
     if not replayers:
         raise ComposeError("the topology has no replayer to wait for the external detector")
     for svc in services.values():
@@ -354,8 +354,8 @@ def without_detector(doc: dict, worker: str) -> dict:
         return ",".join([*(x for x in names.split(",") if x and x not in replaced), worker])
 
     for svc in replayers:
-        cmd = svc["command"] = _command(svc)
-        env = _environment(svc)
+        cmd = svc["command"] = command_of(svc)
+        env = environment_of(svc)
         if "--wait-for" in cmd and cmd.index("--wait-for") + 1 < len(cmd):
             i = cmd.index("--wait-for") + 1
             cmd[i] = waits(cmd[i])

@@ -12,7 +12,7 @@ service that exits has failed the start-up (the replayer would wait for it), so
 the run is stopped at once with that service's last log line as the reason. A stop
 signal to the launcher stops every service in order (processes.py, signals.py).
 
-A run with a `placement` (lasp.experiment.netns) puts services on separate test hosts
+A run with a `placement` (lasp.launch.netns) puts services on separate test hosts
 (network namespaces): each is started with `ip netns exec`, dials the router at its
 host's address, and has shared memory off (hosts do not share memory, and Zenoh
 would otherwise pass frames through /dev/shm, which namespaces share, around the link).
@@ -32,7 +32,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from lasp.shared.ports import free_port
+from lasp.launch.ports import free_port
 
 from .compose import (
     DEFAULT_COMPOSE,

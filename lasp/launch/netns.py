@@ -8,7 +8,7 @@ netem — which some kernels (this project's CI machine among them) do not have;
 `netem_unavailable()` first. Deleting a namespace deletes its end of the veth and its
 qdiscs, so `down()` leaves nothing behind.
 
-`Placement` tells `lasp bench` (lasp.experiment.launcher) which services run on which host.
+`Placement` tells `lasp bench` (lasp.launch.launcher) which services run on which host.
 Everything here needs root and the `ip`/`tc` commands (Debian's iproute2).
 """
 
@@ -32,14 +32,14 @@ class NetnsError(RuntimeError):
     """A namespace, link or qdisc could not be set up (the message says which command)."""
 
 
-def _run(argv: list[str], timeout: float = 15.0) -> subprocess.CompletedProcess:
+def run_tool(argv: list[str], timeout: float = 15.0) -> subprocess.CompletedProcess:
     return subprocess.run(
         argv, capture_output=True, text=True, timeout=timeout, stdin=subprocess.DEVNULL
     )
 
 
-def _check(argv: list[str]) -> str:
-    r = _run(argv)
+def check_tool(argv: list[str]) -> str:
+    r = run_tool(argv)
     if r.returncode != 0:
         raise NetnsError(f"`{' '.join(argv)}` failed: {(r.stderr or r.stdout).strip()}")
     return r.stdout
@@ -56,18 +56,19 @@ def netns_unavailable() -> str | None:
     if os.geteuid() != 0:
         return "network namespaces need root"
     probe = f"laspprobe{os.getpid()}"
-    r = _run(["ip", "netns", "add", probe])
+    r = run_tool(["ip", "netns", "add", probe])
     if r.returncode != 0:
         return f"`ip netns add` is not permitted here: {r.stderr.strip()}"
     try:
-        r = _run(["ip", "-n", probe, "link", "add", "lpa", "type", "veth", "peer", "name", "lpb"])
+        r = run_tool(["ip", "-n", probe, "link", "add", "lpa", "type", "veth", "peer", "name",
+                      "lpb"])
         if r.returncode != 0:
             return f"no veth pairs here: {r.stderr.strip()}"
-        r = _run(["ip", "netns", "exec", probe, *_TBF_PROBE.split()])
+        r = run_tool(["ip", "netns", "exec", probe, *_TBF_PROBE.split()])
         if r.returncode != 0:
             return f"no tbf qdisc here: {r.stderr.strip()}"
     finally:
-        _run(["ip", "netns", "del", probe])
+        run_tool(["ip", "netns", "del", probe])
     return None
 
 
@@ -77,13 +78,13 @@ def netem_unavailable() -> str | None:
     if reason:
         return reason
     probe = f"laspnetem{os.getpid()}"
-    _check(["ip", "netns", "add", probe])
+    check_tool(["ip", "netns", "add", probe])
     try:
-        r = _run(["ip", "netns", "exec", probe, *_NETEM_PROBE.split()])
+        r = run_tool(["ip", "netns", "exec", probe, *_NETEM_PROBE.split()])
         if r.returncode != 0:
             return f"this kernel has no netem qdisc (sch_netem): tc said {r.stderr.strip()!r}"
     finally:
-        _run(["ip", "netns", "del", probe])
+        run_tool(["ip", "netns", "del", probe])
     return None
 
 
@@ -166,10 +167,10 @@ class TwoHosts:
     def up(self) -> TwoHosts:
         try:
             for h in ADDRESSES:
-                _check(["ip", "netns", "add", self.ns[h]])
+                check_tool(["ip", "netns", "add", self.ns[h]])
                 self._up = True
             a, b = self.dev["a"], self.dev["b"]
-            _check(
+            check_tool(
                 [
                     "ip",
                     "-n",
@@ -188,9 +189,10 @@ class TwoHosts:
             )
             for h, addr in ADDRESSES.items():
                 n = self.ns[h]
-                _check(["ip", "-n", n, "addr", "add", f"{addr}/{PREFIX_LEN}", "dev", self.dev[h]])
-                _check(["ip", "-n", n, "link", "set", self.dev[h], "up"])
-                _check(["ip", "-n", n, "link", "set", "lo", "up"])
+                check_tool(["ip", "-n", n, "addr", "add", f"{addr}/{PREFIX_LEN}", "dev",
+                            self.dev[h]])
+                check_tool(["ip", "-n", n, "link", "set", self.dev[h], "up"])
+                check_tool(["ip", "-n", n, "link", "set", "lo", "up"])
         except (NetnsError, OSError, subprocess.TimeoutExpired):
             self.down()
             raise
@@ -201,18 +203,18 @@ class TwoHosts:
         self.unshape()
         for h in ADDRESSES:
             for argv in link.tc_commands(self.dev[h]):
-                _check([*self.prefix(h), *argv])
+                check_tool([*self.prefix(h), *argv])
         self.shape_now = link
 
     def unshape(self) -> None:
         for h in ADDRESSES:
-            _run([*self.prefix(h), "tc", "qdisc", "del", "dev", self.dev[h], "root"])
+            run_tool([*self.prefix(h), "tc", "qdisc", "del", "dev", self.dev[h], "root"])
         self.shape_now = LinkShape()
 
     def qdiscs(self) -> dict[str, str]:
         """`tc -s qdisc show` of each end (what is in force, with its counters)."""
         return {
-            h: _run([*self.prefix(h), "tc", "-s", "qdisc", "show", "dev", self.dev[h]]).stdout
+            h: run_tool([*self.prefix(h), "tc", "-s", "qdisc", "show", "dev", self.dev[h]]).stdout
             for h in ADDRESSES
         }
 
@@ -224,14 +226,14 @@ class TwoHosts:
             "except OSError: sys.exit(1)"
         )
         try:
-            return _run([*self.prefix(host), sys.executable, "-c", code], 10).returncode == 0
+            return run_tool([*self.prefix(host), sys.executable, "-c", code], 10).returncode == 0
         except subprocess.TimeoutExpired:
             return False
 
     def down(self) -> None:
         """Delete both namespaces (their veth ends and qdiscs go with them)."""
         for n in self.ns.values():
-            r = _run(["ip", "netns", "del", n])
+            r = run_tool(["ip", "netns", "del", n])
             if r.returncode != 0 and "No such file" not in r.stderr and self._up:
                 print(f"netns: could not delete {n}: {r.stderr.strip()}", file=sys.stderr)
         self._up = False

@@ -16,9 +16,10 @@ import re
 import shutil
 from pathlib import Path
 
-from .paper import paper_table
+from lasp.experiment.paper import paper_table
+from lasp.experiment.report import table
+
 from .records import read_json_folder, replace_between
-from .report import table
 
 # Per-run detail the page does not show and a committed copy need not carry: where the
 # run's files were, exit codes, launcher notes, network placement; per-speed breakdowns.

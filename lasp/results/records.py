@@ -20,7 +20,7 @@ from collections.abc import Callable, Mapping
 from datetime import UTC, datetime
 from pathlib import Path
 
-from .provenance import REPO, git_state, machine
+from lasp.launch.provenance import REPO, git_state, machine
 
 BENCH_RESULTS = REPO / "bench" / "results"
 BENCH_README = REPO / "bench" / "README.md"

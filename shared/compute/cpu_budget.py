@@ -1,7 +1,7 @@
 """What a CPU share means to the kernel's CFS bandwidth control: a period and a quota.
 
 Pure arithmetic, no cgroup touched: :mod:`lasp.shared.compute.throttle` applies these
-numbers to this process, and compose (lasp/experiment/compose.py) writes the same ones
+numbers to this process, and compose (lasp/launch/compose.py) writes the same ones
 into a container's `cpu_period`/`cpu_quota`, so a container and a local run get
 the same throttle. The period is short (default 10 ms, not the kernel's 100 ms), so
 a spent quota holds the throttled threads back for milliseconds, not tens of them.
@@ -47,7 +47,7 @@ def cfs_budget(share: float | None, period_us: object = DEFAULT_PERIOD_US
     The period is `period_us` (checked by :func:`check_period`) unless the share's
     quota would be under the kernel's 1 ms minimum: then the shortest period that
     allows it. The same numbers go into compose's `cpu_period`/`cpu_quota`
-    (lasp/experiment/compose.py), so a container and a local run get the same throttle.
+    (lasp/launch/compose.py), so a container and a local run get the same throttle.
     """
     period = check_period(period_us)
     if share is None or share <= 0:

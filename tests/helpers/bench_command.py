@@ -10,7 +10,7 @@ import time
 from pathlib import Path
 
 from helpers.zenoh import free_port, wait_for
-from lasp.experiment.compose import REPO
+from lasp.launch.compose import REPO
 
 
 def lasp_command(*args: str) -> subprocess.Popen:

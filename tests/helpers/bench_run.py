@@ -8,7 +8,7 @@ import threading
 from pathlib import Path
 
 from helpers.zenoh import free_port
-from lasp.experiment.launcher import BenchConfig, BenchResult, run_bench
+from lasp.launch.launcher import BenchConfig, BenchResult, run_bench
 
 
 def start_bench(world: Path, tmp: Path, run: str, **env: str) -> tuple[threading.Thread, dict, int]:

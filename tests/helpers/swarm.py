@@ -13,8 +13,8 @@ from contextlib import contextmanager
 from pathlib import Path
 
 from helpers.zenoh import free_port
-from lasp.experiment import stack as st
-from lasp.experiment.compose import REPO
+from lasp.engines import stack as st
+from lasp.launch.compose import REPO
 
 
 def lasp_cli(*args: str, env: dict, timeout: float) -> subprocess.CompletedProcess:

@@ -1,7 +1,7 @@
 """Loopback Zenoh for tests: unique ports, no multicast, short lease.
 
 Every test session listens or connects on ``tcp/127.0.0.1:<port>`` with a port
-`lasp.shared.ports.free_port` chose (below the kernel's ephemeral range, so no
+`lasp.launch.ports.free_port` chose (below the kernel's ephemeral range, so no
 outgoing connection takes it first), so parallel test runs (and other engineers'
 runs on the same host) never meet on the bus.
 """
@@ -12,8 +12,8 @@ import sys
 import time
 from collections.abc import Callable
 
+from lasp.launch.ports import free_port  # noqa: F401  (the tests' port source)
 from lasp.shared.bus import BusConfig
-from lasp.shared.ports import free_port  # noqa: F401  (the tests' port source)
 
 
 def endpoint(port: int) -> str:
