@@ -181,3 +181,49 @@ def test_the_network_imports_nothing_of_its_training() -> None:
     back = {m: sorted(d for d in graph[m] if d.startswith("lasp.shared.training"))
             for m in model}
     assert not any(back.values()), {m: d for m, d in back.items() if d}
+
+
+# lasp/'s packages by job, lowest first: each may import the ones before it, never one
+# after it (the commands, the client and the viewer sit on top of them all).
+LAYERS = ["lasp.launch", "lasp.engines", "lasp.experiment", "lasp.results"]
+SIDE_BY_SIDE = {("lasp.engines", "lasp.experiment")}  # neither imports the other
+
+
+def _package_of(module: str) -> str | None:
+    return next((p for p in LAYERS if module == p or module.startswith(p + ".")), None)
+
+
+def layer_violations(graph: dict[str, set[str]]) -> list[str]:
+    """`a -> b` for every import of a lasp/ package by one below it (or beside it)."""
+    rank = {p: i for i, p in enumerate(LAYERS)}
+    out = []
+    for mod, deps in sorted(graph.items()):
+        here = _package_of(mod)
+        if here is None:
+            continue
+        for dep in sorted(deps):
+            there = _package_of(dep)
+            on_top = dep.startswith(("lasp.commands", "lasp.cli", "lasp.client", "lasp.view"))
+            beside = (here, there) in SIDE_BY_SIDE or (there, here) in SIDE_BY_SIDE
+            if on_top or (there and there != here and (rank[there] > rank[here] or beside)):
+                out.append(f"{mod} -> {dep}")
+    return out
+
+
+def test_lasp_packages_import_only_the_ones_below_them() -> None:
+    """launch < engines, experiment < results: a local run knows nothing of Swarm, grids or
+    published pages, so each can be read (and moved) without the ones above it."""
+    graph = import_graph(package_modules())
+    assert "lasp.engines.swarm_run" in graph and "lasp.results.publish" in graph
+    assert not layer_violations(graph), layer_violations(graph)
+    graph["lasp.launch.compose"] = graph["lasp.launch.compose"] | {"lasp.engines.stack"}
+    assert layer_violations(graph) == ["lasp.launch.compose -> lasp.engines.stack"]
+
+
+def test_no_module_of_lasp_is_over_450_lines() -> None:
+    """A module that long holds more than one job (issue 30): split it by job. (lasp/ only:
+    shared/ and services/ are being re-cut by issue 30's other items.)"""
+    long = {name: n for name, path in package_modules().items()
+            if name.split(".")[1:2] not in (["shared"], ["services"])
+            and (n := len(path.read_text().splitlines())) > 450}
+    assert not long, long

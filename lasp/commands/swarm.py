@@ -1,5 +1,7 @@
 """`lasp swarm up / down / report`: the topology of docker-compose.yml on Docker Swarm.
 
+This module parses and prints; the runs themselves are lasp/engines/swarm_run.py.
+
 `up` writes the stack file generated from docker-compose.yml (lasp/engines/stack.py;
 the same variables as compose: LASP_DETECTOR, LASP_CPUS, LASP_DATA_HOST, ...), makes the
 Zenoh secrets once, labels the node of a single-node swarm lasp.role=edge when no node
@@ -21,13 +23,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 from pathlib import Path
 
 from . import error
 
-STATE = Path(".cache") / "swarm"  # under the compose file's folder: stack files, secrets
 ROUTERS = ("auto", "one", "per-host")
 
 
@@ -108,76 +108,29 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _paths(args: argparse.Namespace) -> tuple[Path, Path]:
-    from lasp.launch.compose import DEFAULT_COMPOSE
+    from lasp.engines import swarm_run as sr
 
-    compose = Path(args.compose).resolve() if args.compose else DEFAULT_COMPOSE
-    return compose, Path(args.dir).resolve() if args.dir else compose.parent / STATE
-
-
-def _write_stack(args: argparse.Namespace, names: list[str],
-                 env: dict[str, str] | None = None, edge_router: bool = False
-                 ) -> tuple[Path, dict]:
-    """The stack file of `names` (compose variables from `env`, default the environment)
-    written to the state folder (secrets made once); `edge_router`: one router per host."""
-    from lasp.engines import stack as st
-
-    compose, state = _paths(args)
-    secret_files = st.make_secrets(state)
-    doc = st.stack_doc(compose, env, secret_files=secret_files, services=names,
-                       edge_router=edge_router)
-    out = state / f"{args.stack}.yml"
-    out.write_text(st.render(doc, compose))
-    return out, doc
-
-
-def _deploy(stack_file: Path, stack: str) -> None:
-    """Deploy on this engine, a swarm manager (SwarmError otherwise), labelling the node of
-    a single-node swarm for the detector."""
-    from lasp.engines import stack as st
-
-    node_state, manager = st.swarm_state()
-    if node_state != "active" or not manager:
-        raise st.SwarmError(f"this engine is not a swarm manager (state {node_state or '?'}): "
-                            "docker swarm init --advertise-addr <address>, e.g. 127.0.0.1")
-    labelled = st.ensure_edge_node()
-    if labelled:
-        print(f"labelled the only node {labelled[:12]} {st.EDGE_LABEL}={st.EDGE}")
-    st.deploy(stack_file, stack)
-
-
-def _per_host(routers: str) -> bool:
-    """Whether the stack gets one Zenoh router per host: asked for, or (auto) this engine
-    manages a swarm of more than one node (one node: its one router serves the host)."""
-    from lasp.engines import stack as st
-
-    if routers != "auto":
-        return routers == "per-host"
-    try:
-        state, manager = st.swarm_state()
-        return state == "active" and manager and len(st.docker("node", "ls", "-q").split()) > 1
-    except (st.SwarmError, ValueError):  # no engine answers: one router (up then says why)
-        return False
+    compose = sr.compose_file(args.compose)
+    return compose, sr.state_dir(compose, args.dir)
 
 
 def _up(args: argparse.Namespace) -> int:
     from lasp.engines import stack as st
-    from lasp.launch.compose import ComposeError, load_compose
+    from lasp.engines import swarm_run as sr
+    from lasp.launch.compose import ComposeError
 
-    compose, _ = _paths(args)
+    compose, state = _paths(args)
     try:
-        names = (args.services.split(",") if args.services
-                 else list(load_compose(compose, dict(os.environ))["services"]))
-        without = {x for x in args.without.split(",") if x}
-        names = [n for n in names if n and n not in without]
-        edge_router = _per_host(args.routers)
-        out, doc = _write_stack(args, names, edge_router=edge_router)
+        names = sr.chosen_services(compose, args.services, args.without)
+        edge_router = sr.per_host(args.routers)
+        out, doc = sr.write_stack(compose, state, args.stack, names, edge_router=edge_router)
     except (ComposeError, OSError) as exc:
         return error(str(exc))
     if args.dry_run:
         print(out)
         return 0
     try:
-        _deploy(out, args.stack)
+        sr.deploy(out, args.stack)
     except st.SwarmError as exc:
         return error(str(exc))
     routers = f"one Zenoh router per host ({st.EDGE_ROUTER} on the edge)" if edge_router \
@@ -199,18 +152,15 @@ def _down(args: argparse.Namespace) -> int:
 
 
 def _report(args: argparse.Namespace) -> int:
-    import yaml
-
     from lasp.engines import stack as st
+    from lasp.engines import swarm_run as sr
 
     _, state = _paths(args)
-    stack_file = state / f"{args.stack}.yml"
     try:
-        doc = yaml.safe_load(stack_file.read_text())
-        path = st.report_path(doc)
-        ended = st.wait_scorer(args.stack, args.timeout)
+        path, ended = sr.wait_report(state, args.stack, args.timeout)
     except OSError as exc:
-        return error(f"{stack_file}: {exc.strerror} (was the stack deployed by `lasp swarm up`?)")
+        return error(f"{state / f'{args.stack}.yml'}: {exc.strerror} "
+                     "(was the stack deployed by `lasp swarm up`?)")
     except st.SwarmError as exc:
         return error(str(exc))
     if not path.is_file():
@@ -235,127 +185,56 @@ def _report(args: argparse.Namespace) -> int:
 
 def _faults(args: argparse.Namespace) -> int:
     from lasp.engines import stack as st
-    from lasp.launch.compose import ComposeError, load_compose
+    from lasp.engines import swarm_run as sr
+    from lasp.launch.compose import ComposeError
     from lasp.launch.signals import Interrupted, owned_signals
 
-    compose, _ = _paths(args)
-    # the replay detector unless told otherwise: the table is about the engine, not a model
-    env = {"LASP_RUN": "faults", "LASP_DETECTOR": "replay", **os.environ}
-    try:  # the run's own services: monitoring (lasp.bench: skip) plays no part in it
-        services = load_compose(compose, env)["services"]
-        names = [n for n, s in services.items()
-                 if (s.get("labels") or {}).get("lasp.bench") != "skip"]
-        out, doc = _write_stack(args, names, env)
-        run_dir = st.report_path(doc).parent
-        if args.stack in st.docker("stack", "ls", "--format", "{{.Name}}").split():
-            return error(f"stack {args.stack} is deployed already: `lasp swarm faults` "
-                         "deploys its own (--stack NAME) and removes it at the end")
+    compose, state = _paths(args)
+    try:
+        out, run_dir = sr.prepare_faults(compose, state, args.stack)
     except (ComposeError, OSError, st.SwarmError) as exc:
         return error(str(exc))
-    if (run_dir / "run.log").exists():
-        return error(f"{run_dir} holds a run already: set another LASP_RUN or remove it")
-    run_dir.parent.mkdir(parents=True, exist_ok=True)  # the runs mount must exist to bind it
     with owned_signals():  # a stop signal still removes the stack (the finally below)
         try:
-            _deploy(out, args.stack)
-            measured = _inject_and_wait(args, run_dir)
+            sr.deploy(out, args.stack)
+            run = sr.inject_and_wait(args.stack, run_dir, args.hold, args.compensator,
+                                     args.start_timeout, args.timeout,
+                                     say=lambda line: print(line, flush=True))
         except st.SwarmError as exc:
             return error(str(exc))
         except Interrupted as exc:
             print(f"error: stopped by {exc.name}", file=sys.stderr)
             return 128 + exc.signum
         finally:
-            _remove_quietly(args.stack)
-    return _tabulate(args, run_dir, *measured)
-
-
-def _remove_quietly(stack: str) -> None:
-    """`docker stack rm` and the wait, saying (not raising) what went wrong."""
-    from lasp.engines import stack as st
-
+            sr.remove_quietly(args.stack, warn=lambda line: print(line, file=sys.stderr))
     try:
-        print(f"stack {stack} removed in {st.remove(stack):.1f} s")
-    except st.SwarmError as exc:
-        print(f"warning: {exc}", file=sys.stderr)
-
-
-def _inject_and_wait(args: argparse.Namespace, run_dir: Path) -> tuple:
-    """The faults injected into the deployed stack's run, and the scorer's end."""
-    from lasp.engines import stack as st
-    from lasp.engines import swarm_faults as sf
-
-    faults = sf.standard_faults(args.hold, args.compensator)
-    try:
-        injected, watch = sf.inject_all(args.stack, run_dir / "run.log", faults, args.hold,
-                                        start_timeout_s=args.start_timeout)
-    except sf.FaultError as exc:  # with what the engine says of each task
-        raise sf.FaultError(f"{exc}; the stack's tasks:\n{sf.stack_tasks(args.stack)}") from None
-    for inj in injected:
-        print(f"{inj.fault.title}: back on the bus after {inj.back_s:.1f} s", flush=True)
-    ended = st.wait_scorer(args.stack, args.timeout)
-    engine = (f"Docker {st.docker('version', '--format', '{{.Server.Version}}').strip()}, "
-              f"swarm of {len(st.docker('node', 'ls', '-q').split())} node(s)")
-    return injected, watch.first_tick_us, ended, engine
-
-
-def _tabulate(args: argparse.Namespace, run_dir: Path, injected: list, origin_us: int,
-              ended: str, engine: str) -> int:
-    """Print (and write beside the report, and into --doc) the fault table; 1 if the run
-    broke the contract."""
-    from lasp.engines import fault_table as ft
-    from lasp.launch.provenance import provenance
-    from lasp.results.records import replace_between
-    from lasp.shared.scoring.ledger import detection_ledger
-
-    path = run_dir / "report.json"
-    if not path.is_file():
-        return error(f"the scorer ended ({ended}) without a report at {path}")
-    report = json.loads(path.read_text())
-    ledger = detection_ledger(run_dir / "run.log", report)
-    rows = ft.fault_rows(injected, report, origin_us, ledger)
-    problems = ft.violations(rows, report, ledger)
-    table = ft.markdown(rows, report, ledger, provenance(), engine)
-    (run_dir / "faults.json").write_text(json.dumps(
-        {"rows": rows, "ledger": ledger.to_dict(), "violations": problems,
-         "outcome": report.get("outcome"), "engine": engine}, indent=1))
-    (run_dir / "faults.md").write_text(table + "\n")
+        table, problems = sr.tabulate(run)
+    except FileNotFoundError as exc:
+        return error(str(exc))
     print(table)
     if args.doc:
+        from lasp.engines.fault_table import MARKERS
+        from lasp.results.records import replace_between
+
         doc = Path(args.doc)
-        doc.write_text(replace_between(doc.read_text(), table, *ft.MARKERS))
+        doc.write_text(replace_between(doc.read_text(), table, *MARKERS))
         print(f"written between the markers of {doc}")
     for p in problems:
         print(f"error: {p}", file=sys.stderr)
     return 1 if problems else 0
 
 
-def _node_root(args: argparse.Namespace) -> Path:
-    from lasp.launch.compose import DEFAULT_COMPOSE
-
-    compose = Path(args.compose).resolve() if args.compose else DEFAULT_COMPOSE
-    return Path(args.root).resolve() if args.root else compose.parent / STATE / "netns-node"
-
-
 def _node_up(args: argparse.Namespace) -> int:
     from lasp.engines import netns_engine as ne
     from lasp.engines import stack as st
-    from lasp.launch.compose import DEFAULT_COMPOSE, ComposeError, load_compose
-    from lasp.launch.netns import LinkShape, NetnsError
+    from lasp.engines import swarm_run as sr
+    from lasp.launch.compose import ComposeError
+    from lasp.launch.netns import NetnsError
 
-    root = _node_root(args)
-    if (root / ne.STATE_FILE).exists():
-        return error(f"a node is up at {root} already: `lasp swarm netns-node down`")
-    reason = ne.engine_unavailable()
-    if reason:
-        return error(f"no second node on this machine: {reason}")
+    root = sr.node_root(args.compose, args.root)
     try:
-        compose = Path(args.compose).resolve() if args.compose else DEFAULT_COMPOSE
-        services = load_compose(compose, dict(os.environ))["services"]
-        images = args.image or sorted({services[n]["image"] for n in services
-                                       if st.placement_role(n, services) == st.EDGE})
-        two = ne.TwoNodeSwarm(root, images, labels=[f"{st.EDGE_LABEL}={st.EDGE}"]).up()
-        if args.rate_mbit:
-            two.link.shape(LinkShape(rate_mbit=args.rate_mbit))
+        two, images = sr.node_up(root, sr.compose_file(args.compose), args.image,
+                                 args.rate_mbit)
     except (ComposeError, ne.EngineError, st.SwarmError, NetnsError, OSError) as exc:
         return error(str(exc))
     shaped = f", link limited to {args.rate_mbit:g} Mbit/s" if args.rate_mbit else ""
@@ -370,9 +249,10 @@ def _node_up(args: argparse.Namespace) -> int:
 
 def _node_down(args: argparse.Namespace) -> int:
     from lasp.engines import netns_engine as ne
+    from lasp.engines import swarm_run as sr
 
     try:
-        ne.TwoNodeSwarm.attach(_node_root(args)).down()
+        sr.node_down(sr.node_root(args.compose, args.root))
     except ne.EngineError as exc:
         return error(str(exc))
     print("node removed: engine stopped, namespace, veth and its files deleted")
