@@ -11,10 +11,11 @@ the functions that need them: `lasp --help` loads no Zenoh (lasp/commands).
 from __future__ import annotations
 
 import argparse
-from collections.abc import Callable, Mapping
+import dataclasses
+from collections.abc import Callable, Iterable, Mapping
 from typing import TYPE_CHECKING, Any, TypeVar
 
-from lasp.shared.settings import SETTINGS, default
+from lasp.shared.settings import COMMAND_LINES, SETTINGS, Setting
 
 if TYPE_CHECKING:
     from lasp.shared.bus import BusConfig
@@ -36,16 +37,71 @@ def checked(check: Callable[[str], T]) -> Callable[[str], T]:
     return parse
 
 
-def add_setting(parser: Any, env: str, **extra: Any) -> None:
-    """The flag of setting `env` (shared/settings.py): its default from the environment or
-    the table, its range check as the type, its help; `extra` adds argparse keywords."""
-    setting = SETTINGS[env]
+def add_setting(parser: Any, setting: Setting | str, **extra: Any) -> None:
+    """The flag of `setting` (or of the variable so named, shared/settings.py): its default
+    from the environment or the table, its range check as the type, its choices and help;
+    `extra` overrides argparse keywords (`lasp bench` passes its values on unset)."""
+    if isinstance(setting, str):
+        setting = SETTINGS[setting]
     if setting.flag is None:
-        raise KeyError(f"{env} has no command-line flag in shared/settings.py")
-    kwargs: dict[str, Any] = {"default": default(env), "help": f"{setting.help} (env {env})"}
-    if setting.check is not None:
-        kwargs["type"] = checked(setting.check)
+        raise KeyError(f"{setting.env} has no command-line flag in shared/settings.py")
+    env = f" (env {setting.env})" if setting.env else ""
+    kwargs: dict[str, Any] = {"help": f"{setting.help}{env}", "dest": setting.dest}
+    if setting.kind == "switch":
+        kwargs |= {"action": argparse.BooleanOptionalAction, "default": setting.value()}
+    else:
+        # a string default goes through the type as a given value would: a bad variable
+        # is one argparse error too
+        kwargs["default"] = setting.raw() or setting.unset
+        if setting.kind == "append":
+            kwargs["action"] = "append"
+        if setting.check is not None:
+            kwargs["type"] = checked(setting.check)
+        if setting.choices is not None:
+            kwargs["choices"] = setting.choices
     parser.add_argument(setting.flag, **(kwargs | extra))
+
+
+def add_passed_on(parser: Any, setting: Setting, extra_help: str = "", **extra: Any) -> None:
+    """A launcher's flag that hands `setting` to the services as its variable: the
+    service's own flag, check, choices and help, unset by default (the topology's then)."""
+    topology = setting.compose if setting.compose is not None else setting.default
+    unset = f"unset: the topology's, {topology}" if topology else "unset: the topology's"
+    add_setting(parser, setting, default=None,
+                help=f"{setting.help}{extra_help} (passed on as {setting.env}; {unset})",
+                **extra)
+
+
+def add_settings(parser: Any, settings: Iterable[Setting]) -> None:
+    """One flag per setting (:func:`add_setting`)."""
+    for setting in settings:
+        add_setting(parser, setting)
+
+
+def service_parser(name: str, **kwargs: Any) -> argparse.ArgumentParser:
+    """The command line of service `name`: its settings (shared/settings.COMMAND_LINES) and
+    the zenoh flags."""
+    parser = argparse.ArgumentParser(**kwargs)
+    add_settings(parser, COMMAND_LINES[name])
+    add_bus_arguments(parser)
+    return parser
+
+
+def service_config(cls: type[T], ns: argparse.Namespace | Mapping[str, Any],
+                   bus: BusConfig | None = None) -> T:
+    """The typed config `cls` of a service from its parsed options: each field the option of
+    its name, a `node` field the :class:`NodeConfig` of the node options and zenoh flags,
+    another dataclass field (a default_factory) built the same way from the same options."""
+    values = vars(ns) if isinstance(ns, argparse.Namespace) else dict(ns)
+    kwargs: dict[str, Any] = {}
+    for f in dataclasses.fields(cls):  # type: ignore[arg-type]
+        if f.name == "node":
+            kwargs["node"] = node_config(argparse.Namespace(**values), bus)
+        elif f.name in values:
+            kwargs[f.name] = values[f.name]
+        elif dataclasses.is_dataclass(f.default_factory):
+            kwargs[f.name] = service_config(f.default_factory, values)
+    return cls(**kwargs)
 
 
 def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
@@ -81,20 +137,9 @@ def bus_config(ns: argparse.Namespace, env: Mapping[str, str] | None = None) -> 
     return BusConfig.from_env(env, **kw)
 
 
-def add_node_arguments(parser: argparse.ArgumentParser) -> None:
-    """The options every service has (defaults from shared/settings.py and the environment)."""
-    parser.add_argument("--run", default=default("LASP_RUN"),
-                        help="run id: the key space lasp/<run>/... (env LASP_RUN)")
-    parser.add_argument("--metrics-port", type=int, default=int(default("LASP_METRICS_PORT")),
-                        help="Prometheus /metrics port, 0 = off (env LASP_METRICS_PORT)")
-    parser.add_argument("--log-level", default=default("LASP_LOG_LEVEL"))
-    add_setting(parser, "LASP_UPSTREAM_TIMEOUT")
-    add_bus_arguments(parser)
-
-
 def node_config(ns: argparse.Namespace, bus: BusConfig | None = None) -> NodeConfig:
-    """The :class:`NodeConfig` of :func:`add_node_arguments`' options (``bus``: another
-    session than the flags describe)."""
+    """The :class:`NodeConfig` of the node options (shared/settings.NODE) and the zenoh flags
+    (``bus``: another session than the flags describe)."""
     from lasp.shared.node import NodeConfig
 
     return NodeConfig(run=ns.run, bus=bus or bus_config(ns), metrics_port=ns.metrics_port,

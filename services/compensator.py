@@ -8,43 +8,44 @@ stream it keeps answering for `--drain` seconds, then sends its own.
 
 from __future__ import annotations
 
-import argparse
 import logging
+from dataclasses import dataclass, field
 
-from lasp.arguments import add_node_arguments, node_config
 from lasp.shared.compensation.answerer import Answerer
 from lasp.shared.compensation.registry import available_methods, make_compensator
 from lasp.shared.contract import compensator_name
-from lasp.shared.node import Node, node_spec
-from lasp.shared.settings import default
+from lasp.shared.node import Node, NodeConfig, node_spec
+from lasp.shared.settings import DRAIN, FOLLOW
 
 log = logging.getLogger("lasp.services.compensator")
 
 SPEC = node_spec("compensator", subscribes=("ticks", "detections"), publishes=("stream",))
 
 
-def add_arguments(p: argparse.ArgumentParser) -> None:
-    add_node_arguments(p)
-    p.add_argument("--method", default=default("LASP_METHOD"),
-                   help=f"one of {', '.join(available_methods())} (env LASP_METHOD)")
-    p.add_argument("--worker", default=default("LASP_WORKER") or "*",
-                   help="detector worker to follow (default: any; env LASP_WORKER)")
-    p.add_argument("--name", default=None, help="service name (default compensator-<method>)")
-    p.add_argument("--drain", type=float, default=1.0,
-                   help="seconds to keep answering after end of stream")
+@dataclass(frozen=True)
+class Config:
+    """What a compensator runs with: its command line (shared/settings.py), typed."""
+
+    method: str | None = None  # a name of the registry; run() refuses any other
+    worker: str = FOLLOW.initial  # the worker to follow, * = any
+    name: str | None = None  # default compensator-<method>
+    drain: float = DRAIN.initial  # seconds answering after the end of stream
+    node: NodeConfig = field(default_factory=NodeConfig)
 
 
-def run(args: argparse.Namespace) -> int:
-    if args.method not in available_methods():
-        log.error("--method must be one of %s, got %r", ", ".join(available_methods()), args.method)
+def run(cfg: Config, node_class: type[Node] = Node) -> int:
+    """Answer every tick until the replayer's end of stream and `drain` s more
+    (`node_class`: a fake node in tests, tests/helpers/fake_node.py)."""
+    if cfg.method not in available_methods():
+        log.error("--method must be one of %s, got %r", ", ".join(available_methods()), cfg.method)
         return 2
-    with Node(node_config(args), args.name or compensator_name(args.method), SPEC) as node:
-        node.subscribe("detections", args.worker)
+    with node_class(cfg.node, cfg.name or compensator_name(cfg.method), SPEC) as node:
+        node.subscribe("detections", cfg.worker)
         node.subscribe("ticks")
-        out = node.publisher("stream", args.method)
-        ans = Answerer(args.method, make_compensator(args.method), node.telemetry)
-        log.info("%s answering ticks from detections of %s", args.method, args.worker)
-        for ev in node.events(drain_s=args.drain):
+        out = node.publisher("stream", cfg.method)
+        ans = Answerer(cfg.method, make_compensator(cfg.method), node.telemetry)
+        log.info("%s answering ticks from detections of %s", cfg.method, cfg.worker)
+        for ev in node.events(drain_s=cfg.drain):
             if ev.family == "ticks":
                 out.put(ans.on_tick(ev.message))
             elif ev.family == "detections":

@@ -10,67 +10,42 @@ in shared/detectors/worker.py. Achieved latencies are sent with every result.
 
 from __future__ import annotations
 
-import argparse
 import logging
+from dataclasses import dataclass, field
 
-from lasp.arguments import add_node_arguments, add_setting, node_config
 from lasp.shared.clock import now_us
 from lasp.shared.compute.process import ComputeProcessDied
-from lasp.shared.detectors.worker import ISOLATIONS, DetectionWorker, WorkerConfig, profile_of
+from lasp.shared.detectors.worker import DetectionWorker, WorkerConfig, profile_of
 from lasp.shared.metrics.results_io import ResultsFormatError
-from lasp.shared.node import Node, node_spec
+from lasp.shared.node import Node, NodeConfig, node_spec
 from lasp.shared.profiles import ProfileError
-from lasp.shared.settings import WORKER, default
+from lasp.shared.settings import SETTINGS
 
 log = logging.getLogger("lasp.services.detector")
 
 SPEC = node_spec("detector", subscribes=("frames", "clock"), publishes=("detections",))
 
 
-def add_arguments(p: argparse.ArgumentParser) -> None:
-    add_node_arguments(p)
-    p.add_argument("--name", default=default("LASP_WORKER") or WORKER, help="worker name")
-    p.add_argument("--detector", default=default("LASP_DETECTOR"),
-                   help="plugin name: lasp or replay (env LASP_DETECTOR)")
-    p.add_argument("--results", default=default("LASP_RESULTS"),
-                   help="results file for the replay plugin (env LASP_RESULTS)")
-    p.add_argument("--checkpoint", default=default("LASP_CHECKPOINT"), help="model checkpoint")
-    add_setting(p, "LASP_CPUS")
-    add_setting(p, "LASP_PROFILE")
-    add_setting(p, "LASP_THREADS")
-    add_setting(p, "LASP_CFS_PERIOD_US")
-    p.add_argument("--precision", default=default("LASP_PRECISION"), choices=("fp32", "bf16"),
-                   help="inference precision of plugins that take one (lasp); bf16 is the "
-                   "accelerated setting (env LASP_PRECISION)")
-    p.add_argument("--isolation", default=default("LASP_ISOLATION"), choices=ISOLATIONS,
-                   help="where the plugin runs under the quota: process (a child with its own "
-                   "GIL: the receiver never waits for it) or thread (env LASP_ISOLATION)")
-    p.add_argument("--pin-compute", action=argparse.BooleanOptionalAction,
-                   default=default("LASP_PIN_COMPUTE") != "0",
-                   help="keep the compute child on the last ceil(--cpus) CPUs, leaving the "
-                   "first to receiving (default on; env LASP_PIN_COMPUTE=0 turns it off)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the latency profile draws")
-    add_setting(p, "LASP_RATE")
+@dataclass(frozen=True)
+class Config:
+    """What the detector service runs with: its command line (shared/settings.py), typed."""
+
+    worker: WorkerConfig = field(default_factory=WorkerConfig)  # the plugin and its limits
+    profile: str = SETTINGS["LASP_PROFILE"].initial  # latency profile to pad to, or none
+    node: NodeConfig = field(default_factory=NodeConfig)
 
 
-def worker_config(args: argparse.Namespace) -> WorkerConfig:
-    """The worker's options of :func:`add_arguments`, typed."""
-    return WorkerConfig(
-        name=args.name, detector=args.detector, results=args.results,
-        checkpoint=args.checkpoint, cpus=args.cpus, threads=args.threads,
-        cfs_period_us=args.cfs_period_us, precision=args.precision, isolation=args.isolation,
-        pin_compute=args.pin_compute, seed=args.seed, rate=args.rate)
-
-
-def run(args: argparse.Namespace) -> int:
+def run(cfg: Config, node_class: type[Node] = Node) -> int:
+    """Detect on the newest frame whenever free, until the replayer's end of stream
+    (`node_class`: a fake node in tests, tests/helpers/fake_node.py)."""
     try:
-        worker = DetectionWorker(worker_config(args), profile_of(args.profile))
+        worker = DetectionWorker(cfg.worker, profile_of(cfg.profile))
     except (ValueError, ProfileError, ResultsFormatError, OSError, ComputeProcessDied,
             TimeoutError) as exc:
         log.error("%s", exc)
         return 2
     try:
-        with Node(node_config(args), args.name, SPEC) as node:
+        with node_class(cfg.node, cfg.worker.name, SPEC) as node:
             tm = node.telemetry
             latency = tm.histogram("lasp_detector_latency_seconds",
                                    "Frame receipt to result sent (achieved)")
@@ -82,8 +57,8 @@ def run(args: argparse.Namespace) -> int:
                                  "Frames replaced by newer ones before they could be taken")
             share = tm.gauge("lasp_detector_cpu_share", "Achieved CPU share while processing")
             node.subscribe("frames")
-            out = node.publisher("detections", args.name)
-            log.info("%s ready: %s", args.name, worker.describe())
+            out = node.publisher("detections", cfg.worker.name)
+            log.info("%s ready: %s", cfg.worker.name, worker.describe())
             measuring = False
             publish_times: list[float] = []
             for ev in node.events():

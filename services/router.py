@@ -12,13 +12,12 @@ clients and the other's, which is how the swarm stack runs one router per host
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import logging
+from dataclasses import dataclass, field
 
-from lasp.arguments import add_node_arguments, bus_config, node_config
-from lasp.shared.contract import ROUTER
-from lasp.shared.node import Node, node_spec
+from lasp.shared.node import Node, NodeConfig, node_spec
+from lasp.shared.settings import ROUTER_NAME
 
 log = logging.getLogger("lasp.services.router")
 
@@ -26,20 +25,23 @@ SPEC = node_spec("router")
 DEFAULT_LISTEN = "tcp/0.0.0.0:7447"
 
 
-def add_arguments(p: argparse.ArgumentParser) -> None:
-    add_node_arguments(p)
-    p.add_argument("--listen", action="append", default=None,
-                   help=f"endpoint(s) to listen on (default {DEFAULT_LISTEN})")
-    p.add_argument("--name", default=ROUTER,
-                   help=f"service name, one per router of a run (default {ROUTER})")
+@dataclass(frozen=True)
+class Config:
+    """What a router runs with: its command line (shared/settings.py), typed."""
+
+    listen: list[str] | None = None  # endpoints; None: the zenoh flags', else DEFAULT_LISTEN
+    name: str = ROUTER_NAME.initial  # one per router of a run
+    node: NodeConfig = field(default_factory=NodeConfig)
 
 
-def run(args: argparse.Namespace) -> int:
-    cfg = bus_config(args)
-    listen = tuple(args.listen or cfg.listen or (DEFAULT_LISTEN,))
-    cfg = dataclasses.replace(cfg, mode="router", listen=listen)
-    with Node(node_config(args, bus=cfg), args.name, SPEC) as node:
-        log.info("router listening on %s (%s)", ", ".join(listen), cfg)
+def run(cfg: Config, node_class: type[Node] = Node) -> int:
+    """Route, logging every service coming and going, until told to stop
+    (`node_class`: a fake node in tests, tests/helpers/fake_node.py)."""
+    bus = cfg.node.bus
+    listen = tuple(cfg.listen or bus.listen or (DEFAULT_LISTEN,))
+    bus = dataclasses.replace(bus, mode="router", listen=listen)
+    with node_class(dataclasses.replace(cfg.node, bus=bus), cfg.name, SPEC) as node:
+        log.info("router listening on %s (%s)", ", ".join(listen), bus)
         node.subscribe("alive")
         for ev in node.events():  # a router follows no run: it ends when told to stop
             log.info("%s %s", ev.message.service, "up" if ev.message.up else "gone")

@@ -12,23 +12,22 @@ is the run's outcome: 0 complete, 3 partial, 4 failed (nothing to score).
 
 from __future__ import annotations
 
-import argparse
 import logging
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 
-from lasp.arguments import add_node_arguments, add_setting, node_config
 from lasp.shared.contract import SCORER
 from lasp.shared.data.errors import DatasetError
 from lasp.shared.data.reader import Dataset
-from lasp.shared.node import Event, Node, node_spec
+from lasp.shared.node import Event, Node, NodeConfig, node_spec
 from lasp.shared.scoring.live import LiveGauges
 from lasp.shared.scoring.outcome import COMPLETE, FAILED, PARTIAL
 from lasp.shared.scoring.recorder import Recorder
 from lasp.shared.scoring.report import format_table, outcome_lines
 from lasp.shared.scoring.run import score_and_report
 from lasp.shared.scoring.runlog import RunLogWriter
-from lasp.shared.settings import default
+from lasp.shared.settings import FINISH_TIMEOUT, SETTINGS
 
 log = logging.getLogger("lasp.services.scorer")
 
@@ -37,36 +36,37 @@ RECORDED = ("ticks", "detections", "stream", "control")
 EXIT_CODES = {COMPLETE: 0, PARTIAL: 3, FAILED: 4}  # the run's outcome is the exit code
 
 
-def add_arguments(p: argparse.ArgumentParser) -> None:
-    add_node_arguments(p)
-    p.add_argument("--data", default=default("LASP_DATA"), help="dataroot (env LASP_DATA)")
-    p.add_argument("--version", default=None)
-    p.add_argument("--out", default=default("LASP_OUT"),
-                   help="run folder: run.log and the report (env LASP_OUT)")
-    add_setting(p, "LASP_GRACE_MS")
-    p.add_argument("--finish-timeout", type=float, default=30.0,
-                   help="seconds to wait after end of stream for live services to finish")
-    p.add_argument("--live-every", type=float, default=float(default("LASP_LIVE_EVERY")),
-                   help="seconds between live scores (0 = off; env LASP_LIVE_EVERY)")
-    p.add_argument("--detector-label", default=default("LASP_DETECTOR_LABEL") or "",
-                   help="what produced the detections, written in the report")
+@dataclass(frozen=True)
+class Config:
+    """What the scorer scores and where it writes: its command line (shared/settings.py)."""
+
+    data: str | None = None  # the dataroot: ground truth comes from it, never from the bus
+    version: str | None = None  # its table folder
+    out: str = SETTINGS["LASP_OUT"].initial  # the run folder: run.log and the report
+    grace_ms: float = SETTINGS["LASP_GRACE_MS"].initial
+    finish_timeout: float = FINISH_TIMEOUT.initial  # s after end of stream for live services
+    live_every: float = SETTINGS["LASP_LIVE_EVERY"].initial  # s between live scores, 0 = off
+    detector_label: str = SETTINGS["LASP_DETECTOR_LABEL"].initial  # written in the report
+    node: NodeConfig = field(default_factory=NodeConfig)
 
 
-def run(args: argparse.Namespace) -> int:
-    if not args.data:
+def run(cfg: Config, node_class: type[Node] = Node) -> int:
+    """Log, score and report the run; its outcome is the exit code
+    (`node_class`: a fake node in tests, tests/helpers/fake_node.py)."""
+    if not cfg.data:
         log.error("no dataroot: pass --data or set LASP_DATA")
         return 2
     try:
-        ds = Dataset(args.data, args.version)
+        ds = Dataset(cfg.data, cfg.version)
     except DatasetError as exc:
         log.error("%s", exc)
         return 2
-    out = Path(args.out)
+    out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
-    with (Node(node_config(args), SCORER, SPEC) as node,
+    with (node_class(cfg.node, SCORER, SPEC) as node,
           RunLogWriter(out / "run.log") as writer):
-        writer.append_meta({"run": args.run, "dataroot": str(Path(args.data).resolve()),
-                            "grace_ms": args.grace_ms, "detector_label": args.detector_label,
+        writer.append_meta({"run": cfg.node.run, "dataroot": str(Path(cfg.data).resolve()),
+                            "grace_ms": cfg.grace_ms, "detector_label": cfg.detector_label,
                             "started_wall_us": time.time_ns() // 1000})
         rec = Recorder(writer, node.telemetry, on_first_tick=lambda: node.measure_clock_offset(
             lambda c: writer.append_meta({"clock_offset_us": c.offset_us,
@@ -75,8 +75,8 @@ def run(args: argparse.Namespace) -> int:
             node.record(fam)
         node.on_alive(rec.on_alive)  # logged as the watcher sees it: outages are timed by it
         gauges = LiveGauges(node.telemetry)
-        gauges.start(args.live_every, out / "run.log", args.data, args.version, args.grace_ms)
-        log.info("scoring run %s into %s", args.run, out)
+        gauges.start(cfg.live_every, out / "run.log", cfg.data, cfg.version, cfg.grace_ms)
+        log.info("scoring run %s into %s", cfg.node.run, out)
         for ev in node.events():  # until the replayer's end of stream (or its loss)
             _record(rec, ev)
         gauges.stop()
@@ -84,14 +84,14 @@ def run(args: argparse.Namespace) -> int:
             log.warning("the replayer vanished before its end of stream; scoring what arrived")
             writer.append_meta({"replayer_vanished": True})
         if not node.stop.is_set():
-            _await_finish(node, rec, args.finish_timeout)
+            _await_finish(node, rec, cfg.finish_timeout)
         for ev in node.backlog():  # arrived before a stop: logged all the same
             _record(rec, ev)
         alive = sorted(node.alive.alive) if node.alive else []
         writer.append_meta({"finished": sorted(rec.finished), "alive_at_end": alive,
                             "received": dict(rec.received)})
         writer.sync()
-        report = score_and_report(out / "run.log", ds, args.grace_ms, out)
+        report = score_and_report(out / "run.log", ds, cfg.grace_ms, out)
         gauges.set_from(report)
         print("\n".join(outcome_lines(report)), flush=True)
         if report.status != FAILED:  # a table of nothing is not printed

@@ -1,17 +1,19 @@
-"""Every `LASP_*` setting a service reads, with its one default, in one table.
+"""Every option a service takes, each declared once: its `LASP_*` variable, flag, default, check.
 
-Services take their option defaults from here (`default("LASP_RATE")`); docker
-compose writes the same defaults as `${LASP_RATE:-1.0}`, or the topology's own
+The services' command lines are built from this table alone (`COMMAND_LINES`, through
+lasp/arguments.py), and the values reach a service as its typed config, never as an
+argparse namespace. Defaults come from the environment first (`default("LASP_RATE")`);
+docker compose writes the same defaults as `${LASP_RATE:-1.0}`, or the topology's own
 choice stated in the `compose` column (a test holds the file to this table);
-`lasp bench` passes its options on as these variables. The transport's own
-`LASP_ZENOH_*` variables are read by `BusConfig.from_env`.
+`lasp bench` passes its options on as these variables, with the same flags and checks.
+The transport's own `LASP_ZENOH_*` variables are read by `BusConfig.from_env`.
 
 Before the table, the range checks of the values a run is configured with, one
 function per value. Each takes the value as given (a string from a command line or a
 variable) and returns it parsed, or raises ValueError saying why not, in one line.
 The CLI uses them as argparse types (lasp/arguments.py), so a bad value is refused
 where it is parsed, before anything starts; the launcher's pre-flight
-(lasp/experiment/preflight.py) applies the same functions to the values a topology
+(lasp/launch/preflight.py) applies the same functions to the values a topology
 hands its services, so a compose file, an `--env` or a grid cannot slip past them.
 """
 
@@ -20,10 +22,10 @@ from __future__ import annotations
 import math
 import os
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
-from .compute.cpu_budget import check_period
+from .compute.cpu_budget import DEFAULT_PERIOD_US, check_period
 from .profiles import NO_PROFILE, ProfileError, load_profile
 
 # -- range checks of option values -------------------------------------------------------
@@ -113,18 +115,67 @@ def latency_profile(v: str) -> str:
 
 # -- the settings -----------------------------------------------------------------------
 
+PRECISIONS = ("fp32", "bf16")  # inference precisions (shared/model/precision.py)
+ISOLATIONS = ("process", "thread")  # where a detector plugin runs under its quota
+KINDS = ("value", "switch", "append")  # how a flag takes its value (Setting.kind)
+
 
 @dataclass(frozen=True)
 class Setting:
-    env: str
-    default: str  # "" = unset (the option has no default value)
+    """One option, declared once: its variable and/or flag, default, range check and help.
+
+    The services' parsers (lasp/arguments.py), `lasp bench` and the launcher's
+    pre-flight (lasp/launch/preflight.py) all take an option from here, so a default or
+    a check cannot differ between them.
+    """
+
+    env: str | None  # the LASP_* variable that sets it; None: a flag only
+    default: str  # as a command line would write it; "" = unset (see `unset`)
     help: str
     compose: str | None = None  # the topology's own choice where it differs (docker-compose.yml)
-    # the services' command-line flag and range check (the checks above) where the value
-    # has one: argparse (lasp/arguments.add_setting) and the launcher's pre-flight
-    # (lasp/experiment/preflight.py) both take them from here
+    # the command-line flag and its range check (the checks above), where it has them
     flag: str | None = None
     check: Callable[[str], Any] | None = None
+    choices: tuple[str, ...] | None = None
+    kind: str = "value"  # value | switch (--x / --no-x, off when the raw value is "0") | append
+    unset: Any = None  # the value when neither the environment nor the default gives one
+
+    def __post_init__(self) -> None:
+        if self.kind not in KINDS:
+            raise ValueError(f"kind must be one of {KINDS}, got {self.kind!r}")
+        if self.env is None and self.flag is None:
+            raise ValueError("a setting needs a variable, a flag or both")
+
+    @property
+    def dest(self) -> str:
+        """The name its value goes by: the flag's (`--grace-ms`: grace_ms), else the variable's."""
+        name = self.flag or self.env or ""
+        return name.removeprefix("LASP_").lstrip("-").replace("-", "_").lower()
+
+    def raw(self, environ: Mapping[str, str] | None = None) -> str | None:
+        """The value as written: the environment's if set and non-empty, else the default
+        (None when neither gives one)."""
+        value = (os.environ if environ is None else environ).get(self.env, "") if self.env else ""
+        return value or self.default or None
+
+    def value(self, environ: Mapping[str, str] | None = None) -> Any:
+        """The value, parsed by the check (a switch: off only for "0")."""
+        raw = self.raw(environ)
+        if self.kind == "switch":
+            return raw != "0"
+        if raw is None:
+            return self.unset
+        return self.check(raw) if self.check is not None else raw
+
+    @property
+    def initial(self) -> Any:
+        """The declared default, parsed (no environment): a config dataclass's default."""
+        return self.value({})
+
+    def but(self, **changes: Any) -> Setting:
+        """This setting under another flag, default or help (one variable, two services
+        that fall back differently, e.g. LASP_WORKER)."""
+        return replace(self, **changes)
 
 
 GRACE_MS = 50.0  # an answer counts for its query if it arrived by w(t_q) + grace
@@ -135,38 +186,48 @@ WORKER = "detector-0"  # the detector worker's name (compensators follow any wor
 SETTINGS: dict[str, Setting] = {
     s.env: s
     for s in (
-        Setting("LASP_RUN", "bench", "run id: the key space lasp/<run>/..."),
-        Setting("LASP_METRICS_PORT", "0", "Prometheus /metrics port, 0 = off"),
+        Setting("LASP_RUN", "bench", "run id: the key space lasp/<run>/...", flag="--run"),
+        Setting("LASP_METRICS_PORT", "0", "Prometheus /metrics port, 0 = off",
+                flag="--metrics-port", check=int),
         Setting("LASP_METRICS_ADDR", "0.0.0.0", "address the /metrics port binds (lasp bench: "
                 "127.0.0.1; compose: every interface of the container, for Prometheus)"),
-        Setting("LASP_LOG_LEVEL", "INFO", "log level"),
+        Setting("LASP_LOG_LEVEL", "INFO", "log level", flag="--log-level"),
         Setting("LASP_UPSTREAM_TIMEOUT", "5", "seconds the replayer may be gone (its "
                 "liveliness token) before a service ends its run; rides out a router restart",
                 flag="--upstream-timeout", check=wait_seconds),
-        Setting("LASP_DATA", "", "dataroot (nuScenes layout)"),
+        Setting("LASP_DATA", "", "dataroot (nuScenes layout)", flag="--data"),
         Setting("LASP_SPLIT", "", "scenes of this split in splits.json (default: all)",
-                compose="val"),
-        Setting("LASP_RATE", "1.0", "playback speed: 2 plays twice as fast as real time (the "
-                "detector pads to profile latency / rate of wall time: profile latencies are "
-                "data time)", flag="--rate", check=playback_rate),
-        Setting("LASP_WAIT_FOR", "", "comma-separated services the replayer awaits"),
-        Setting("LASP_REPLAYER_NICE", "-10", "scheduling niceness of the replayer"),
+                compose="val", flag="--split"),
+        Setting("LASP_RATE", "1.0", f"playback speed, > 0 and <= {MAX_RATE:g}: 2 plays twice "
+                "as fast as real time (the detector pads to profile latency / rate of wall "
+                "time: profile latencies are data time)", flag="--rate", check=playback_rate),
+        Setting("LASP_WAIT_FOR", "", "comma-separated services whose liveliness the replayer "
+                "awaits before playing", flag="--wait-for", unset=""),
+        Setting("LASP_REPLAYER_NICE", "-10", "scheduling niceness of the replayer (a sensor's "
+                "driver runs ahead of the detector: a negative value needs root or "
+                "CAP_SYS_NICE; refused values are kept as they are and logged)",
+                flag="--nice", check=int),
         Setting("LASP_REPLAYER_RT_PRIORITY", "10", "SCHED_FIFO priority of the replayer's "
-                "timer thread (0 = off)"),
-        Setting("LASP_OUT", "runs/latest", "the scorer's run folder"),
+                "timer thread, 1..99, 0 = off (needs root or CAP_SYS_NICE; refused = normal "
+                "scheduling, logged and reported)", flag="--realtime-priority", check=int),
+        Setting("LASP_OUT", "runs/latest", "the scorer's run folder: run.log and the report",
+                flag="--out"),
         Setting("LASP_GRACE_MS", f"{GRACE_MS:g}",
                 "grace after w(t_q) an answer may arrive by (ms)", flag="--grace-ms",
                 check=grace_ms),
-        Setting("LASP_LIVE_EVERY", "5", "seconds between the scorer's live scores, 0 = off"),
-        Setting("LASP_DETECTOR_LABEL", "", "what produced the detections (report)"),
-        Setting("LASP_METHOD", "", "compensation method of a compensator"),
+        Setting("LASP_LIVE_EVERY", "5", "seconds between the scorer's live scores, 0 = off",
+                flag="--live-every", check=float),
+        Setting("LASP_DETECTOR_LABEL", "", "what produced the detections, written in the "
+                "report", flag="--detector-label", unset=""),
+        Setting("LASP_METHOD", "", "compensation method of a compensator: a name of "
+                "shared/compensation/registry.py", flag="--method"),
         Setting("LASP_WORKER", "", f"detector worker name (detector: default {WORKER}; "
                 "compensator: the worker to follow, default any)"),
-        Setting("LASP_DETECTOR", DETECTOR, "detector plugin: lasp or replay"),
+        Setting("LASP_DETECTOR", DETECTOR, "detector plugin: lasp or replay", flag="--detector"),
         Setting("LASP_RESULTS", "", "results file of the replay plugin",
-                compose="/runs/inputs/noisy_gt.json"),
+                compose="/runs/inputs/noisy_gt.json", flag="--results"),
         Setting("LASP_CHECKPOINT", "", "model checkpoint of the lasp plugin (default: shipped)",
-                compose="/models/lasp_small.pt"),
+                compose="/models/lasp_small.pt", flag="--checkpoint"),
         Setting("LASP_CPUS", "0", "CPU share of the detector worker (e.g. 0.5); 0 or "
                 "unlimited = no limit", compose="1.0", flag="--cpus", check=cpu_share),
         Setting("LASP_PROFILE", PROFILE, "latency profile name or file, e.g. orin; none = no "
@@ -174,15 +235,76 @@ SETTINGS: dict[str, Setting] = {
         Setting("LASP_THREADS", "", "compute threads of the detector plugin; default "
                 "ceil(--cpus) under a share, else the plugin's own", flag="--threads",
                 check=thread_count),
-        Setting("LASP_CFS_PERIOD_US", "10000", "CFS period of the CPU quota, 1000..1000000 us",
-                flag="--cfs-period-us", check=check_period),
-        Setting("LASP_PRECISION", "fp32", "inference precision: fp32 or bf16"),
-        Setting("LASP_PIN_COMPUTE", "1", "1: the detector's compute child runs on the last "
-                "ceil(LASP_CPUS) CPUs only (0: anywhere)"),
+        Setting("LASP_CFS_PERIOD_US", f"{DEFAULT_PERIOD_US}", "CFS period of the CPU quota, "
+                "1000..1000000 us", flag="--cfs-period-us", check=check_period),
+        Setting("LASP_PRECISION", "fp32", "inference precision of plugins that take one "
+                "(lasp); bf16 is the accelerated setting", flag="--precision",
+                choices=PRECISIONS),
+        Setting("LASP_PIN_COMPUTE", "1", "keep the detector's compute child on the last "
+                "ceil(LASP_CPUS) CPUs, leaving the first to receiving (0: anywhere)",
+                flag="--pin-compute", kind="switch"),
         Setting("LASP_ISOLATION", "process", "where the detector plugin runs under its quota: "
-                "process (a child, its own GIL) or thread"),
+                "process (a child with its own GIL: the receiver never waits for it) or thread",
+                flag="--isolation", choices=ISOLATIONS),
     )
 }
+
+# -- the options of one service only (no variable) --------------------------------------
+
+VERSION = Setting(None, "", "table folder, e.g. v1.0-mini", flag="--version")
+DRAIN = Setting(None, "1", "seconds to keep answering after end of stream", flag="--drain",
+                check=float)
+COMPENSATOR_NAME = Setting(None, "", "service name (default compensator-<method>)",
+                           flag="--name")
+FOLLOW = SETTINGS["LASP_WORKER"].but(flag="--worker", default="*",
+                                     help="detector worker to follow (default: any)")
+WORKER_NAME = SETTINGS["LASP_WORKER"].but(flag="--name", default=WORKER, help="worker name")
+SEED = Setting(None, "0", "seed of the latency profile draws", flag="--seed", check=int)
+SCENES = Setting(None, "", "comma-separated scene names", flag="--scenes")
+START_OFFSET = Setting(None, "0", "seconds skipped per scene", flag="--start-offset",
+                       check=float)
+MAX_FRAMES = Setting(None, "0", "frames per scene, 0 = all", flag="--max-frames", check=int)
+LOOP = Setting(None, "1", "play the scene list this many times", flag="--loop", check=int)
+WAIT_TIMEOUT = Setting(None, "120", "seconds to wait for the --wait-for services",
+                       flag="--wait-timeout", check=float)
+LEAD = Setting(None, "1", "seconds between everyone being up and the first frame",
+               flag="--lead", check=float)
+SCENE_GAP = Setting(None, "0.5", "seconds between scenes", flag="--scene-gap", check=float)
+FINISH_TIMEOUT = Setting(None, "30", "seconds to wait after end of stream for live services "
+                         "to finish", flag="--finish-timeout", check=float)
+LISTEN = Setting(None, "", "endpoint(s) to listen on (default tcp/0.0.0.0:7447)",
+                 flag="--listen", kind="append")
+ROUTER_NAME = Setting(None, "router", "service name, one per router of a run (default router: "
+                      "shared/contract.py's ROUTER)", flag="--name")
+
+# -- each service's command line ----------------------------------------------------------
+
+NODE = tuple(SETTINGS[e] for e in ("LASP_RUN", "LASP_METRICS_PORT", "LASP_LOG_LEVEL",
+                                   "LASP_UPSTREAM_TIMEOUT"))  # every service's
+
+
+def _of(*names: str | Setting) -> tuple[Setting, ...]:
+    return (*NODE, *(SETTINGS[n] if isinstance(n, str) else n for n in names))
+
+
+COMMAND_LINES: dict[str, tuple[Setting, ...]] = {
+    "router": _of(LISTEN, ROUTER_NAME),
+    "replayer": _of("LASP_DATA", VERSION, "LASP_SPLIT", SCENES, "LASP_RATE", START_OFFSET,
+                    MAX_FRAMES, LOOP, "LASP_WAIT_FOR", WAIT_TIMEOUT, "LASP_REPLAYER_NICE",
+                    "LASP_REPLAYER_RT_PRIORITY", LEAD, SCENE_GAP),
+    "detector": _of(WORKER_NAME, "LASP_DETECTOR", "LASP_RESULTS", "LASP_CHECKPOINT",
+                    "LASP_CPUS", "LASP_PROFILE", "LASP_THREADS", "LASP_CFS_PERIOD_US",
+                    "LASP_PRECISION", "LASP_ISOLATION", "LASP_PIN_COMPUTE", SEED, "LASP_RATE"),
+    "compensator": _of("LASP_METHOD", FOLLOW, COMPENSATOR_NAME, DRAIN),
+    "scorer": _of("LASP_DATA", VERSION, "LASP_OUT", "LASP_GRACE_MS", FINISH_TIMEOUT,
+                  "LASP_LIVE_EVERY", "LASP_DETECTOR_LABEL"),
+}
+
+
+def options_of(service: str, environ: Mapping[str, str] | None = None) -> dict[str, Any]:
+    """`service`'s options as its command line defaults them (environment, then table): the
+    values a config is built from when nothing is passed (tests, a fake node)."""
+    return {s.dest: s.value(environ) for s in COMMAND_LINES[service]}
 
 
 def default(env: str, environ: Mapping[str, str] | None = None) -> str | None:
@@ -190,6 +312,4 @@ def default(env: str, environ: Mapping[str, str] | None = None) -> str | None:
 
     None when neither gives one. An unknown name is a programming error (KeyError).
     """
-    setting = SETTINGS[env]
-    value = (os.environ if environ is None else environ).get(env, "")
-    return value or setting.default or None
+    return SETTINGS[env].raw(environ)

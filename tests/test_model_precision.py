@@ -82,19 +82,15 @@ def test_unknown_precisions_are_refused(tmp_path: Path) -> None:
 
 
 def test_the_worker_passes_the_precision_to_plugins_that_take_one() -> None:
-    import argparse
-
-    from lasp.services import detector
+    from lasp.commands.serve import parse_service
     from lasp.shared.detectors.worker import plugin_options
 
     def options(argv: list[str], env: dict[str, str] | None = None) -> dict:
-        p = argparse.ArgumentParser()
         with pytest.MonkeyPatch.context() as mp:
             mp.delenv("LASP_PRECISION", raising=False)
             for k, v in (env or {}).items():
                 mp.setenv(k, v)
-            detector.add_arguments(p)
-            return plugin_options(detector.worker_config(p.parse_args(argv)))
+            return plugin_options(parse_service("detector", argv)[0].worker)
 
     ck = ["--detector", "lasp", "--checkpoint", "m.pt"]
     assert options(ck)["precision"] == "fp32"

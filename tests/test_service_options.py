@@ -97,3 +97,92 @@ def test_each_variable_moves_the_defaults_it_moved(name: str,
         if changed:
             moved[env] = changed
     assert moved == PINS[name]["env"]
+
+
+# -- one declaration per option (shared/settings.py) ------------------------------------
+
+SERVICES_DIR = Path(__file__).resolve().parents[1] / "services"
+
+
+def test_no_service_declares_a_flag_of_its_own() -> None:
+    for path in SERVICES_DIR.glob("*.py"):
+        assert "add_argument" not in path.read_text(), path.name
+        assert "argparse" not in path.read_text(), path.name  # run() takes its typed Config
+
+
+def _fields(cls: type) -> set[str]:
+    """The field names of a config dataclass, nested dataclass fields' included."""
+    import dataclasses
+
+    out: set[str] = set()
+    for f in dataclasses.fields(cls):
+        nested = f.default_factory
+        out |= _fields(nested) if dataclasses.is_dataclass(nested) else {f.name}
+    return out
+
+
+@pytest.mark.parametrize("name", list(SERVICES))
+def test_every_option_reaches_the_services_typed_config(name: str) -> None:
+    """No option is parsed and then dropped: each names a field of the service's Config
+    (the node options a field of its NodeConfig), and a value given on the command line
+    is the value the service runs with."""
+    from lasp.commands.serve import parse_service
+    from lasp.shared.settings import COMMAND_LINES
+
+    _, module = parse_service(name, [])
+    assert {s.dest for s in COMMAND_LINES[name]} <= _fields(module.Config)
+    for s in COMMAND_LINES[name]:
+        if s.flag == "--pin-compute":
+            argv, want = ["--no-pin-compute"], False
+        elif s.kind == "append":
+            argv, want = [s.flag, "tcp/127.0.0.1:1"], ["tcp/127.0.0.1:1"]
+        else:
+            raw = VALUES.get(s.env or "", "7")
+            argv, want = [s.flag, raw], s.check(raw) if s.check else raw
+        given, _ = parse_service(name, argv)
+        assert _lookup(given, s.dest) == want, s.flag
+
+
+def _lookup(config: Any, dest: str) -> Any:
+    import dataclasses
+
+    for f in dataclasses.fields(config):
+        value = getattr(config, f.name)
+        if f.name == dest:
+            return value
+        if dataclasses.is_dataclass(value) and dest in _fields(type(value)):
+            return _lookup(value, dest)
+    raise KeyError(dest)
+
+
+@pytest.mark.parametrize("name", list(SERVICES))
+def test_a_configs_defaults_are_its_command_lines(name: str) -> None:
+    """A service built in code (tests, a fake node) runs with what `lasp serve` defaults to."""
+    from lasp.commands.serve import parse_service
+
+    config, module = parse_service(name, [])
+    assert module.Config() == config
+
+
+def test_one_flag_one_check() -> None:
+    """The launcher's pre-flight maps flags to checks: a flag shared by services is one
+    option (the same check and choices wherever it appears)."""
+    from lasp.shared.settings import COMMAND_LINES
+
+    seen: dict[str, tuple[Any, Any]] = {}
+    for settings in COMMAND_LINES.values():
+        for s in settings:
+            assert seen.setdefault(s.flag, (s.check, s.choices)) == (s.check, s.choices), s.flag
+
+
+def test_lasp_bench_passes_on_the_services_own_options() -> None:
+    """`lasp bench --cpus/--profile/--rate/--grace-ms/--precision` are the services' settings:
+    a value a service refuses, bench refuses too."""
+    parser = _parser("bench")
+    detector = _parser("detector")
+    for flag, bad in (("--cpus", "-1"), ("--profile", "nosuch"), ("--rate", "11"),
+                      ("--precision", "fp8"), ("--grace-ms", "-2")):
+        for p in (parser, detector if flag != "--grace-ms" else _parser("scorer")):
+            with pytest.raises(SystemExit):
+                p.parse_args([flag, bad])
+    assert bench.PASSED_ON["LASP_PRECISION"].choices == ("fp32", "bf16")

@@ -175,18 +175,14 @@ def test_no_share_means_no_thread_default() -> None:
 
 
 def _worker_args(argv: list[str], env: dict[str, str] | None = None):
-    import argparse
+    from lasp.commands.serve import parse_service
 
-    from lasp.services import detector
-
-    p = argparse.ArgumentParser()
     with pytest.MonkeyPatch.context() as mp:
         for k in ("LASP_CPUS", "LASP_THREADS", "LASP_CFS_PERIOD_US", "LASP_PRECISION"):
             mp.delenv(k, raising=False)
         for k, v in (env or {}).items():
             mp.setenv(k, v)
-        detector.add_arguments(p)
-        return detector.worker_config(p.parse_args(argv))
+        return parse_service("detector", argv)[0].worker
 
 
 def test_worker_period_option_and_env(capsys: pytest.CaptureFixture[str]) -> None:
@@ -220,13 +216,11 @@ def test_worker_passes_threads_to_plugins_that_take_them() -> None:
 
 
 _BUILD_CHILD = textwrap.dedent("""
-    import argparse, json, sys
+    import json, sys
     import torch
-    from lasp.services import detector
+    from lasp.commands.serve import parse_service
     from lasp.shared.detectors.worker import build_detector
-    p = argparse.ArgumentParser()
-    detector.add_arguments(p)
-    det, threads = build_detector(detector.worker_config(p.parse_args(sys.argv[1:])))
+    det, threads = build_detector(parse_service("detector", sys.argv[1:])[0].worker)
     print(json.dumps({"plugin": det.threads, "reported": threads,
                       "torch": torch.get_num_threads()}))
 """)
@@ -525,16 +519,14 @@ def test_the_cgroup_weighs_ceil_share_tasks(tmp_path, monkeypatch: pytest.Monkey
 
 
 _WORKER_CHILD = textwrap.dedent("""
-    import argparse, json, sys, time
+    import json, sys, time
     import cv2
     import numpy as np
-    from lasp.services import detector
+    from lasp.commands.serve import parse_service
     from lasp.shared.detectors.base import CameraInput, FrameInput
     from lasp.shared.detectors.worker import start_plugin
-    p = argparse.ArgumentParser()
-    detector.add_arguments(p)
-    args = p.parse_args(sys.argv[1:])
-    runner = start_plugin(detector.worker_config(args))
+    cfg = parse_service("detector", sys.argv[1:])[0].worker
+    runner = start_plugin(cfg)
     rng = np.random.default_rng(0)
     img = rng.integers(0, 255, (90, 160, 3), dtype=np.uint8)
     jpeg = cv2.imencode(".jpg", img)[1].tobytes()
@@ -545,7 +537,7 @@ _WORKER_CHILD = textwrap.dedent("""
     out = {"threads": runner.threads, "compute_s": compute_s, "boxes": len(boxes),
            "throttle": runner.throttle_description, "cpu_s": runner.cpu_time(),
            "torch_here": "torch" in sys.modules}
-    if args.isolation == "thread":
+    if cfg.isolation == "thread":
         placed = runner.throttle.placement()
         out |= {"mechanism": runner.throttle.mechanism, "compute": runner.thread.tid,
                 "inside": sorted(t for t, v in placed.items() if v),

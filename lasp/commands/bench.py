@@ -15,20 +15,18 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from lasp.arguments import checked
-from lasp.shared.settings import (
-    MAX_RATE,
-    cpu_share,
-    grace_ms,
-    latency_profile,
-    playback_rate,
-    seconds,
-)
+from lasp.arguments import add_passed_on, checked
+from lasp.shared.settings import SETTINGS, playback_rate, seconds
 
 if TYPE_CHECKING:
     from lasp.launch.launcher import BenchResult
 
 BENCH_WORLD = {"scenes": 6, "seed": 0, "split_val": 1 / 3}
+# the services' own settings, passed on to the topology as their variables (unset: the
+# compose file's default): the same flag, check, choices and help as the service's
+PASSED_ON = {env: SETTINGS[env] for env in (
+    "LASP_CPUS", "LASP_PROFILE", "LASP_RATE", "LASP_SPLIT", "LASP_GRACE_MS", "LASP_DETECTOR",
+    "LASP_CHECKPOINT", "LASP_PRECISION")}
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -37,25 +35,16 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--runs", default="runs", help="folder of run folders")
     p.add_argument("--run", default=None, help="run id (default bench-<time>)")
     p.add_argument("--compose", default=None, help="compose file (default: the repo's)")
-    p.add_argument("--cpus", type=checked(cpu_share), default=None,
-                   help="detector CPU share in cores, > 0; unlimited (or 0) = no limit "
-                   "(LASP_CPUS, default 1)")
-    p.add_argument("--profile", type=checked(latency_profile), default=None,
-                   help="latency profile (LASP_PROFILE): a name in deploy/profiles, e.g. orin, "
-                   "a file, or none")
-    p.add_argument("--rate", type=checked(_rate_or_auto), default=None,
-                   help=f"playback rate, > 0 and <= {MAX_RATE:g} (LASP_RATE, default 1), or "
-                   "auto: slower than real time where the profile is faster than this host's "
-                   "measured compute (time dilation; latencies stay the profile's in data time)")
-    p.add_argument("--split", default=None, help="scenes to play (LASP_SPLIT, default val)")
-    p.add_argument("--grace-ms", type=checked(grace_ms), default=None,
-                   help="scoring grace in ms, >= 0 (LASP_GRACE_MS)")
-    p.add_argument("--detector", default=None,
-                   help="detector plugin (LASP_DETECTOR): lasp (default) or replay")
-    p.add_argument("--checkpoint", default=None,
-                   help="LASP checkpoint (LASP_CHECKPOINT; a host path is fine)")
-    p.add_argument("--precision", default=None, choices=("fp32", "bf16"),
-                   help="LASP inference precision (LASP_PRECISION; bf16: the accelerated setting)")
+    add_passed_on(p, PASSED_ON["LASP_CPUS"])
+    add_passed_on(p, PASSED_ON["LASP_PROFILE"])
+    add_passed_on(p, PASSED_ON["LASP_RATE"], type=checked(_rate_or_auto), extra_help=(
+        "; or auto: slower than real time where the profile is faster than this host's "
+        "measured compute (time dilation; latencies stay the profile's in data time)"))
+    add_passed_on(p, PASSED_ON["LASP_SPLIT"])
+    add_passed_on(p, PASSED_ON["LASP_GRACE_MS"])
+    add_passed_on(p, PASSED_ON["LASP_DETECTOR"])
+    add_passed_on(p, PASSED_ON["LASP_CHECKPOINT"], extra_help="; a host path is fine")
+    add_passed_on(p, PASSED_ON["LASP_PRECISION"])
     p.add_argument("--external-detector", default=None, metavar="NAME",
                    help="leave the detector out: a program of your own (lasp.client) joins as "
                    "worker NAME and the replayer waits for it; the router listens on "
@@ -105,17 +94,11 @@ def _bench(args: argparse.Namespace) -> int:
         generate(SynthConfig(out=str(data), **BENCH_WORLD), progress=True)
     if args.rate == "auto":
         args.rate = _auto_rate(args)
+    if args.checkpoint:  # the services run elsewhere: an absolute path
+        args.checkpoint = str(Path(args.checkpoint).resolve())
     env = {}
-    for key, val in (
-        ("LASP_CPUS", args.cpus),
-        ("LASP_PROFILE", args.profile),
-        ("LASP_RATE", args.rate),
-        ("LASP_SPLIT", args.split),
-        ("LASP_GRACE_MS", args.grace_ms),
-        ("LASP_DETECTOR", args.detector),
-        ("LASP_CHECKPOINT", args.checkpoint and str(Path(args.checkpoint).resolve())),
-        ("LASP_PRECISION", args.precision),
-    ):
+    for key, setting in PASSED_ON.items():
+        val = getattr(args, setting.dest)
         if val is not None:
             env[key] = f"{val:g}" if isinstance(val, float) else str(val)
     for item in args.env:

@@ -7,6 +7,8 @@ import argparse
 import json
 from pathlib import Path
 
+from lasp.shared.settings import PRECISIONS
+
 from . import error
 
 DEFAULT_INTERVALS = ("83", "orin")
@@ -28,7 +30,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=0, help="seed of the irregular intervals")
     p.add_argument("--score-threshold", type=float, default=0.0)
     p.add_argument("--threads", type=int, default=None, help="default: the usable CPUs")
-    p.add_argument("--precision", choices=("fp32", "bf16"), default="fp32",
+    p.add_argument("--precision", choices=PRECISIONS, default="fp32",
                    help="inference precision (bf16: autocast on the CPU's bf16 units)")
     p.add_argument("--no-memory", action="store_true",
                    help="every frame alone, from an empty memory (no propagated queries, no "

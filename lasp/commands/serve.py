@@ -1,13 +1,16 @@
 """`lasp serve <service>`: start one service of the streaming benchmark as this process.
 
-Only the chosen service's module is imported (its options are parsed by its own
-parser), so no command pays for the imports of services it does not run.
+Only the chosen service's module is imported, so no command pays for the imports of
+services it does not run. Here, the entry point, is the only place a service's command
+line is parsed: its flags are its settings (shared/settings.COMMAND_LINES) and the
+service's `run()` takes its typed `Config`, never the argparse namespace.
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
+from typing import Any
 
 SERVICES = {
     "router": "a Zenoh router (a session in router mode) for multi-host or container runs",
@@ -18,17 +21,25 @@ SERVICES = {
 }
 
 
-def service_parser(name: str) -> tuple[argparse.ArgumentParser, object]:
+def service_parser(name: str) -> tuple[argparse.ArgumentParser, Any]:
     """The parser of `lasp serve <name>` and the service module it runs."""
+    from lasp.arguments import service_parser as parser_of
+
     module = importlib.import_module(f"lasp.services.{name}")
-    p = argparse.ArgumentParser(prog=f"lasp serve {name}", description=SERVICES[name])
-    module.add_arguments(p)
-    return p, module
+    return parser_of(name, prog=f"lasp serve {name}", description=SERVICES[name]), module
+
+
+def parse_service(name: str, argv: list[str]) -> tuple[Any, Any]:
+    """Service `name`'s typed config from the command line `argv`, and its module."""
+    from lasp.arguments import service_config
+
+    parser, module = service_parser(name)
+    return service_config(module.Config, parser.parse_args(argv)), module
 
 
 def _run(args: argparse.Namespace) -> int:
-    parser, module = service_parser(args.service)
-    return int(module.run(parser.parse_args(args.options)) or 0)
+    config, module = parse_service(args.service, args.options)
+    return int(module.run(config) or 0)
 
 
 def register(sub: argparse._SubParsersAction) -> None:

@@ -23,38 +23,38 @@ import numpy as np
 
 from ..boxes import Boxes
 from ..clock import now_us
-from ..compute.cpu_budget import DEFAULT_PERIOD_US, default_threads
+from ..compute.cpu_budget import default_threads
 from ..compute.cpu_meter import ShareMeter
 from ..compute.process import ComputeProcess, ComputeProcessDied, compute_cpus, keep_off
 from ..compute.thread import ComputeThread
 from ..compute.throttle import limit_cpu
 from ..messages import STARTED, Detections, Frame
 from ..profiles import NO_PROFILE, LatencyProfile, load_profile
-from ..settings import DETECTOR, WORKER
+from ..settings import ISOLATIONS, SEED, SETTINGS, WORKER_NAME
 from .base import CameraInput, FrameInput
 from .registry import detector_accepts, make_detector
 
 log = logging.getLogger("lasp.services.detector")
-
-ISOLATIONS = ("process", "thread")
 
 
 @dataclass(frozen=True)
 class WorkerConfig:
     """What a detector worker runs and how (the detector service's options, typed)."""
 
-    name: str = WORKER
-    detector: str = DETECTOR  # plugin name
+    # every default is its option's in shared/settings.py (declared once there)
+    name: str = WORKER_NAME.initial
+    detector: str = SETTINGS["LASP_DETECTOR"].initial  # plugin name
     results: str | None = None  # the replay plugin's results file
     checkpoint: str | None = None
-    cpus: float = 0.0  # CPU share in cores, 0 = no limit
+    cpus: float = SETTINGS["LASP_CPUS"].initial  # CPU share in cores, 0 = no limit
     threads: int | None = None  # compute threads; None: ceil(cpus) under a share
-    cfs_period_us: int = DEFAULT_PERIOD_US
-    precision: str = "fp32"
-    isolation: str = "process"  # where the plugin runs under the quota (ISOLATIONS)
-    pin_compute: bool = True  # the compute child on the last ceil(cpus) CPUs only
-    seed: int = 0  # of the latency profile's draws
-    rate: float = 1.0  # the replayer's playback rate: profile latencies are data time
+    cfs_period_us: int = SETTINGS["LASP_CFS_PERIOD_US"].initial
+    precision: str = SETTINGS["LASP_PRECISION"].initial
+    isolation: str = SETTINGS["LASP_ISOLATION"].initial  # where the plugin runs (ISOLATIONS)
+    pin_compute: bool = SETTINGS["LASP_PIN_COMPUTE"].initial  # compute child on the last CPUs
+    seed: int = SEED.initial  # of the latency profile's draws
+    # the replayer's playback rate: profile latencies are data time
+    rate: float = SETTINGS["LASP_RATE"].initial
 
 
 def plugin_options(cfg: WorkerConfig) -> dict:

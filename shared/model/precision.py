@@ -16,7 +16,7 @@ from typing import TypeVar
 
 import torch
 
-PRECISIONS = ("fp32", "bf16")
+from ..settings import PRECISIONS  # declared once, beside the option that offers them
 
 T = TypeVar("T")
 
