@@ -108,9 +108,14 @@ services:
       <<: *metrics-health
       test: ["CMD", "python", "-c", "import urllib.request as u; u.urlopen('http://127.0.0.1:9102/metrics', timeout=2)"]
 
+  # compensators: begin
+  # One service per method of shared/compensation/registry.py, in its order, all answering
+  # from the one detector stream: written by `lasp compose methods` (edit the registry,
+  # not these lines; tests/test_method_registry.py fails when they are stale).
   compensator-zero-hold:
     <<: *lasp-service
-    command: ["lasp", "serve", "compensator", "--method", "zero-hold", "--metrics-port", "9103"]
+    command: ["lasp", "serve", "compensator", "--method", "zero-hold",
+              "--metrics-port", "9103"]
     healthcheck:
       <<: *metrics-health
       test: ["CMD", "python", "-c", "import urllib.request as u; u.urlopen('http://127.0.0.1:9103/metrics', timeout=2)"]
@@ -123,8 +128,7 @@ services:
       <<: *metrics-health
       test: ["CMD", "python", "-c", "import urllib.request as u; u.urlopen('http://127.0.0.1:9104/metrics', timeout=2)"]
 
-  # The same Kalman tracker answering with its tracks at their data time, not moved to the
-  # query time: the report's "kalman (held)" row (fusing frames without compensating).
+  # the report's "kalman (held)" row
   compensator-kalman-held:
     <<: *lasp-service
     command: ["lasp", "serve", "compensator", "--method", "kalman-held",
@@ -135,17 +139,21 @@ services:
 
   compensator-kalman:
     <<: *lasp-service
-    command: ["lasp", "serve", "compensator", "--method", "kalman", "--metrics-port", "9105"]
+    command: ["lasp", "serve", "compensator", "--method", "kalman",
+              "--metrics-port", "9105"]
     healthcheck:
       <<: *metrics-health
       test: ["CMD", "python", "-c", "import urllib.request as u; u.urlopen('http://127.0.0.1:9105/metrics', timeout=2)"]
 
   compensator-trajectory:
     <<: *lasp-service
-    command: ["lasp", "serve", "compensator", "--method", "trajectory", "--metrics-port", "9106"]
+    command: ["lasp", "serve", "compensator", "--method", "trajectory",
+              "--metrics-port", "9106"]
     healthcheck:
       <<: *metrics-health
       test: ["CMD", "python", "-c", "import urllib.request as u; u.urlopen('http://127.0.0.1:9106/metrics', timeout=2)"]
+
+  # compensators: end
 
   replayer:
     <<: *lasp-service

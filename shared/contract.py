@@ -15,6 +15,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from .messages import Control, Detections, Frame, Stream, Tick
+from .topics import KEYS
 
 ROLES = ("router", "replayer", "detector", "compensator", "scorer")
 # Service names of the one-per-run roles (liveliness tokens, end-of-stream senders).
@@ -31,7 +32,6 @@ class Family:
     """One row of the contract."""
 
     name: str
-    key: str  # the key expression, <run> and <name> as placeholders
     message: type | None  # None: not a message topic (queryable, liveliness tokens)
     reliable: bool
     latest: bool
@@ -40,40 +40,50 @@ class Family:
     publishers: tuple[str, ...]
     subscribers: tuple[str, ...]
 
+    def __post_init__(self) -> None:
+        if self.name not in KEYS:
+            raise ValueError(f"topic family {self.name!r} has no key in shared/topics.py KEYS")
+
+    @property
+    def key(self) -> str:
+        """The key expression, <run> and <name> as placeholders: the one in
+        shared/topics.py `KEYS`, the same the bus builds its keys from."""
+        return KEYS[self.name]
+
 
 _ALL = ("replayer", "detector", "compensator", "scorer")
 CONTRACT: dict[str, Family] = {
     f.name: f
     for f in (
         # Frames are bulky and droppable: a slow detector must see the newest one.
-        Family(name="frames", key="lasp/<run>/frames", message=Frame, reliable=False,
+        Family(name="frames", message=Frame, reliable=False,
                latest=True, priority="DATA", express=True,
                publishers=("replayer",), subscribers=("detector",)),
         # Ticks and control ahead of bulky frames in Zenoh's priority queues.
-        Family(name="ticks", key="lasp/<run>/ticks", message=Tick, reliable=True,
+        Family(name="ticks", message=Tick, reliable=True,
                latest=False, priority="INTERACTIVE_HIGH", express=True,
                publishers=("replayer",), subscribers=("compensator", "scorer")),
-        Family(name="detections", key="lasp/<run>/detections/<worker>", message=Detections,
+        Family(name="detections", message=Detections,
                reliable=True, latest=False, priority="DATA_HIGH", express=True,
                publishers=("detector",), subscribers=("compensator", "scorer")),
-        Family(name="stream", key="lasp/<run>/stream/<method>", message=Stream, reliable=True,
+        Family(name="stream", message=Stream, reliable=True,
                latest=False, priority="DATA_HIGH", express=True,
                publishers=("compensator",), subscribers=("scorer",)),
         # end_of_stream from every producer, shutdown from an operator.
-        Family(name="control", key="lasp/<run>/control", message=Control, reliable=True,
+        Family(name="control", message=Control, reliable=True,
                latest=False, priority="INTERACTIVE_HIGH", express=True,
                publishers=_ALL, subscribers=_ALL),
         # The replayer's queryable (epoch and NTP-style probes); "subscribers" query it.
-        Family(name="clock", key="lasp/<run>/clock", message=None, reliable=True,
+        Family(name="clock", message=None, reliable=True,
                latest=False, priority="INTERACTIVE_HIGH", express=True,
                publishers=("replayer",), subscribers=("detector", "scorer")),
         # Liveliness tokens: every service holds one (the Bus declares it) and watches them.
-        Family(name="alive", key="lasp/<run>/alive/<service>", message=None, reliable=True,
+        Family(name="alive", message=None, reliable=True,
                latest=False, priority="DATA", express=False,
                publishers=("router", *_ALL), subscribers=("router", *_ALL)),
         # Opaque bytes that set up shared memory between every pair before the run
         # plays (the Bus sends and sinks them; shared/bus/shm_warmup.py); no data.
-        Family(name="warmup", key="lasp/<run>/warmup/<service>", message=None, reliable=True,
+        Family(name="warmup", message=None, reliable=True,
                latest=True, priority="BACKGROUND", express=True,
                publishers=("router", *_ALL), subscribers=("router", *_ALL)),
     )

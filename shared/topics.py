@@ -12,11 +12,25 @@ import re
 from dataclasses import dataclass
 
 PREFIX = "lasp"
-FAMILIES = ("frames", "ticks", "clock", "detections", "stream", "control", "alive",
-            "warmup")
+# Every topic family's key expression, written once: <run> is the run id, a last <name>
+# the worker, method or service of a per-name family. The contract table's rows carry
+# these (shared/contract.py `Family.key`; it cannot be the other way round, since the
+# messages the contract names take their name rule, NAME, from here), and `Topics` builds
+# every key from them.
+KEYS: dict[str, str] = {
+    "frames": f"{PREFIX}/<run>/frames",
+    "ticks": f"{PREFIX}/<run>/ticks",
+    "clock": f"{PREFIX}/<run>/clock",
+    "detections": f"{PREFIX}/<run>/detections/<worker>",
+    "stream": f"{PREFIX}/<run>/stream/<method>",
+    "control": f"{PREFIX}/<run>/control",
+    "alive": f"{PREFIX}/<run>/alive/<service>",
+    "warmup": f"{PREFIX}/<run>/warmup/<service>",
+}
+FAMILIES = tuple(KEYS)
 NAME = re.compile(r"[A-Za-z0-9_.\-]{1,64}")  # a key chunk: no wildcards, no levels
 
-__all__ = ["FAMILIES", "NAME", "Topics", "check_name", "family", "label", "leaf"]
+__all__ = ["FAMILIES", "KEYS", "NAME", "Topics", "check_name", "family", "label", "leaf"]
 
 
 def check_name(name: str, what: str = "name", *, wildcard: bool = False) -> str:
@@ -41,33 +55,42 @@ class Topics:
     def root(self) -> str:
         return f"{PREFIX}/{self.run}"
 
+    def key(self, family: str, name: str | None = None) -> str:
+        """The key of `family` in this run (`name`: the worker, method or service of a
+        per-name family, ``"*"`` for all of them), from its template in `KEYS`."""
+        head, _, last = KEYS[family].replace("<run>", self.run).rpartition("/")
+        if not last.startswith("<"):
+            return f"{head}/{last}"
+        chunk = check_name("*" if name is None else name, last.strip("<>"), wildcard=True)
+        return f"{head}/{chunk}"
+
     @property
     def frames(self) -> str:
-        return f"{self.root}/frames"
+        return self.key("frames")
 
     @property
     def ticks(self) -> str:
-        return f"{self.root}/ticks"
+        return self.key("ticks")
 
     @property
     def clock(self) -> str:
-        return f"{self.root}/clock"
+        return self.key("clock")
 
     @property
     def control(self) -> str:
-        return f"{self.root}/control"
+        return self.key("control")
 
     def detections(self, worker: str = "*") -> str:
-        return f"{self.root}/detections/{check_name(worker, 'worker', wildcard=True)}"
+        return self.key("detections", worker)
 
     def stream(self, method: str = "*") -> str:
-        return f"{self.root}/stream/{check_name(method, 'method', wildcard=True)}"
+        return self.key("stream", method)
 
     def alive(self, service: str = "*") -> str:
-        return f"{self.root}/alive/{check_name(service, 'service', wildcard=True)}"
+        return self.key("alive", service)
 
     def warmup(self, service: str = "*") -> str:
-        return f"{self.root}/warmup/{check_name(service, 'service', wildcard=True)}"
+        return self.key("warmup", service)
 
 
 def _parts(key: str) -> list[str]:

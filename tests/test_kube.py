@@ -29,6 +29,7 @@ from lasp.launch.compose import (
     depends_of,
     load_compose,
 )
+from lasp.shared.compensation.registry import METHODS
 from lasp.shared.profiles import PROFILE_DIR
 
 KUBERNETES = "1.32"  # the schemas' version (kubectl here: v1.32)
@@ -250,7 +251,8 @@ def test_every_prometheus_target_is_a_service_port() -> None:
     config = yaml.safe_load((REPO / "deploy" / "prometheus" / "prometheus.yml").read_text())
     targets = [t for job in config["scrape_configs"] if job["job_name"] == "lasp"
                for s in job["static_configs"] for t in s["targets"]]
-    assert len(targets) == 9  # router, scorer, detector, five compensators, replayer
+    # router, scorer, detector, replayer and one compensator per registered method
+    assert len(targets) == 4 + len(METHODS)
     for target in targets:
         host, port = target.split(":")
         assert (host, int(port)) in ports, target
