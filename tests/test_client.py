@@ -18,6 +18,7 @@ from lasp.client import BoxesError, ClientFrame, DetectorClient, as_boxes
 from lasp.launch.compose import REPO, ComposeError, load_compose, local_plan, without_detector
 from lasp.launch.launcher import BenchConfig, BenchResult, run_bench
 from lasp.shared.boxes import Boxes
+from lasp.shared.compensation.registry import METHODS
 from lasp.shared.data.reader import Dataset
 from lasp.shared.detectors.noisy_gt import NoisyGroundTruth
 from lasp.shared.messages import Frame
@@ -193,8 +194,7 @@ def test_an_external_client_is_scored_like_the_worker(world: Path, tmp_path: Pat
     assert ends[name]["processed"] + ends[name]["dropped"] <= ends["replayer"]["frames"]
     assert f"{ends[name]['processed']} frames answered" in text
     methods = compensator_rows(report["methods"])
-    assert set(methods) == {"zero-hold", "constant-velocity", "kalman-held", "kalman",
-                            "trajectory"}
+    assert set(methods) == set(METHODS)  # every registered method, started by compose
     for m in methods.values():
         assert m["online"]["mAP"] > 0  # every method answered from its detections
         assert m["offline"]["mAP"] > 0.3  # the noisy ground truth, scored at its frames' times
@@ -236,7 +236,7 @@ def _check_scored_like_a_worker(world: Path, log: Path, report: dict, name: str)
         assert report["offline"][name][key] == pytest.approx(offline[key], abs=1e-9), key
     assert report["offline"][name]["samples"] == offline["samples"] == len(sent)
     by_seq = {d.seq: d for d in sent}
-    for method in ("zero-hold", "constant-velocity", "kalman-held", "kalman", "trajectory"):
+    for method in METHODS:
         answers = [s for _, s in run.streams[method] if s.seq >= 0]
         assert len(answers) > len(run.ticks) // 2, method  # most ticks answered from it
         for s in answers:

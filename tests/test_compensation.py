@@ -61,8 +61,14 @@ def arc_boxes(radius=20.0, speed=8.0, step_s=0.5, steps=12, modes=1):
 
 
 def test_registry_builds_every_method_with_options():
-    assert available_methods() == ["zero-hold", "constant-velocity", "kalman-held", "kalman",
-                                   "trajectory"]
+    # the report's order (the registry's, not pinned here: a new method is one registry
+    # line, docs/architecture.md#3-processes): the baseline first, the held tracker just
+    # before the tracker, and the shipped methods in their rows' order
+    methods = available_methods()
+    assert methods[0] == "zero-hold"
+    assert methods.index("kalman-held") + 1 == methods.index("kalman")
+    shipped = ["zero-hold", "constant-velocity", "kalman-held", "kalman", "trajectory"]
+    assert [m for m in methods if m in shipped] == shipped
     for name in available_methods():
         comp = make_compensator(name)
         assert isinstance(comp, Compensator) and comp.name == name

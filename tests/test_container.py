@@ -3,9 +3,9 @@
 The images come from deploy/container/build.sh (the project image, lasp-stream:latest, and the
 compose file's Prometheus image, both made without a registry). A small generated world is
 played through router, inputs, scorer, the detector (under its container's CFS quota), the
-five compensators and the replayer, with Prometheus scraping them; Grafana is left out (no
-package source has it). Skipped, with the reason, only when no Docker engine answers
-(`docker info` fails).
+compensators (one per registered method) and the replayer, with Prometheus scraping them;
+Grafana is left out (no package source has it). Skipped, with the reason, only when no
+Docker engine answers (`docker info` fails).
 """
 
 from __future__ import annotations
@@ -25,13 +25,13 @@ from helpers.world import make_world
 from helpers.zenoh import free_port
 
 from lasp.launch.compose import REPO
+from lasp.shared.compensation.registry import METHODS as REGISTERED
+from lasp.shared.contract import compensator_name
 
 COMPOSE = REPO / "docker-compose.yml"
-METHODS = {"zero-hold", "constant-velocity", "kalman-held", "kalman", "trajectory"}
-SERVICES = ["router", "inputs", "scorer", "detector", "compensator-zero-hold",
-            "compensator-constant-velocity", "compensator-kalman-held", "compensator-kalman",
-            "compensator-trajectory",
-            "replayer", "prometheus"]
+METHODS = set(REGISTERED)  # the compose file starts one compensator per registered method
+SERVICES = ["router", "inputs", "scorer", "detector",
+            *(compensator_name(m) for m in REGISTERED), "replayer", "prometheus"]
 SCRAPED = [s for s in SERVICES if s not in ("inputs", "prometheus")]  # a /metrics each
 DEADLINE_S = 600.0  # for the whole run to be scored; it takes about a minute here
 
