@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 from lasp.shared.compensation.answerer import Answerer
 from lasp.shared.compensation.registry import available_methods, make_compensator
 from lasp.shared.contract import compensator_name
-from lasp.shared.node import Node, NodeConfig, node_spec
+from lasp.shared.node import Node, NodeConfig, NodeFactory, node_spec
 from lasp.shared.settings import DRAIN, FOLLOW
 
 log = logging.getLogger("lasp.services.compensator")
@@ -33,7 +33,7 @@ class Config:
     node: NodeConfig = field(default_factory=NodeConfig)
 
 
-def run(cfg: Config, node_class: type[Node] = Node) -> int:
+def run(cfg: Config, node_class: NodeFactory = Node) -> int:
     """Answer every tick until the replayer's end of stream and `drain` s more
     (`node_class`: a fake node in tests, tests/helpers/fake_node.py)."""
     if cfg.method not in available_methods():

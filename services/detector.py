@@ -17,7 +17,7 @@ from lasp.shared.clock import now_us
 from lasp.shared.compute.process import ComputeProcessDied
 from lasp.shared.detectors.worker import DetectionWorker, WorkerConfig, profile_of
 from lasp.shared.metrics.results_io import ResultsFormatError
-from lasp.shared.node import Node, NodeConfig, node_spec
+from lasp.shared.node import Node, NodeConfig, NodeFactory, node_spec
 from lasp.shared.profiles import ProfileError
 from lasp.shared.settings import SETTINGS
 
@@ -35,7 +35,7 @@ class Config:
     node: NodeConfig = field(default_factory=NodeConfig)
 
 
-def run(cfg: Config, node_class: type[Node] = Node) -> int:
+def run(cfg: Config, node_class: NodeFactory = Node) -> int:
     """Detect on the newest frame whenever free, until the replayer's end of stream
     (`node_class`: a fake node in tests, tests/helpers/fake_node.py)."""
     try:

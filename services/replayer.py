@@ -14,7 +14,7 @@ import logging
 import time
 from dataclasses import dataclass, field
 
-from lasp.shared.clock import ClockServer, Epoch, now_us, sleep_until
+from lasp.shared.clock import Epoch, now_us, sleep_until
 from lasp.shared.contract import REPLAYER
 from lasp.shared.data.errors import DatasetError
 from lasp.shared.data.playback import (
@@ -25,7 +25,7 @@ from lasp.shared.data.playback import (
     scene_sweeps,
 )
 from lasp.shared.data.reader import Dataset
-from lasp.shared.node import Node, NodeConfig, node_spec, wait_for_services
+from lasp.shared.node import Node, NodeConfig, NodeFactory, node_spec, wait_for_services
 from lasp.shared.settings import (
     LEAD,
     LOOP,
@@ -62,7 +62,7 @@ class Config:
     node: NodeConfig = field(default_factory=NodeConfig)
 
 
-def run(cfg: Config, node_class: type[Node] = Node) -> int:
+def run(cfg: Config, node_class: NodeFactory = Node) -> int:
     """Play every scene by its data timestamps, then send the end of stream
     (`node_class`: a fake node in tests, tests/helpers/fake_node.py)."""
     if not cfg.data:
@@ -86,8 +86,7 @@ def run(cfg: Config, node_class: type[Node] = Node) -> int:
         prepare = tm.histogram("lasp_replayer_prepare_seconds",
                                "Time to read and encode a frame before it is due")
         data_time = tm.gauge("lasp_replayer_data_time_seconds", "Data time being played")
-        node.spec.check_publish("clock")
-        clock = ClockServer(node.bus)
+        clock = node.serve_clock()
         frame_pub, tick_pub = node.publisher("frames"), node.publisher("ticks")
         wanted = [n.strip() for n in cfg.wait_for.split(",") if n.strip()]
         if not wait_for_services(node, wanted, cfg.wait_timeout):

@@ -16,7 +16,7 @@ import dataclasses
 import logging
 from dataclasses import dataclass, field
 
-from lasp.shared.node import Node, NodeConfig, node_spec
+from lasp.shared.node import Node, NodeConfig, NodeFactory, node_spec
 from lasp.shared.settings import ROUTER_NAME
 
 log = logging.getLogger("lasp.services.router")
@@ -34,7 +34,7 @@ class Config:
     node: NodeConfig = field(default_factory=NodeConfig)
 
 
-def run(cfg: Config, node_class: type[Node] = Node) -> int:
+def run(cfg: Config, node_class: NodeFactory = Node) -> int:
     """Route, logging every service coming and going, until told to stop
     (`node_class`: a fake node in tests, tests/helpers/fake_node.py)."""
     bus = cfg.node.bus

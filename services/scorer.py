@@ -20,7 +20,7 @@ from pathlib import Path
 from lasp.shared.contract import SCORER
 from lasp.shared.data.errors import DatasetError
 from lasp.shared.data.reader import Dataset
-from lasp.shared.node import Event, Node, NodeConfig, node_spec
+from lasp.shared.node import Event, Node, NodeConfig, NodeFactory, node_spec
 from lasp.shared.scoring.live import LiveGauges
 from lasp.shared.scoring.outcome import COMPLETE, FAILED, PARTIAL
 from lasp.shared.scoring.recorder import Recorder
@@ -50,7 +50,7 @@ class Config:
     node: NodeConfig = field(default_factory=NodeConfig)
 
 
-def run(cfg: Config, node_class: type[Node] = Node) -> int:
+def run(cfg: Config, node_class: NodeFactory = Node) -> int:
     """Log, score and report the run; its outcome is the exit code
     (`node_class`: a fake node in tests, tests/helpers/fake_node.py)."""
     if not cfg.data:

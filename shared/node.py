@@ -31,7 +31,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from .bus import AliveWatcher, Bus, BusClosed, BusConfig, Inbox, Sender, Subscription
-from .clock import ClockError, OffsetEstimate, measure_offset, now_us
+from .clock import ClockError, ClockServer, OffsetEstimate, measure_offset, now_us
 from .contract import CONTRACT, REPLAYER, ContractError, NodeSpec
 from .messages import Control
 from .settings import SETTINGS, wait_seconds
@@ -330,6 +330,11 @@ class Node:
         """Latest-wins messages replaced by newer ones before they were taken."""
         return dict(self._inbox.overwritten)
 
+    def serve_clock(self) -> ClockServer:
+        """Answer the clock queryable (the replayer's): its epochs and probe replies."""
+        self.spec.check_publish("clock")
+        return ClockServer(self.bus)
+
     def measure_clock_offset(self, on_done: Callable[[OffsetEstimate], None] | None = None
                              ) -> None:
         """Measure the clock offset to the replayer in the background (sets `clock`)."""
@@ -352,6 +357,11 @@ class Node:
         self.publisher("control").put(
             Control(op="end_of_stream", sender=self.name, wall=now_us(), counts=counts))
         time.sleep(FLUSH_S)
+
+
+# what a service's run() opens its node with: Node, or a fake one in tests
+# (tests/helpers/fake_node.py drives the loop with scripted events and no Zenoh)
+NodeFactory = Callable[[NodeConfig, str, NodeSpec], Node]
 
 
 def wait_for_services(node: Node, names: list[str], timeout: float) -> bool:
