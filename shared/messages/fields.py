@@ -158,22 +158,38 @@ def set_field(obj: Any, name: str, value: Any) -> None:
 # -- the field-driven wire conversion ----------------------------------------------------
 
 
+_ALWAYS: Any = object()  # a field of the kind's first version: always on the wire
+
+
 class Msg:
-    """Base: wire conversion driven by the dataclass fields."""
+    """Base: wire conversion driven by the dataclass fields.
+
+    The wire rule (docs/architecture.md#5-messages): a receiver ignores keys it does
+    not know, and a field with a default may be missing. So a field added to a kind
+    after its first version goes in ``ADDED``: it needs a default, and it is written
+    only when its value differs from that default. A sender that leaves it alone sends
+    the very bytes of the version before, an older receiver reads any message of the
+    newer sender, and no ``SCHEMA_VERSION`` bump is needed (tests/test_wire_pin.py
+    holds each kind's first-version fields). Changing or removing a field is a bump.
+    """
 
     __slots__ = ()
     KIND: ClassVar[str]
     # fields whose wire value needs conversion: name -> (to_wire, from_wire(value, where))
     CODECS: ClassVar[dict[str, tuple[Any, Any]]] = {}
+    # optional fields added after the kind's first version (scalars): written only when
+    # they differ from their default
+    ADDED: ClassVar[frozenset[str]] = frozenset()
 
     @classmethod
-    def _spec(cls) -> tuple[tuple[str, bool, Any, Any], ...]:
-        """(name, optional, to_wire, from_wire) per field, computed once per class."""
+    def _spec(cls) -> tuple[tuple[str, bool, Any, Any, Any], ...]:
+        """(name, optional, to_wire, from_wire, omitted-when value) per field, computed
+        once per class; the last is _ALWAYS but for the ADDED fields (their default)."""
         spec = _SPECS.get(cls)
         if spec is None:
             spec = tuple(
                 (f.name, f.default is not MISSING or f.default_factory is not MISSING,
-                 *cls.CODECS.get(f.name, (None, None)))
+                 *cls.CODECS.get(f.name, (None, None)), _omitted_at(cls, f))
                 for f in fields(cls)  # type: ignore[arg-type]
             )
             _SPECS[cls] = spec
@@ -181,15 +197,27 @@ class Msg:
 
     def to_wire(self) -> dict[str, Any]:
         d: dict[str, Any] = {"v": SCHEMA_VERSION, "kind": self.KIND}
-        for name, _opt, out, _in in self._spec():
+        for name, _opt, out, _in, omitted in self._spec():
             v = getattr(self, name)
+            if omitted is not _ALWAYS and v == omitted:
+                continue  # an added field at its default: the older version's bytes
             d[name] = out(v) if out else v
+        return d
+
+    def added_to_wire(self, d: dict[str, Any]) -> dict[str, Any]:
+        """`d` with the ADDED fields that differ from their default (a kind whose
+        to_wire is spelled out, the frame, ends with this)."""
+        for name, _opt, out, _in, omitted in self._spec():
+            if omitted is not _ALWAYS:
+                v = getattr(self, name)
+                if v != omitted:
+                    d[name] = out(v) if out else v
         return d
 
     @classmethod
     def from_wire(cls, d: Mapping[str, Any]) -> Msg:
         kw = {}
-        for name, optional, _out, into in cls._spec():
+        for name, optional, _out, into, _omitted in cls._spec():
             if name not in d:
                 if optional:
                     continue  # has a default: optional on the wire
@@ -198,4 +226,15 @@ class Msg:
         return cls(**kw)
 
 
-_SPECS: dict[type, tuple[tuple[str, bool, Any, Any], ...]] = {}
+def _omitted_at(cls: type, f: Any) -> Any:
+    """The value at which field `f` of `cls` stays off the wire (_ALWAYS: never)."""
+    if f.name not in cls.ADDED:  # type: ignore[attr-defined]
+        return _ALWAYS
+    if f.default is not MISSING:
+        return f.default
+    if f.default_factory is not MISSING:
+        return f.default_factory()
+    raise TypeError(f"{cls.__name__}.{f.name} is ADDED but has no default")
+
+
+_SPECS: dict[type, tuple[tuple[str, bool, Any, Any, Any], ...]] = {}

@@ -134,13 +134,14 @@ class Frame(Msg):
     # The hot path spelled out (the generic versions loop over the fields): same map,
     # same key order, so the same bytes; a test holds them equal to the generic ones.
     def to_wire(self) -> dict[str, Any]:
-        return {
+        d = {
             "v": SCHEMA_VERSION, "kind": "frame", "run": self.run, "scene": self.scene,
             "index": self.index, "t": self.t, "wall": self.wall, "channels": list(self.channels),
             "jpegs": list(self.jpegs), "cam_t": self.cam_t, "intrinsic": self.intrinsic,
             "sensor_to_ego": self.sensor_to_ego, "ego_to_global": self.ego_to_global,
             "last": self.last, "sample_token": self.sample_token,
         }
+        return self.added_to_wire(d) if self.ADDED else d  # fields added since (Msg)
 
     @classmethod
     def from_wire(cls, d: Mapping[str, Any]) -> Frame:

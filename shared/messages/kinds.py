@@ -9,9 +9,12 @@ shape, insane value — raises :class:`MessageError` with a one-line reason,
 never another exception type.
 
 Decoded arrays are read-only views into the received payload (no numpy copy);
-``.copy()`` one before mutating it. Unknown extra keys are ignored, so a newer
-sender can add optional fields without breaking older receivers; changing or
-removing a field bumps ``SCHEMA_VERSION``.
+``.copy()`` one before mutating it. Unknown extra keys are ignored, and a field
+added to a kind later is declared in its ``ADDED`` set: it has a default and is
+written only when it differs from it (:class:`~lasp.shared.messages.fields.Msg`), so a
+newer sender adds an optional field without a version bump, its messages at the
+default are the old bytes, and an older receiver reads every one; changing or removing
+a field bumps ``SCHEMA_VERSION`` (tests/test_wire_pin.py holds both).
 
 All times are int64 microseconds: ``t``-named fields are *data* time (dataset
 clock), ``wall``/``w_``-named fields are the sender's realtime clock
