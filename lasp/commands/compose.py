@@ -1,5 +1,5 @@
-"""`lasp compose cpus SHARE`: the detector container at another CPU share.
-`lasp compose methods [--check]`: the compensators of the topology, from the registry.
+"""`lasp compose cpus SHARE` and `lasp compose methods`: the detector container at
+another CPU share; the compensators written from the registry.
 
 docker-compose.yml states the detector's 1 CPU as a CFS quota with a 10 ms period in
 literal numbers (compose v1 and v2 read an interpolated quota differently). This

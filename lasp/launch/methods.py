@@ -1,5 +1,7 @@
-"""The compensators of the topology, written from the compensation registry: one compose
-service per method, the replayer's `--wait-for` and `depends_on`, the Prometheus targets.
+"""The topology's compensators, written from the compensation registry (`lasp compose methods`).
+
+One compose service per method, the replayer's `--wait-for` and `depends_on`, the
+Prometheus targets.
 
 The registry (shared/compensation/registry.py `METHODS`) is the one list of methods;
 `lasp compose methods` rewrites docker-compose.yml's generated parts and
