@@ -1,13 +1,13 @@
 """Faults under the engine: while a deployed stack plays a run, its tasks are killed, frozen
 and cut off with docker's own commands, and what the engine did about each is measured.
 
-`lasp swarm faults` (lasp/commands/swarm.py) deploys the stack, calls :func:`inject_all`
-once the run plays, waits for the report and tabulates it (fault_table.py). All faults go
-into one run, one after another, so one deployment serves them all: each fault waits until
-its service is back on the bus (its liveliness token as the scorer logged it; the run log
-is on the manager's disk, the scorer's clock is the host's) and the run has settled before
-the next, so the report's outages stay apart and each is matched to its fault by service
-and time.
+`lasp swarm faults` (swarm_run.py, for lasp/commands/swarm.py) deploys the stack, calls
+:func:`inject_all` once the run plays, waits for the report and tabulates it
+(fault_table.py). All faults go into one run, one after another, so one deployment serves
+them all: each fault waits until its service is back on the bus (its liveliness token as the
+scorer logged it; the run log is on the manager's disk, the scorer's clock is the host's)
+and the run has settled before the next, so the report's outages stay apart and each is
+matched to its fault by service and time.
 
 - `kill`: `docker kill` of the task's container; the restart policy (on-failure, 1 s delay)
   starts a new one. Measured: the new container's start, from the kill.
