@@ -15,7 +15,7 @@ import dataclasses
 from collections.abc import Callable, Iterable, Mapping
 from typing import TYPE_CHECKING, Any, TypeVar
 
-from lasp.shared.settings import COMMAND_LINES, SETTINGS, Setting
+from lasp.shared.settings import BUS, COMMAND_LINES, SETTINGS, Setting
 
 if TYPE_CHECKING:
     from lasp.shared.bus import BusConfig
@@ -47,8 +47,12 @@ def add_setting(parser: Any, setting: Setting | str, **extra: Any) -> None:
         raise KeyError(f"{setting.env} has no command-line flag in shared/settings.py")
     env = f" (env {setting.env})" if setting.env else ""
     kwargs: dict[str, Any] = {"help": f"{setting.help}{env}", "dest": setting.dest}
+    if setting.metavar is not None:
+        kwargs["metavar"] = setting.metavar
     if setting.kind == "switch":
         kwargs |= {"action": argparse.BooleanOptionalAction, "default": setting.value()}
+    elif setting.kind == "flag":
+        kwargs |= {"action": "store_true", "default": setting.value()}
     else:
         # a string default goes through the type as a given value would: a bad variable
         # is one argparse error too
@@ -72,18 +76,23 @@ def add_passed_on(parser: Any, setting: Setting, extra_help: str = "", **extra: 
                 **extra)
 
 
-def add_settings(parser: Any, settings: Iterable[Setting]) -> None:
-    """One flag per setting (:func:`add_setting`)."""
+def add_settings(parser: argparse.ArgumentParser, settings: Iterable[Setting]) -> None:
+    """One flag per setting (:func:`add_setting`), each in its --help section."""
+    groups: dict[str, Any] = {}
     for setting in settings:
-        add_setting(parser, setting)
+        where: Any = parser
+        if setting.group is not None:
+            if setting.group not in groups:
+                groups[setting.group] = parser.add_argument_group(setting.group)
+            where = groups[setting.group]
+        add_setting(where, setting)
 
 
 def service_parser(name: str, **kwargs: Any) -> argparse.ArgumentParser:
-    """The command line of service `name`: its settings (shared/settings.COMMAND_LINES) and
-    the zenoh flags."""
+    """The command line of service `name`: its settings (shared/settings.COMMAND_LINES, the
+    zenoh flags included)."""
     parser = argparse.ArgumentParser(**kwargs)
     add_settings(parser, COMMAND_LINES[name])
-    add_bus_arguments(parser)
     return parser
 
 
@@ -105,16 +114,9 @@ def service_config(cls: type[T], ns: argparse.Namespace | Mapping[str, Any],
 
 
 def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
-    """``--zenoh-mode/--zenoh-listen/--zenoh-connect/--no-multicast/--no-shm/--lease-ms``."""
-    from lasp.shared.bus.config import MODES
-
-    g = parser.add_argument_group("zenoh (defaults from LASP_ZENOH_* variables)")
-    g.add_argument("--zenoh-mode", choices=MODES)
-    g.add_argument("--zenoh-listen", action="append", metavar="ENDPOINT")
-    g.add_argument("--zenoh-connect", action="append", metavar="ENDPOINT")
-    g.add_argument("--no-multicast", action="store_true", help="disable multicast scouting")
-    g.add_argument("--no-shm", action="store_true", help="disable shared memory")
-    g.add_argument("--lease-ms", type=int, help="link lease (liveliness timeout), ms")
+    """``--zenoh-mode/--zenoh-listen/--zenoh-connect/--no-multicast/--no-shm/--lease-ms``
+    (shared/settings.BUS), for a command that joins the bus but is no service."""
+    add_settings(parser, BUS)
 
 
 def bus_config(ns: argparse.Namespace, env: Mapping[str, str] | None = None) -> BusConfig:

@@ -117,7 +117,9 @@ def latency_profile(v: str) -> str:
 
 PRECISIONS = ("fp32", "bf16")  # inference precisions (shared/model/precision.py)
 ISOLATIONS = ("process", "thread")  # where a detector plugin runs under its quota
-KINDS = ("value", "switch", "append")  # how a flag takes its value (Setting.kind)
+ZENOH_MODES = ("peer", "client", "router")  # how a session joins (shared/bus/config.py)
+# how a flag takes its value (Setting.kind): one value; --x / --no-x; repeated; bare (on)
+KINDS = ("value", "switch", "append", "flag")
 
 
 @dataclass(frozen=True)
@@ -137,8 +139,11 @@ class Setting:
     flag: str | None = None
     check: Callable[[str], Any] | None = None
     choices: tuple[str, ...] | None = None
-    kind: str = "value"  # value | switch (--x / --no-x, off when the raw value is "0") | append
+    # value | switch (--x / --no-x, off when the raw value is "0") | append | flag (bare: on)
+    kind: str = "value"
     unset: Any = None  # the value when neither the environment nor the default gives one
+    metavar: str | None = None  # the value's name on --help
+    group: str | None = None  # the --help section it is listed under (None: the service's)
 
     def __post_init__(self) -> None:
         if self.kind not in KINDS:
@@ -163,6 +168,8 @@ class Setting:
         raw = self.raw(environ)
         if self.kind == "switch":
             return raw != "0"
+        if self.kind == "flag":
+            return raw is not None
         if raw is None:
             return self.unset
         return self.check(raw) if self.check is not None else raw
@@ -277,6 +284,24 @@ LISTEN = Setting(None, "", "endpoint(s) to listen on (default tcp/0.0.0.0:7447)"
 ROUTER_NAME = Setting(None, "router", "service name, one per router of a run (default router: "
                       "shared/contract.py's ROUTER)", flag="--name")
 
+# the zenoh flags of every service: each overrides its LASP_ZENOH_* variable, which
+# BusConfig.from_env reads (so the flags have no default of their own here)
+ZENOH = "zenoh (defaults from LASP_ZENOH_* variables)"
+BUS = (
+    Setting(None, "", "how the session joins: peer, client or router (LASP_ZENOH_MODE)",
+            flag="--zenoh-mode", choices=ZENOH_MODES, group=ZENOH),
+    Setting(None, "", "an endpoint to listen on, repeatable (LASP_ZENOH_LISTEN)",
+            flag="--zenoh-listen", kind="append", metavar="ENDPOINT", group=ZENOH),
+    Setting(None, "", "an endpoint to connect to, repeatable (LASP_ZENOH_CONNECT)",
+            flag="--zenoh-connect", kind="append", metavar="ENDPOINT", group=ZENOH),
+    Setting(None, "", "disable multicast scouting (LASP_ZENOH_MULTICAST)",
+            flag="--no-multicast", kind="flag", group=ZENOH),
+    Setting(None, "", "disable shared memory (LASP_ZENOH_SHM)", flag="--no-shm", kind="flag",
+            group=ZENOH),
+    Setting(None, "", "link lease (liveliness timeout), ms (LASP_ZENOH_LEASE_MS)",
+            flag="--lease-ms", check=int, group=ZENOH),
+)
+
 # -- each service's command line ----------------------------------------------------------
 
 NODE = tuple(SETTINGS[e] for e in ("LASP_RUN", "LASP_METRICS_PORT", "LASP_LOG_LEVEL",
@@ -284,7 +309,7 @@ NODE = tuple(SETTINGS[e] for e in ("LASP_RUN", "LASP_METRICS_PORT", "LASP_LOG_LE
 
 
 def _of(*names: str | Setting) -> tuple[Setting, ...]:
-    return (*NODE, *(SETTINGS[n] if isinstance(n, str) else n for n in names))
+    return (*NODE, *(SETTINGS[n] if isinstance(n, str) else n for n in names), *BUS)
 
 
 COMMAND_LINES: dict[str, tuple[Setting, ...]] = {

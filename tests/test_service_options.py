@@ -18,7 +18,7 @@ import pytest
 
 from lasp.commands import bench
 from lasp.commands.serve import SERVICES, service_parser
-from lasp.shared.settings import SETTINGS
+from lasp.shared.settings import BUS, SETTINGS
 
 PINS = json.loads((Path(__file__).parent / "data" / "service_options.json").read_text())
 
@@ -130,8 +130,9 @@ def test_every_option_reaches_the_services_typed_config(name: str) -> None:
     from lasp.shared.settings import COMMAND_LINES
 
     _, module = parse_service(name, [])
-    assert {s.dest for s in COMMAND_LINES[name]} <= _fields(module.Config)
-    for s in COMMAND_LINES[name]:
+    own = [s for s in COMMAND_LINES[name] if s not in BUS]
+    assert {s.dest for s in own} <= _fields(module.Config)
+    for s in own:
         if s.flag == "--pin-compute":
             argv, want = ["--no-pin-compute"], False
         elif s.kind == "append":
@@ -141,6 +142,26 @@ def test_every_option_reaches_the_services_typed_config(name: str) -> None:
             argv, want = [s.flag, raw], s.check(raw) if s.check else raw
         given, _ = parse_service(name, argv)
         assert _lookup(given, s.dest) == want, s.flag
+
+
+BUS_CASES = [  # flag and value -> the BusConfig field it sets
+    (["--zenoh-mode", "client"], "mode", "client"),
+    (["--zenoh-listen", "tcp/127.0.0.1:1"], "listen", ("tcp/127.0.0.1:1",)),
+    (["--zenoh-connect", "tcp/127.0.0.1:2"], "connect", ("tcp/127.0.0.1:2",)),
+    (["--no-multicast"], "multicast_scouting", False),
+    (["--no-shm"], "shared_memory", False),
+    (["--lease-ms", "700"], "lease_ms", 700),
+]
+
+
+@pytest.mark.parametrize("name", list(SERVICES))
+def test_every_zenoh_flag_reaches_the_nodes_bus_config(name: str) -> None:
+    from lasp.commands.serve import parse_service
+
+    assert {argv[0] for argv, _, _ in BUS_CASES} == {s.flag for s in BUS}
+    for argv, attr, want in BUS_CASES:
+        config, _ = parse_service(name, argv)
+        assert getattr(config.node.bus, attr) == want, argv
 
 
 def _lookup(config: Any, dest: str) -> Any:

@@ -13,6 +13,7 @@ from typing import Any
 
 import zenoh
 
+from ..settings import ZENOH_MODES
 from .errors import BusError
 
 ENV_VARS: dict[str, str] = {
@@ -25,7 +26,7 @@ ENV_VARS: dict[str, str] = {
 # variable names the file, so the password itself is in no process environment.
 PASSWORD_FILE_VAR = "LASP_ZENOH_PASSWORD_FILE"
 AUTH = ("user", "password", "auth_file")  # Zenoh's transport/auth/usrpwd, empty = off
-MODES = ("peer", "client", "router")
+MODES = ZENOH_MODES  # declared once, with the --zenoh-mode option (shared/settings.py)
 SHM_MODE = "init"
 # Redial a lost router within ~1 s (Zenoh's default backs off to 4 s), well inside a
 # node's upstream timeout: a router restart is ridden out.
