@@ -14,6 +14,7 @@ import logging
 import time
 from dataclasses import dataclass, field
 
+from lasp.shared import settings as opt  # every option's one declaration
 from lasp.shared.clock import Epoch, now_us, sleep_until
 from lasp.shared.contract import REPLAYER
 from lasp.shared.data.errors import DatasetError
@@ -26,15 +27,6 @@ from lasp.shared.data.playback import (
 )
 from lasp.shared.data.reader import Dataset
 from lasp.shared.node import Node, NodeConfig, NodeFactory, node_spec, wait_for_services
-from lasp.shared.settings import (
-    LEAD,
-    LOOP,
-    MAX_FRAMES,
-    SCENE_GAP,
-    SETTINGS,
-    START_OFFSET,
-    WAIT_TIMEOUT,
-)
 
 log = logging.getLogger("lasp.services.replayer")
 
@@ -49,16 +41,16 @@ class Config:
     version: str | None = None  # its table folder, e.g. v1.0-mini
     split: str | None = None  # scenes of this split in splits.json (None: all)
     scenes: str | None = None  # comma-separated scene names (before the split)
-    rate: float = SETTINGS["LASP_RATE"].initial
-    start_offset: float = START_OFFSET.initial  # seconds skipped per scene
-    max_frames: int = MAX_FRAMES.initial  # per scene, 0 = all
-    loop: int = LOOP.initial  # plays of the scene list
-    wait_for: str = SETTINGS["LASP_WAIT_FOR"].initial  # comma-separated services to await
-    wait_timeout: float = WAIT_TIMEOUT.initial
-    nice: int = SETTINGS["LASP_REPLAYER_NICE"].initial
-    realtime_priority: int = SETTINGS["LASP_REPLAYER_RT_PRIORITY"].initial
-    lead: float = LEAD.initial  # seconds from everyone up to the first frame
-    scene_gap: float = SCENE_GAP.initial  # seconds between scenes
+    rate: float = opt.SETTINGS["LASP_RATE"].initial
+    start_offset: float = opt.START_OFFSET.initial  # seconds skipped per scene
+    max_frames: int = opt.MAX_FRAMES.initial  # per scene, 0 = all
+    loop: int = opt.LOOP.initial  # plays of the scene list
+    wait_for: str = opt.SETTINGS["LASP_WAIT_FOR"].initial  # comma-separated services to await
+    wait_timeout: float = opt.WAIT_TIMEOUT.initial
+    nice: int = opt.SETTINGS["LASP_REPLAYER_NICE"].initial
+    realtime_priority: int = opt.SETTINGS["LASP_REPLAYER_RT_PRIORITY"].initial
+    lead: float = opt.LEAD.initial  # seconds from everyone up to the first frame
+    scene_gap: float = opt.SCENE_GAP.initial  # seconds between scenes
     node: NodeConfig = field(default_factory=NodeConfig)
 
 
