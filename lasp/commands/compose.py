@@ -61,8 +61,10 @@ def _methods(args: argparse.Namespace) -> int:
     tree = DEFAULT_COMPOSE.parent / "deploy" / "kubernetes"
     try:
         files = methods.rendered()
-        if args.check:
-            stale = [p for p, text in files.items() if p.read_text() != text]
+        if args.check:  # the Kubernetes tree as rendered from the compose file on disk
+            tree_files = {tree / n: t for n, t in kube.render_tree(DEFAULT_COMPOSE, {}).items()}
+            stale = [p for p, text in {**files, **tree_files}.items()
+                     if not p.is_file() or p.read_text() != text]
             for p in stale:
                 print(f"stale: {p} (`lasp compose methods` writes it)", file=sys.stderr)
             return 1 if stale else 0
