@@ -133,3 +133,39 @@ def test_torn_tail_is_skipped_and_garbage_refused(tmp_path: Path) -> None:
         read_log(tmp_path / "missing.log")
     # the records before the torn one survive intact, in order
     assert [(r.topic, r.payload) for r in records] == [("x", bytes([i]) * 10) for i in range(4)]
+
+
+def test_score_by_age_bins_the_ages_that_occur(synth_root: Path, tmp_path: Path) -> None:
+    """At Orin-like ages (0.6-1.2 s) the score-by-age rows split the queries into quarters of
+    the ages that occur, every answered query in one bin, and older answers score lower
+    (fixed 0/100/200/300/500 ms edges put every query in one bin: a flat, useless plot)."""
+    ds = Dataset(synth_root)
+    scene = ds.scenes[0]
+    frames = scene.frames
+    t_first = frames[0].timestamp
+    log = tmp_path / "run.log"
+    lags = [7 + (i * 5) % 8 for i in range(len(frames))]  # 7..14 sweeps, mixed
+    answered = 0
+    with RunLogWriter(log) as w:
+        w.append_meta(
+            {"run": "t", "epoch": {"w0": W0, "t0": t_first, "rate": 1.0}, "clock_offset_us": 0}
+        )
+        for f, lag in zip(frames, lags, strict=True):
+            tick = _tick(scene.token, f.index, f.timestamp, t_first)
+            w.append("lasp/t/ticks", encode(tick), recv_wall=tick.wall)
+            if f.index < lag:
+                continue
+            src = frames[f.index - lag]
+            truth = ds.ground_truth(src)
+            stale = truth.boxes.select(truth.num_pts != 0)  # right then, not now
+            at = tick.wall + 1_000
+            w.append("lasp/t/stream/held", encode(_stream("held", tick, stale, src.timestamp, at)),
+                     recv_wall=at)
+            answered += 1
+    records, _ = read_log(log)
+    rows = score_run(parse_records(records), ds, grace_ms=50).methods["held"]["mAP_by_age_ms"]
+    assert len(rows) >= 3
+    assert sum(r["queries"] for r in rows) == answered
+    lows = [r["age_ms"][0] for r in rows]
+    assert lows == sorted(lows) and 500 <= lows[0] < 700 and rows[-1]["age_ms"][0] >= 850
+    assert rows[-1]["mAP"] < rows[0]["mAP"]

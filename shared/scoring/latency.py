@@ -25,7 +25,8 @@ from .detection import detection_metrics
 from .ground_truth import GroundTruthCache
 from .records import RunData, replayer_counts
 
-AGE_BINS_MS = (0.0, 100.0, 200.0, 300.0, 500.0, np.inf)
+AGE_BINS = 4  # quantile bins of the ages that occur (fixed bins put a slow detector in one)
+AGE_BIN_ROUND_MS = 10.0
 
 
 def _pct(x: np.ndarray, q: float) -> float | None:
@@ -147,6 +148,24 @@ def answer_ages_us(
     )
 
 
+def age_bins_ms(age_ms: np.ndarray, bins: int = AGE_BINS) -> list[float]:
+    """Bin edges (ms) over the detection ages that occur: quantiles of the finite ages,
+    rounded outwards to 10 ms, the last edge past the oldest so it falls in a bin.
+
+    Why quantiles: the ages a run sees depend on its detector (tens of ms on a GPU,
+    600-1200 ms at Orin latency), and fixed edges put all of a slow detector's queries in
+    one bin, which says nothing about how the score falls with age.
+    """
+    a = np.asarray(age_ms, np.float64)
+    a = a[np.isfinite(a)]
+    if a.size == 0:
+        return []
+    q = np.quantile(a, np.linspace(0.0, 1.0, bins + 1))
+    edges = np.floor(q / AGE_BIN_ROUND_MS) * AGE_BIN_ROUND_MS
+    edges[-1] = np.floor(a.max() / AGE_BIN_ROUND_MS + 1) * AGE_BIN_ROUND_MS
+    return [float(e) for e in np.unique(edges)]
+
+
 def by_age(
     gt_cache: GroundTruthCache,
     queries: list[Tick],
@@ -155,10 +174,11 @@ def by_age(
     config: DetectionConfig,
 ) -> list[dict]:
     """Online mAP/mATE of the queries whose answer came from a detection of each age bin
-    (`age_us` per query, NaN for none; bins with fewer than three queries are left out)."""
+    (`age_us` per query, NaN for none; bins from `age_bins_ms`, those with fewer than three
+    queries left out)."""
     age = np.asarray(age_us, np.float64) / 1e3
     rows = []
-    for lo, hi in itertools.pairwise(AGE_BINS_MS):
+    for lo, hi in itertools.pairwise(age_bins_ms(age)):
         sel = np.flatnonzero((age >= lo) & (age < hi))
         if len(sel) < 3:
             continue

@@ -324,9 +324,9 @@ def _plots(report: dict, out: Path, latencies_ms: dict[str, np.ndarray]) -> None
         if rows:
             x = [(r["age_ms"][0] + (r["age_ms"][1] or r["age_ms"][0] + 200)) / 2 for r in rows]
             ax.plot(x, [r["mAP"] for r in rows], marker="o", label=method_label(report, method))
-    ax.set_xlabel("age of the detection used at the query (ms)")
-    ax.set_ylabel("online mAP")
-    ax.set_title("Score vs detection age")
+    ax.set_xlabel("age of the detection behind the answer (ms; quarters of the queries)")
+    ax.set_ylabel("online mAP of those queries")
+    ax.set_title("Score by detection age")
     ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(out / "score_vs_age.png", dpi=110)
