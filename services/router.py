@@ -7,7 +7,7 @@ logs every service coming and going (its event loop's only events) until stopped
 Routers link to each other as Zenoh routers do: one given `--zenoh-connect` (or
 LASP_ZENOH_CONNECT) endpoints of another router dials it and routes between its own
 clients and the other's, which is how the swarm stack runs one router per host
-(lasp/experiment/stack.py). Each takes its own `--name`, so the run sees both come and go.
+(lasp/engines/stack.py). Each takes its own `--name`, so the run sees both come and go.
 """
 
 from __future__ import annotations
