@@ -352,7 +352,9 @@ def test_denoising_noise_bounds_and_attention_rules() -> None:
                              torch.Generator().manual_seed(0))
     rate = float((flipped.labels[0] != torch.tensor([1, 2]).repeat(50)).float().mean())
     assert 0.3 < rate < 0.6
-    assert make_denoising([targets([], [])], cfg, recipe) is None
+    # no box: empty groups (no query), so the label embedding stays in every rank's graph
+    empty = make_denoising([targets([], [])], cfg, recipe)
+    assert empty is not None and empty.size == 0 and empty.labels.shape == (1, 0)
     assert make_denoising(ts, cfg, tiny_recipe(dn_groups=0)) is None
 
 

@@ -1,4 +1,8 @@
-"""`lasp train --data DIR [--config FILE] [--out DIR] [--resume]`: train the LASP model."""
+"""`lasp train --data DIR [--config FILE] [--out DIR] [--resume]`: train the LASP model.
+
+Under torchrun (`torchrun --nproc_per_node N --no-python lasp train ...`) each process is
+one rank of a data-parallel run (shared/training/distributed.py); rank 0 prints the
+summary."""
 
 from __future__ import annotations
 
@@ -25,6 +29,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="start from another run's weights (new modules start fresh)")
     p.add_argument("--reinit", nargs="+", default=(), metavar="MODULE",
                    help="with --init: modules to start fresh anyway (e.g. temporal)")
+    p.add_argument("--backbone-weights", default=None, metavar="FILE",
+                   help="ImageNet ResNet-50 state dict (torchvision's keys) for a new run's "
+                        "encoder (model backbone resnet50)")
     p.add_argument("--threads", type=int, default=None, help="override the config's threads")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_train)
@@ -34,6 +41,7 @@ def _train(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
     from lasp.shared.data.errors import DatasetError
+    from lasp.shared.model.resnet import BackboneWeightsError
     from lasp.shared.training.config import TrainConfig, TrainConfigError
 
     out = Path(args.out)
@@ -65,15 +73,20 @@ def _train(args: argparse.Namespace) -> int:
             return error("--reinit needs --init")
         if args.init and not Path(args.init).is_file():
             return error(f"{args.init}: no such checkpoint")
+        if args.backbone_weights and args.resume:
+            return error("--backbone-weights initialises a new run; --resume continues one")
+        if args.backbone_weights and not Path(args.backbone_weights).is_file():
+            return error(f"{args.backbone_weights}: no such file")
         summary = train(cfg, data, out, resume=args.resume, progress=not args.no_progress,
                         command=command, init=args.init, until=args.until,
-                        reinit=tuple(args.reinit))
-    except (TrainConfigError, DatasetError) as exc:
+                        reinit=tuple(args.reinit), backbone_weights=args.backbone_weights)
+    except (TrainConfigError, DatasetError, BackboneWeightsError) as exc:
         return error(str(exc))
     except ValueError as exc:  # e.g. scenes too short for the clip length
         return error(str(exc).splitlines()[0])
     summary.pop("last", None)
-    print(json.dumps(summary, indent=1))
+    if summary["rank"] == 0:
+        print(json.dumps(summary, indent=1))
     return 0
 
 

@@ -44,7 +44,52 @@ class BasicBlock(nn.Module):
         return self.act(self.body(x) + self.short(x))
 
 
-class Backbone(nn.Module):
+class ImageEncoder(nn.Module):
+    """What every image encoder shares: ImageNet normalisation of 0..255 RGB, the
+    channels-last layout, and batch norm that can be frozen at its running statistics.
+    A subclass sets `self.stride` and implements `features` (B*N, 3, H, W) -> (B*N, C, h, w).
+    """
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.register_buffer("mean", torch.tensor(PIXEL_MEAN).view(1, 3, 1, 1), persistent=False)
+        self.register_buffer("inv_std", 1.0 / torch.tensor(PIXEL_STD).view(1, 3, 1, 1),
+                             persistent=False)
+        self.channels_last = True  # False only to measure against the plain layout
+        self.frozen_bn = False  # see freeze_batch_norm
+
+    def freeze_batch_norm(self) -> None:
+        """Batch norm as the fixed affine of its running statistics from now on (training
+        too): a stage that starts from trained weights saves the statistics' forward and
+        backward work (a tenth of a step) and no longer sees 6-image batch statistics."""
+        self.frozen_bn = True
+        for m in self.modules():
+            if isinstance(m, nn.BatchNorm2d):
+                m.requires_grad_(False)
+        self.train(self.training)
+
+    def train(self, mode: bool = True) -> ImageEncoder:
+        super().train(mode)
+        if self.frozen_bn:
+            for m in self.modules():
+                if isinstance(m, nn.BatchNorm2d):
+                    m.eval()
+        return self
+
+    def features(self, x: torch.Tensor) -> torch.Tensor:
+        raise NotImplementedError
+
+    def forward(self, images: torch.Tensor) -> torch.Tensor:
+        b, n = images.shape[:2]
+        x = images.flatten(0, 1)
+        if self.channels_last:  # the layout oneDNN's fast (AMX / AVX-512) conv kernels use
+            x = x.contiguous(memory_format=torch.channels_last)  # moved as bytes, not floats
+        x = (x.float() - self.mean) * self.inv_std
+        x = self.features(x)
+        return x.view(b, n, *x.shape[1:])
+
+
+class Backbone(ImageEncoder):
     """Images (B, N, 3, H, W) RGB 0..255 -> features (B, N, C, H/16, W/16)."""
 
     def __init__(self, cfg: ModelConfig) -> None:
@@ -61,39 +106,19 @@ class Backbone(nn.Module):
             cin = cout
         self.stages = nn.Sequential(*stages)
         self.neck = nn.Conv2d(cin, cfg.embed_dims, 1)
-        self.register_buffer("mean", torch.tensor(PIXEL_MEAN).view(1, 3, 1, 1), persistent=False)
-        self.register_buffer("inv_std", 1.0 / torch.tensor(PIXEL_STD).view(1, 3, 1, 1),
-                             persistent=False)
         self.stride = cfg.stride
-        self.channels_last = True  # False only to measure against the plain layout
-        self.frozen_bn = False  # see freeze_batch_norm
 
-    def freeze_batch_norm(self) -> None:
-        """Batch norm as the fixed affine of its running statistics from now on (training
-        too): a stage that starts from trained weights saves the statistics' forward and
-        backward work (a tenth of a step) and no longer sees 6-image batch statistics."""
-        self.frozen_bn = True
-        for m in self.modules():
-            if isinstance(m, nn.BatchNorm2d):
-                m.requires_grad_(False)
-        self.train(self.training)
+    def features(self, x: torch.Tensor) -> torch.Tensor:
+        return self.neck(self.stages(self.stem(x)))
 
-    def train(self, mode: bool = True) -> Backbone:
-        super().train(mode)
-        if self.frozen_bn:
-            for m in self.modules():
-                if isinstance(m, nn.BatchNorm2d):
-                    m.eval()
-        return self
 
-    def forward(self, images: torch.Tensor) -> torch.Tensor:
-        b, n = images.shape[:2]
-        x = images.flatten(0, 1)
-        if self.channels_last:  # the layout oneDNN's fast (AMX / AVX-512) conv kernels use
-            x = x.contiguous(memory_format=torch.channels_last)  # moved as bytes, not floats
-        x = (x.float() - self.mean) * self.inv_std
-        x = self.neck(self.stages(self.stem(x)))
-        return x.view(b, n, *x.shape[1:])
+def make_backbone(cfg: ModelConfig) -> ImageEncoder:
+    """The image encoder `cfg.backbone` names: the small ResNet-style one, or ResNet-50."""
+    if cfg.backbone == "resnet50":
+        from .resnet import ResNet50Backbone
+
+        return ResNet50Backbone(cfg)
+    return Backbone(cfg)
 
 
 def pooled_tokens(feats: torch.Tensor, pool: int) -> torch.Tensor:

@@ -26,6 +26,7 @@ from ..classes import ATTRIBUTES, DETECTION_CLASSES
 from ..config_fields import unknown_fields
 
 TEMPORAL_MODES = ("none", "mln", "ode")
+BACKBONES = ("small", "resnet50")
 ODE_FORMS = ("residual", "paper")
 
 
@@ -43,7 +44,10 @@ class ModelConfig:
     num_classes: int = len(DETECTION_CLASSES)
     num_attributes: int = len(ATTRIBUTES)
 
-    # -- image encoder (ResNet-style: a /4 stem, then stages; total stride 16)
+    # -- image encoder: "small" (ResNet-style: a /4 stem, then the stages below; total
+    # stride 16) or "resnet50" (torchvision's ResNet-50 layout, its C4 and C5 fused to
+    # stride 16 as StreamPETR's neck; the stem and stage fields below are then unused)
+    backbone: str = "small"
     stem_channels: int = 32
     stage_channels: tuple[int, ...] = (48, 64, 96, 128)
     stage_blocks: tuple[int, ...] = (1, 1, 2, 2)
@@ -131,6 +135,8 @@ class ModelConfig:
     def __post_init__(self) -> None:
         for name in ("pc_range", "stage_channels", "stage_blocks", "stage_strides"):
             setattr(self, name, tuple(getattr(self, name)))
+        if self.backbone not in BACKBONES:
+            raise ValueError(f"backbone must be one of {BACKBONES}, not {self.backbone!r}")
         if self.ode_form not in ODE_FORMS:
             raise ValueError(f"ode_form must be one of {ODE_FORMS}, not {self.ode_form!r}")
         if self.proposal_suppress_m < 0:
@@ -157,7 +163,10 @@ class ModelConfig:
 
     @property
     def stride(self) -> int:
-        """Total downsampling of the image encoder (the stem's 4 times the stages')."""
+        """Total downsampling of the image encoder (the stem's 4 times the stages'; 16 for
+        ResNet-50's fused C4/C5)."""
+        if self.backbone == "resnet50":
+            return 16
         out = 4
         for s in self.stage_strides:
             out *= s

@@ -20,7 +20,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from .backbone import Backbone, pooled_tokens
+from .backbone import make_backbone, pooled_tokens
 from .config import ModelConfig
 from .decoder import Decoder, attention_allowed
 from .heads import DenseHead, DetectionHead, MotionCue, decode_code
@@ -54,7 +54,7 @@ class LASPDetector(nn.Module):
         super().__init__()
         self.cfg = cfg
         c = cfg.embed_dims
-        self.backbone = Backbone(cfg)
+        self.backbone = make_backbone(cfg)
         self.pe = PositionEmbedding3D(cfg)
         self.query_pos = QueryPositionEmbedding(c)
         self.reference_points = nn.Embedding(cfg.num_queries, 3)

@@ -25,8 +25,14 @@ if TYPE_CHECKING:
     from ..data.reader import Dataset
 
 
-def _to(obj: Any, device: torch.device | str) -> Any:
-    return replace(obj, **{f.name: getattr(obj, f.name).to(device) for f in fields(obj)})
+def _to(obj: Any, device: torch.device | str, non_blocking: bool = False) -> Any:
+    return replace(obj, **{f.name: getattr(obj, f.name).to(device, non_blocking=non_blocking)
+                           for f in fields(obj)})
+
+
+def _pinned(obj: Any) -> Any:
+    """A copy in page-locked memory (for asynchronous copies to a GPU)."""
+    return replace(obj, **{f.name: getattr(obj, f.name).pin_memory() for f in fields(obj)})
 
 
 @dataclass(frozen=True)
@@ -44,8 +50,11 @@ class FrameBatch:
     def batch(self) -> int:
         return self.images.shape[0]
 
-    def to(self, device: torch.device | str) -> FrameBatch:
-        return _to(self, device)
+    def to(self, device: torch.device | str, non_blocking: bool = False) -> FrameBatch:
+        return _to(self, device, non_blocking)
+
+    def pin_memory(self) -> FrameBatch:
+        return _pinned(self)
 
 
 def scale_intrinsics(k: np.ndarray, sx: float, sy: float) -> np.ndarray:
@@ -122,8 +131,11 @@ class FrameTargets:
     def code(self) -> torch.Tensor:
         return encode_boxes(self.center, self.size, self.yaw, torch.nan_to_num(self.velocity))
 
-    def to(self, device: torch.device | str) -> FrameTargets:
-        return _to(self, device)
+    def to(self, device: torch.device | str, non_blocking: bool = False) -> FrameTargets:
+        return _to(self, device, non_blocking)
+
+    def pin_memory(self) -> FrameTargets:
+        return _pinned(self)
 
 
 def targets_from_boxes(

@@ -53,6 +53,10 @@ class TrainConfig:
     steps: int = 1000  # optimiser steps
     batch_size: int = 1  # clips per step
     lr: float = 4e-4  # AdamW
+    # AdamW's eps: a gradient far below it moves its weight by lr * g / eps, not by ~lr
+    # (a gradient that is zero in exact arithmetic, such as an attention key's bias, is
+    # float rounding noise that the default 1e-8 turns into lr-sized steps)
+    adam_eps: float = 1e-8
     weight_decay: float = 0.01
     warmup_steps: int = 50  # linear warmup, then cosine to min_lr_ratio * lr
     min_lr_ratio: float = 0.01
@@ -75,6 +79,17 @@ class TrainConfig:
     # > 0: stop after the step that ends past this many seconds of the run (the schedule
     # stays that of `steps`; model.pt is written at the step reached): a fixed device slot
     time_budget_s: float = 0.0
+    # data-loader worker processes decoding images and building targets ahead of the step
+    # (shared/training/loader.py; 0: in the training process), `prefetch` steps each
+    workers: int = 0
+    prefetch: int = 2
+    # draw each batch item's denoising noise from a generator seeded by (seed, step, frame,
+    # item): a batch split over data-parallel processes then trains exactly as in one
+    # process (off: torch's own generator, as runs before data-parallel training drew it)
+    per_item_noise: bool = False
+    # an ImageNet ResNet-50 state dict in torchvision's layout for a new run's encoder
+    # (model.backbone "resnet50"; the command line's --backbone-weights wins)
+    backbone_weights: str | None = None
 
     def __post_init__(self) -> None:
         problems = []
@@ -87,13 +102,16 @@ class TrainConfig:
                             "stream false")
         if self.steps < 1 or self.batch_size < 1:
             problems.append("steps and batch_size must be >= 1")
-        if self.lr <= 0 or self.weight_decay < 0 or self.grad_clip <= 0:
-            problems.append("lr and grad_clip must be > 0 and weight_decay >= 0")
+        if self.lr <= 0 or self.weight_decay < 0 or self.grad_clip <= 0 or self.adam_eps <= 0:
+            problems.append("lr, adam_eps and grad_clip must be > 0 and weight_decay >= 0")
         if self.warmup_steps < 0 or not 0 <= self.min_lr_ratio <= 1:
             problems.append("warmup_steps must be >= 0 and min_lr_ratio in [0, 1]")
+        if self.workers < 0 or self.prefetch < 1:
+            problems.append("workers must be >= 0 and prefetch >= 1")
         if self.checkpoint_every < 1 or self.threads < 1 or self.intention_stride < 1:
             problems.append("checkpoint_every, threads and intention_stride must be >= 1")
-        if not (self.device in ("cpu", "auto", "cuda") or self.device.startswith("cuda:")):
+        if not isinstance(self.device, str) or not (
+                self.device in ("cpu", "auto", "cuda") or self.device.startswith("cuda:")):
             problems.append(f"device must be cpu, cuda, cuda:N or auto, not {self.device!r}")
         if not self.time_budget_s >= 0:
             problems.append("time_budget_s must be >= 0")
@@ -142,8 +160,11 @@ class TrainConfig:
                     path = base / path
                 model = json.loads(path.read_text())
             recipe = kw.get("recipe", {})
-            if isinstance(model, dict) and isinstance(recipe, dict):
-                kw["model"], kw["recipe"] = split_config(model, recipe)
+            if not isinstance(model, dict) or not isinstance(recipe, dict):
+                # anything else went on to fail as an AttributeError (the fuzzer's)
+                raise TrainConfigError("model (a mapping or a ModelConfig file) and recipe "
+                                       "(a mapping) must be mappings")
+            kw["model"], kw["recipe"] = split_config(model, recipe)
             kw["intervals"] = IntervalConfig.from_dict(kw.get("intervals", {}))
             return cls(**kw)
         except TrainConfigError:
@@ -189,11 +210,17 @@ def _parse(path: Path) -> Any:
         text = path.read_text()
     except OSError as exc:
         raise TrainConfigError(f"{path}: {exc.strerror}") from None
+    except UnicodeDecodeError as exc:  # the fuzzer's (tests/test_fuzz.py): was a traceback
+        raise TrainConfigError(f"{path}: not UTF-8 text ({exc.reason} at byte {exc.start})"
+                               ) from None
     try:
         if path.suffix.lower() in (".yaml", ".yml"):
             import yaml
 
-            return yaml.safe_load(text) or {}
+            # libyaml's loader where built in: it refuses nesting beyond 1000 levels at
+            # once, where the pure-Python one took seconds to reach a RecursionError
+            loader = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+            return yaml.load(text, Loader=loader) or {}
         return json.loads(text)
     except Exception as exc:  # JSON and YAML parse errors, one line either way
         raise TrainConfigError(f"{path}: cannot parse: {str(exc).splitlines()[0]}") from None

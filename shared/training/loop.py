@@ -14,6 +14,7 @@ state: the small file to ship and to give the `lasp` plugin.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import math
@@ -39,13 +40,16 @@ from ..model import (
 )
 from ..model.memory import MemoryQueue
 from ..model.precision import compute_precision, outputs_to_float
+from ..model.resnet import load_backbone_weights
 from ..progress import progress_bar
 from .class_balance import class_annotation_counts, class_balanced_weights
 from .config import TrainConfig, TrainConfigError
-from .denoising import forward_clip
+from .denoising import ClipForward
+from .distributed import DistContext, item_seeds, rank_seed, rng_state, set_rng_state
+from .loader import StepOrders, StepTensors, step_loader
 from .losses import LASPCriterion
 from .recipe import RecipeConfig
-from .sampling import Clip, ClipSampler, clip_frames, step_rng
+from .sampling import Clip, ClipSampler, clip_frames
 from .streaming import StreamSampler, StreamWindow
 
 LAST = "checkpoint_last.pt"
@@ -55,8 +59,9 @@ LOG = "train_log.jsonl"
 DECODING_ONLY = frozenset({"motion_gate"})
 
 
-def with_class_balance(cfg: TrainConfig, ds: Dataset) -> RecipeConfig:
-    """The recipe with the class weights `cfg.class_balance` asks for, from `ds`."""
+def with_class_balance(cfg: TrainConfig, ds: Dataset, quiet: bool = False) -> RecipeConfig:
+    """The recipe with the class weights `cfg.class_balance` asks for, from `ds`
+    (printed unless `quiet`: the ranks of a data-parallel run but the first)."""
     recipe = cfg.recipe
     if cfg.class_balance <= 0:
         return recipe
@@ -65,9 +70,10 @@ def with_class_balance(cfg: TrainConfig, ds: Dataset) -> RecipeConfig:
     if recipe.class_weights and tuple(recipe.class_weights) != weights:
         raise TrainConfigError(f"recipe class_weights {list(recipe.class_weights)} differ from "
                                f"those class_balance {cfg.class_balance} gives: {list(weights)}")
-    print("class weights (boxes): " + ", ".join(
-        f"{c} {w:.2f} ({n})" for c, w, n in zip(DETECTION_CLASSES, weights, counts,
-                                                strict=False)), file=sys.stderr)
+    if not quiet:
+        print("class weights (boxes): " + ", ".join(
+            f"{c} {w:.2f} ({n})" for c, w, n in zip(DETECTION_CLASSES, weights, counts,
+                                                    strict=False)), file=sys.stderr)
     return dataclasses.replace(recipe, class_weights=weights)
 
 
@@ -89,7 +95,7 @@ def make_optimizer(model: torch.nn.Module, cfg: TrainConfig) -> torch.optim.Adam
     return torch.optim.AdamW(
         [{"params": decay, "weight_decay": cfg.weight_decay},
          {"params": no_decay, "weight_decay": 0.0}],
-        lr=cfg.lr,
+        lr=cfg.lr, eps=cfg.adam_eps,
     )
 
 
@@ -175,25 +181,47 @@ def resolve_device(name: str) -> torch.device:
 def training_step(
     model: LASPDetector, criterion: LASPCriterion, opt: torch.optim.Optimizer, frames: list,
     targets: list, precision: str, grad_clip: float, device: torch.device | str = "cpu",
-    memory: MemoryQueue | None = None,
+    memory: MemoryQueue | None = None, *, runner: torch.nn.Module | None = None,
+    item_seeds: list[list[int]] | None = None, ctx: DistContext | None = None,
 ) -> tuple[dict[str, torch.Tensor], float, bool, MemoryQueue]:
     """Forward (in `precision`) from `memory` (None: empty), fp32 loss, clipped update;
     (losses, grad norm, finite, the memory after the last frame, detached). The forward
-    pass draws its denoising queries and switches from the criterion's recipe.
+    pass draws its denoising queries (from `item_seeds` where given) and switches from the
+    criterion's recipe.
 
-    A non-finite loss skips the update: it would poison AdamW's moments.
+    `runner` is the clip forward to call (ClipForward, DDP-wrapped on several processes;
+    None: `model`'s own), `ctx` the processes: a non-finite loss on any rank skips the
+    update on every rank (it would poison AdamW's moments, and the ranks must agree).
     """
+    ctx = ctx or DistContext()
+    run = runner if runner is not None else ClipForward(model, criterion.recipe)
     with compute_precision(precision, device):
-        outputs, memory = forward_clip(model, frames, targets, criterion.recipe, memory)
+        outputs, memory = run(frames, targets, memory, item_seeds)
     losses = criterion.clip([outputs_to_float(o) for o in outputs], targets)
     opt.zero_grad(set_to_none=True)
-    finite = bool(torch.isfinite(losses["loss"]))
+    finite = not ctx.any(not bool(torch.isfinite(losses["loss"])))
     grad_norm = float("nan")
     if finite:
-        losses["loss"].backward()
+        losses["loss"].backward()  # under DDP: the gradient all-reduce (mean over ranks)
         grad_norm = float(torch.nn.utils.clip_grad_norm_(model.parameters(), grad_clip))
         opt.step()
     return losses, grad_norm, finite, outputs_to_float(memory.detach())
+
+
+def gather_memory(ctx: DistContext, memory: MemoryQueue | None) -> dict | None:
+    """The carried memory of the whole batch (every rank's items, in rank order) as plain
+    CPU tensors: a checkpoint of a streaming run holds every item's memory."""
+    parts = ctx.gather(memory_state(memory))
+    if parts[0] is None:
+        return None
+    return {f: torch.cat([p[f] for p in parts]) for f in MemoryQueue.__dataclass_fields__}
+
+
+def shard_memory(state: dict | None, which: slice, device: torch.device) -> MemoryQueue | None:
+    """This rank's items of a saved whole-batch memory."""
+    if state is None:
+        return None
+    return memory_from_state({f: v[which] for f, v in state.items()}, device)
 
 
 def train(
@@ -207,25 +235,49 @@ def train(
     init: str | Path | None = None,
     until: int | None = None,
     reinit: tuple[str, ...] = (),
+    backbone_weights: str | Path | None = None,
 ) -> dict:
     """Train to `cfg.steps` (or stop after step `until` of that schedule); returns a summary.
 
     `init` starts a new run from another run's weights (staged training): modules
     the checkpoint lacks or whose shapes differ start fresh and are listed, and the
     modules named in `reinit` (e.g. "temporal", for an ablation) are re-drawn.
+    `backbone_weights` (a new run) loads an ImageNet state dict in torchvision's key
+    layout into the image encoder (shared/model/resnet.py).
+
+    Under torchrun (WORLD_SIZE > 1) this is one rank of a DistributedDataParallel run
+    (shared/training/distributed.py): `cfg.batch_size` is the batch of all ranks together,
+    each rank trains on its share, rank 0 logs and writes the checkpoints.
     """
-    out = Path(out)
+    device = resolve_device(cfg.device)
+    ctx = DistContext.from_environment(device)
+    try:
+        if ctx.distributed and device.type == "cuda":  # one GPU per process
+            device = torch.device("cuda", ctx.local_rank)
+            torch.cuda.set_device(device)
+        return _train(cfg, data, Path(out), resume, progress and ctx.is_main, command,
+                      on_step, init, until, reinit, backbone_weights, device, ctx)
+    finally:
+        ctx.close()
+
+
+def _train(cfg: TrainConfig, data: str | Path, out: Path, resume: bool, progress: bool,
+           command: str, on_step: Callable[[dict], None] | None, init: str | Path | None,
+           until: int | None, reinit: tuple[str, ...], backbone_weights: str | Path | None,
+           device: torch.device, ctx: DistContext) -> dict:
+    main = ctx.is_main
+    share = ctx.shard(cfg.batch_size)  # raises where the batch does not split evenly
     out.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(cfg.threads)
     ds = Dataset(data, split=cfg.split)
     mcfg = cfg.model
-    recipe = cfg.recipe = with_class_balance(cfg, ds)
+    recipe = cfg.recipe = with_class_balance(cfg, ds, quiet=not main)
     if cfg.stream:
         stream = StreamSampler(ds, cfg.intervals, cfg.batch_size, cfg.segments_per_scene)
     else:
         sampler = ClipSampler(ds, cfg.clip_len, cfg.intervals, recipe.forecast,
                               recipe.forecast_tau_s)
-    memory: MemoryQueue | None = None  # streaming: carried from step to step
+    memory: MemoryQueue | None = None  # streaming: carried from step to step (this rank's)
     last = out / LAST
     start = 0
     if resume:
@@ -248,55 +300,88 @@ def train(
         if init is not None:  # its intention points come with its weights
             model = LASPDetector(mcfg)
             fresh = init_from_checkpoint(model, init, reinit)
-            if fresh:
+            if fresh and main:
                 print(f"from {init}: fresh {', '.join(fresh)}", file=sys.stderr)
         else:
-            points = compute_intention_points(ds, mcfg.num_modes, mcfg.traj_horizon_s,
-                                              seed=cfg.seed, frame_stride=cfg.intention_stride)
+            # rank 0's k-means; DDP hands its buffers (and weights) to the other ranks
+            points = (compute_intention_points(ds, mcfg.num_modes, mcfg.traj_horizon_s,
+                                               seed=cfg.seed, frame_stride=cfg.intention_stride)
+                      if main else None)
             model = LASPDetector(mcfg, intention_points=points)
-    device = resolve_device(cfg.device)
+        weights = backbone_weights or cfg.backbone_weights
+        if weights is not None:
+            report = load_backbone_weights(model.backbone, weights)
+            if main:
+                print(f"backbone weights {weights}: {report}", file=sys.stderr)
     model.to(device)
     if cfg.frozen_bn:
         model.backbone.freeze_batch_norm()
     model.train()
-    criterion = LASPCriterion(model.cfg, recipe)
+    if main and ctx.distributed:
+        print(f"world size {ctx.world_size} ({ctx.backend}): {share.stop - share.start} of "
+              f"the batch of {cfg.batch_size} per rank, on {device}", file=sys.stderr)
+    runner: torch.nn.Module = ClipForward(model, recipe)
+    if ctx.distributed:
+        from torch.nn.parallel import DistributedDataParallel
+
+        if model.backbone.channels_last:  # weights in the layout of their gradients, so
+            model.backbone.to(memory_format=torch.channels_last)  # DDP's buckets match them
+        # every parameter takes part in every step (an empty memory is masked, not skipped;
+        # a loss with nothing to supervise is an empty sum), so DDP's check that each
+        # gradient arrived stays on: find_unused_parameters would only hide a real gap
+        runner = DistributedDataParallel(
+            runner, device_ids=[device.index] if device.type == "cuda" else None)
+        torch.manual_seed(rank_seed(cfg.seed, ctx.rank))  # the ranks' draws differ
+    criterion = LASPCriterion(model.cfg, recipe, counts=ctx.normalizer)
     opt = make_optimizer(model, cfg)
     elapsed = 0.0
     if resume:
         opt.load_state_dict(extra["optimizer"])
-        torch.set_rng_state(extra["torch_rng"])
+        _restore_rng(extra, ctx, device, cfg.seed, start)
         elapsed = float(extra.get("elapsed_s", 0.0))
         if cfg.stream:
             if "stream" not in extra:
                 raise TrainConfigError(f"{last}: written by a clip run, it has no stream "
                                        "state to continue")
             stream.load_state_dict(extra["stream"])
-            memory = memory_from_state(extra.get("memory"), device)
-        _truncate_log(out / LOG, start)
-    else:
+            memory = shard_memory(extra.get("memory"), share, device)
+        if main:
+            _truncate_log(out / LOG, start)
+    elif main:
         (out / LOG).write_text("")
-    cfg.save(out / "train_config.json")
+    if main:
+        cfg.save(out / "train_config.json")
 
     def extra_state(step: int, full: bool) -> dict:
+        """The checkpoint's extra; with `full` (a collective: every rank calls it) the
+        optimiser, every rank's RNG and the sampler and memory of the whole batch."""
         base = {"step": step, "command": command, "data": str(data), "elapsed_s": elapsed,
-                "train_config": cfg.to_json()}
+                "train_config": cfg.to_json(), "world_size": ctx.world_size}
         if full:
-            base |= {"optimizer": opt.state_dict(), "torch_rng": torch.get_rng_state()}
-            if cfg.stream:
-                base |= {"stream": stream.state_dict(), "memory": memory_state(memory)}
+            rngs = ctx.gather(rng_state(device))
+            base |= {"optimizer": opt.state_dict(), "torch_rng": rngs[0]["cpu"],
+                     "rng": rngs}
+            if cfg.stream:  # the sampler as the step's order left it (the loader runs ahead)
+                base |= {"stream": stream_state, "memory": gather_memory(ctx, memory)}
         return base
 
     stop = cfg.steps if until is None else min(cfg.steps, until)
     if stop <= start:
         raise TrainConfigError(f"nothing to do: the run is at step {start}, asked to stop at "
                                f"{stop}")
+    stream_state = stream.state_dict() if cfg.stream else None
+    orders = StepOrders(ds, stream if cfg.stream else sampler, cfg.seed, cfg.batch_size,
+                        cfg.clip_len, share, start, stop, recipe.forecast)
+    batches = iter(step_loader(orders, StepTensors(ds, mcfg, recipe), cfg.workers,
+                               cfg.prefetch, pin_memory=device.type == "cuda"))
     bar = progress_bar(total=stop, initial=start, disable=not progress, unit="step",
                        dynamic_ncols=True)
     record: dict = {}
     run_t0 = time.perf_counter()
     skipped = 0
     timed: list[float] = []
-    with (out / LOG).open("a") as log:
+    with contextlib.ExitStack() as stack:
+        log = stack.enter_context((out / LOG).open("a")) if main else None
         for step in range(start, stop):
             t0 = time.perf_counter()
             # the schedule is a function of the step, so a resumed run (even one given more
@@ -304,20 +389,17 @@ def train(
             lr = cfg.lr * lr_factor(step, cfg.warmup_steps, cfg.steps, cfg.min_lr_ratio)
             for group in opt.param_groups:
                 group["lr"] = lr
-            if cfg.stream:
-                window = stream.window(step_rng(cfg.seed, step), cfg.clip_len)
-                frames, targets = window_tensors(ds, window, mcfg, recipe)
-                gaps = window.gaps
-            else:
-                clips = sampler.batch(step_rng(cfg.seed, step), cfg.batch_size)
-                frames, targets = clip_tensors(ds, clips, mcfg, recipe)
-                gaps = [c.gaps.tolist() for c in clips]
-            if device.type != "cpu":
-                frames = [f.to(device) for f in frames]
-                targets = [[t.to(device) for t in row] for row in targets]
+            # the whole batch is drawn on every rank, each decodes its share (loader.py)
+            batch = next(batches).to(device)
+            order = batch.order
+            assert order.step == step, (order.step, step)
+            frames, targets = batch.frames, batch.targets
+            stream_state = order.stream_state
+            seeds = (item_seeds(cfg.seed, step, len(frames), range(share.start, share.stop))
+                     if cfg.per_item_noise else None)
             losses, grad_norm, finite, carried = training_step(
                 model, criterion, opt, frames, targets, cfg.precision, cfg.grad_clip, device,
-                memory)
+                memory, runner=runner, item_seeds=seeds, ctx=ctx)
             if cfg.stream:
                 memory = carried
             skipped += not finite
@@ -326,37 +408,67 @@ def train(
             timed.append(dt)
             record = {"step": step + 1, "lr": lr, "grad_norm": grad_norm, "seconds": dt,
                       "skipped": not finite,
-                      "gaps": gaps}
+                      "gaps": order.gaps}
+            if ctx.distributed:
+                record["world_size"] = ctx.world_size
             if cfg.stream:
-                record["frames"] = [[f.index for f in row] for row in window.frames]
-                record["reset"] = window.reset
-            record |= {k: float(v.detach()) for k, v in losses.items()}
-            log.write(json.dumps(record) + "\n")
-            log.flush()
+                record["frames"] = order.frames
+                record["reset"] = order.full_reset
+            # each rank's loss is its share of the whole batch's: their mean is that loss
+            record |= ctx.mean_metrics({k: float(v.detach()) for k, v in losses.items()})
+            if log is not None:
+                log.write(json.dumps(record) + "\n")
+                log.flush()
             bar.set_postfix({k: f"{record[k]:.3f}" for k in losses if k in record}, refresh=False)
             bar.update(1)
-            if on_step is not None:
+            if on_step is not None and main:
                 on_step(record)
-            out_of_time = 0 < cfg.time_budget_s <= time.perf_counter() - run_t0
+            # every rank stops at the same step (rank 0's clock could run past first)
+            out_of_time = ctx.any(0 < cfg.time_budget_s <= time.perf_counter() - run_t0)
             if out_of_time:
                 stop = step + 1
             if (step + 1) % cfg.checkpoint_every == 0 or step + 1 == stop:
-                save_checkpoint(last, model, extra_state(step + 1, full=True),
-                                recipe=recipe.to_dict())
+                state = extra_state(step + 1, full=True)
+                if main:
+                    save_checkpoint(last, model, state, recipe=recipe.to_dict())
             if out_of_time:
-                print(f"time budget of {cfg.time_budget_s:.0f} s spent: stopped after step "
-                      f"{stop} of {cfg.steps}", file=sys.stderr)
+                if main:
+                    print(f"time budget of {cfg.time_budget_s:.0f} s spent: stopped after "
+                          f"step {stop} of {cfg.steps}", file=sys.stderr)
                 break
     bar.close()
-    save_checkpoint(out / MODEL, model, extra_state(stop, full=False), half=True,
-                    recipe=recipe.to_dict())
+    if main:
+        save_checkpoint(out / MODEL, model, extra_state(stop, full=False), half=True,
+                        recipe=recipe.to_dict())
+    ctx.barrier()  # no rank leaves before rank 0's files are written
     return {
         "steps": stop,
         "started_at": start,
         "skipped": skipped,
         "seconds_per_step": float(np.median(timed)) if timed else None,
         "elapsed_s": elapsed,
+        "world_size": ctx.world_size,
+        "rank": ctx.rank,
         "last": record,
         "checkpoint": str(last),
         "model": str(out / MODEL),
     }
+
+
+def _restore_rng(extra: dict, ctx: DistContext, device: torch.device, seed: int,
+                 step: int) -> None:
+    """This rank's RNG as the checkpoint saved it (CPU, and CUDA where there is one).
+
+    A checkpoint of another number of processes has no state for this rank: the data
+    and the denoising noise (with per_item_noise) are functions of the step and resume
+    exactly, but torch's own draws (dropout) start from a seed of (seed, step, rank)."""
+    rngs = extra.get("rng")
+    if rngs is None:  # written before data-parallel training: the CPU state of its one rank
+        rngs = [{"cpu": extra["torch_rng"]}]
+    if len(rngs) == ctx.world_size:
+        set_rng_state(rngs[ctx.rank], device)
+        return
+    if ctx.is_main:
+        print(f"resume: the checkpoint holds the RNG of {len(rngs)} processes, this run has "
+              f"{ctx.world_size}: torch's generators are seeded afresh", file=sys.stderr)
+    torch.manual_seed(rank_seed(seed + step, ctx.rank))

@@ -9,14 +9,19 @@ auxiliary dense supervision.
   the GT future, plus mode classification towards it, at every trajectory layer,
 - dense: CenterNet Gaussian focal loss on projected centres + L1 on log depth
   (+ L1 on the sub-cell offset when the model has the offset head).
-All normalised by the number of GT boxes in the batch (DETR convention). The weights,
+All normalised by the number of GT boxes in the batch (DETR convention); under data
+parallelism every count that normalises a loss (boxes, denoising queries, trajectories,
+heatmap peaks, depth cells) is that of the whole batch over every process
+(`LASPCriterion.counts`), so a split batch gives the gradient of the whole one, and a
+term with nothing to supervise on one process is an empty sum (a zero gradient, every
+parameter still in the graph) rather than a skipped term. The weights,
 focal parameters and matching costs are the training recipe's (RecipeConfig); the
 network's config (ModelConfig) gives the classes, attributes and feature stride.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import torch
 import torch.nn.functional as F
@@ -45,14 +50,21 @@ def sigmoid_focal_loss(logits: torch.Tensor, target: torch.Tensor, alpha: float 
     return loss.sum()
 
 
+def local_count(count: torch.Tensor) -> torch.Tensor:
+    """A loss normaliser from this process's count alone (one process: the batch's)."""
+    return count.clamp(min=1)
+
+
 def gaussian_focal_loss(logits: torch.Tensor, heat: torch.Tensor, alpha: float = 2.0,
-                        gamma: float = 4.0) -> torch.Tensor:
+                        gamma: float = 4.0,
+                        counts: Callable[[torch.Tensor], torch.Tensor] = local_count
+                        ) -> torch.Tensor:
     """CenterNet's focal loss on a Gaussian target heatmap, per peak (cells equal to 1)."""
     p = logits.sigmoid().clamp(1e-4, 1 - 1e-4)
     pos = heat.eq(1).float()
     pos_loss = -(1 - p).pow(alpha) * p.log() * pos
     neg_loss = -(1 - heat).pow(gamma) * p.pow(alpha) * (1 - p).log() * (1 - pos)
-    return (pos_loss.sum() + neg_loss.sum()) / pos.sum().clamp(min=1)
+    return (pos_loss.sum() + neg_loss.sum()) / counts(pos.sum())
 
 
 def dense_targets(
@@ -130,12 +142,18 @@ class LASPCriterion:
 
     It has no parameters or buffers, so checkpoints (the model's state dict) never held it.
     `cfg` is the network's config, `recipe` the loss weights, focal and matching costs.
+    `counts` turns a count of this process (a 0-d float tensor) into the normaliser of a
+    loss: `local_count` alone, or (distributed.DistContext.normalizer) the count of the
+    whole batch over the processes divided by their number, which DDP's gradient mean
+    undoes.
     """
 
-    def __init__(self, cfg: ModelConfig, recipe: RecipeConfig) -> None:
+    def __init__(self, cfg: ModelConfig, recipe: RecipeConfig,
+                 counts: Callable[[torch.Tensor], torch.Tensor] = local_count) -> None:
         recipe.check(cfg)
         self.cfg = cfg
         self.recipe = recipe
+        self.counts = counts
         self.code_weights = torch.tensor(recipe.code_weights)
         self.class_weights = torch.tensor(recipe.class_weights) if recipe.class_weights else None
         self.attr_mask = attribute_mask(cfg.num_classes, cfg.num_attributes)
@@ -168,21 +186,21 @@ class LASPCriterion:
         rc = self.recipe
         onehot = torch.zeros_like(logits)
         box = logits.new_zeros(())
-        attr_terms = []
+        attr_logits, attr_gt = [], []
         for b, t in enumerate(targets):
             q, g = pred_idx[b], gt_idx[b]
             onehot[b, q, t.labels[g]] = 1.0
             box = box + self._box_l1(code[b, q], t.code()[g], t.velocity[g], t.labels[g])
-            if attr is not None:
+            if attr is not None:  # rows of boxes with an attribute (none: an empty sum)
                 has = t.attribute[g] >= 0
-                if has.any():
-                    lg = attr[b, q[has]].masked_fill(
-                        ~self.attr_mask.to(attr.device)[t.labels[g[has]]], -1e4)
-                    attr_terms.append(F.cross_entropy(lg, t.attribute[g[has]], reduction="sum"))
+                attr_logits.append(attr[b, q[has]].masked_fill(
+                    ~self.attr_mask.to(attr.device)[t.labels[g[has]]], -1e4))
+                attr_gt.append(t.attribute[g[has]])
         class_weight = None if self.class_weights is None else self.class_weights.to(logits)
         cls = sigmoid_focal_loss(logits[valid], onehot[valid], rc.focal_alpha, rc.focal_gamma,
                                  class_weight)
-        attr_sum = torch.stack(attr_terms).sum() if attr_terms else logits.new_zeros(())
+        attr_sum = (F.cross_entropy(torch.cat(attr_logits), torch.cat(attr_gt), reduction="sum")
+                    if attr_logits else logits.new_zeros(()))
         return cls, box, attr_sum
 
     def __call__(self, out: FrameOutput, targets: Sequence[FrameTargets]
@@ -190,7 +208,11 @@ class LASPCriterion:
         rc = self.recipe
         dev = out.logits.device
         targets = [t.to(dev) for t in targets]
-        num_gt = max(sum(len(t) for t in targets), 1)
+        num_gt = self.counts(out.logits.new_tensor(float(sum(len(t) for t in targets))))
+        # counted on every frame, with or without denoising queries: under DDP each count is
+        # a collective that every process must call alike
+        num_dn = self.counts(out.logits.new_tensor(0.0) if out.dn is None
+                             else out.dn.valid.sum().to(out.logits.dtype))
         w = self.code_weights.to(dev)
         zero = out.logits.new_zeros(())
         parts = {"cls": zero, "box": zero, "attr": zero, "dn_cls": zero, "dn_box": zero}
@@ -217,7 +239,6 @@ class LASPCriterion:
                 g_idx = [dn.gt_index[b, dn.valid[b]] for b in range(len(targets))]
                 dcls, dbox, _ = self._set_losses(out.dn_logits[layer], out.dn_code[layer], None,
                                                  q_idx, g_idx, targets, dn.valid)
-                num_dn = max(int(dn.valid.sum()), 1)
                 parts["dn_cls"] = parts["dn_cls"] + dcls / num_dn
                 parts["dn_box"] = parts["dn_box"] + dbox / num_dn
             final_match = matches
@@ -255,9 +276,8 @@ class LASPCriterion:
         pred, logit = torch.cat(preds, 1), torch.cat(logits, 1)
         anchor, gt, valid = torch.cat(anchors), torch.cat(gts), torch.cat(valids)
         n = gt.shape[0]
-        if n == 0:
-            zero = out.traj.sum() * 0.0
-            return zero, zero
+        # (Lt x) the trajectories supervised over every process; none here: empty sums below
+        norm = self.counts(pred.new_tensor(float(n))) * pred.shape[0]
         # winner: the anchor nearest the GT at its last valid step
         steps = torch.arange(valid.shape[1], device=dev)
         last = torch.where(valid, steps, -1).amax(-1)  # (n,)
@@ -266,11 +286,11 @@ class LASPCriterion:
         winner = (anchor_last - gt_last[:, None]).norm(dim=-1).argmin(-1)  # (n,)
         best = pred[:, torch.arange(n, device=dev), winner]  # (Lt, n, S, 2)
         err = (best - gt[None]).abs().sum(-1) * valid[None]  # (Lt, n, S)
-        reg = (err.sum(-1) / valid.sum(-1).clamp(min=1)).mean()
+        reg = (err.sum(-1) / valid.sum(-1).clamp(min=1)).sum() / norm
         target = winner.repeat(logit.shape[0])
         if self.recipe.mode_target == "nearest":
             target = nearest_mode(pred.detach(), gt, valid, self.recipe.mode_target_steps).flatten()
-        mode = F.cross_entropy(logit.flatten(0, 1), target)
+        mode = F.cross_entropy(logit.flatten(0, 1), target, reduction="sum") / norm
         return reg, mode
 
     def _dense(self, out: FrameOutput, targets: Sequence[FrameTargets]) -> torch.Tensor:
@@ -281,11 +301,13 @@ class LASPCriterion:
             targets, out.intrinsics.float(), out.sensor_to_ego.float(), (h, w), self.cfg.stride,
             self.cfg.num_classes,
         )
-        loss = gaussian_focal_loss(dense.heat, heat_t)
+        loss = gaussian_focal_loss(dense.heat, heat_t, counts=self.counts)
+        # means over the cells a centre falls in (none on this process: an empty sum)
         known = torch.isfinite(depth_t)
-        if known.any():
-            loss = loss + (dense.depth[known] - depth_t[known].log()).abs().mean()
-            if dense.offset is not None:
-                has = known[:, :, None].expand_as(offset_t)
-                loss = loss + (dense.offset[has] - offset_t[has]).abs().mean()
+        loss = loss + ((dense.depth[known] - depth_t[known].log()).abs().sum()
+                       / self.counts(known.sum().to(loss.dtype)))
+        if dense.offset is not None:
+            has = known[:, :, None].expand_as(offset_t)
+            loss = loss + ((dense.offset[has] - offset_t[has]).abs().sum()
+                           / self.counts(has.sum().to(loss.dtype)))
         return loss

@@ -54,6 +54,11 @@ class StreamWindow:
     frames: list[list[Frame]]
     reset: list[list[bool]]
 
+    def items(self, which: slice) -> StreamWindow:
+        """The window of items `which` only (a data-parallel rank's share)."""
+        return StreamWindow([row[which] for row in self.frames],
+                            [row[which] for row in self.reset])
+
     @property
     def gaps(self) -> list[list[int]]:
         """Per item, the sweep gaps between its consecutive frames (0 where it reset)."""
@@ -95,8 +100,16 @@ class StreamSampler:
         # a random phase within the first gap, so segments are not always cut the same way
         return (seg, s.start + int(rng.integers(0, min(gap, s.end - s.start)))), True
 
-    def window(self, rng: np.random.Generator, length: int) -> StreamWindow:
-        """The next `length` frames of every item (cursors move on)."""
+    def window(self, rng: np.random.Generator, length: int, shard: slice | None = None
+               ) -> StreamWindow:
+        """The next `length` frames of every item (cursors move on); with `shard`, the
+        frames of those items only.
+
+        Sharding by rank: every data-parallel rank moves all the cursors with the same
+        draws (a few integers, no image) and keeps its own items, so the ranks walk
+        distinct cursors, the cursors are the same on every rank (rank 0's checkpoint
+        holds them all), and a run streams the same frames on any number of processes.
+        """
         if length < 1:
             raise ValueError("a streaming window needs at least one frame")
         frames: list[list[Frame]] = []
@@ -111,7 +124,8 @@ class StreamSampler:
                 flags.append(starts)
             frames.append(row)
             reset.append(flags)
-        return StreamWindow(frames, reset)
+        out = StreamWindow(frames, reset)
+        return out if shard is None else out.items(shard)
 
     def state_dict(self) -> dict:
         """The cursors, JSON- and torch.save-able (the step's RNG is a function of the step)."""
