@@ -5,6 +5,7 @@ always measured, never taken from the profile."""
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -90,18 +91,18 @@ def load_profile(name_or_path: str) -> LatencyProfile:
         raise ProfileError(f"{path}: no such latency profile (known: {', '.join(known)})")
     try:
         d = json.loads(path.read_text())
-        prof = LatencyProfile(
-            name=str(d["name"]),
-            median_ms=float(d["median_ms"]),
-            sigma=float(d.get("sigma", 0.0)),
-            min_ms=float(d.get("min_ms", 0.0)),
-            max_ms=float(d.get("max_ms", 1e9)),
-            description=str(d.get("description", "")),
-            quantiles_ms=tuple(float(x) for x in d.get("quantiles_ms", ())),
-            fps=None if d.get("fps") is None else float(d["fps"]),
-        )
-    except (json.JSONDecodeError, KeyError, TypeError, ValueError) as exc:
-        raise ProfileError(f"{path}: malformed latency profile ({exc})") from None
+    except (OSError, ValueError) as exc:  # JSONDecodeError, UnicodeDecodeError
+        raise ProfileError(f"{path}: malformed latency profile (not JSON: {exc})") from None
+    except RecursionError:
+        raise ProfileError(f"{path}: malformed latency profile (nested too deep)") from None
+    if not isinstance(d, dict):
+        raise ProfileError(f"{path}: malformed latency profile (a JSON object, not a "
+                           f"{type(d).__name__})")
+    prof = _profile_of(d, path)
+    figures = (prof.median_ms, prof.sigma, prof.min_ms, prof.max_ms, *prof.quantiles_ms)
+    if not all(math.isfinite(x) for x in figures):  # NaN passed every comparison below
+        raise ProfileError(f"{path}: median_ms, sigma, min_ms, max_ms and quantiles_ms "
+                           "must be finite numbers")
     if prof.median_ms <= 0 or prof.sigma < 0 or prof.min_ms > prof.max_ms:
         raise ProfileError(f"{path}: needs median_ms > 0, sigma >= 0 and min_ms <= max_ms")
     if prof.fps is not None and not (
@@ -114,6 +115,44 @@ def load_profile(name_or_path: str) -> LatencyProfile:
     if prof.quantiles_ms and any(np.diff(prof.quantiles_ms) < 0):
         raise ProfileError(f"{path}: quantiles_ms must be non-decreasing")
     return prof
+
+
+def _number(d: dict, key: str, path: Path, default: float | None = None) -> float:
+    """`d[key]` as a float; a missing, non-numeric or out-of-range one names the field and
+    the file (bool, a list or 10**400 each ended as a TypeError or OverflowError before)."""
+    if key not in d:
+        if default is None:
+            raise ProfileError(f"{path}: malformed latency profile: no {key!r} (a number)")
+        return default
+    x = d[key]
+    if isinstance(x, bool) or not isinstance(x, int | float):
+        raise ProfileError(f"{path}: malformed latency profile: {key!r} is a number, "
+                           f"not {type(x).__name__}")
+    try:
+        return float(x)
+    except OverflowError:
+        raise ProfileError(f"{path}: malformed latency profile: {key!r} is out of range") from None
+
+
+def _profile_of(d: dict, path: Path) -> LatencyProfile:
+    """The profile a document describes, each field checked for its type."""
+    if "name" not in d:
+        raise ProfileError(f"{path}: malformed latency profile: no 'name'")
+    quantiles = d.get("quantiles_ms", [])
+    if not isinstance(quantiles, list):
+        raise ProfileError(f"{path}: malformed latency profile: 'quantiles_ms' is a list "
+                           "of numbers")
+    return LatencyProfile(
+        name=str(d["name"]),
+        median_ms=_number(d, "median_ms", path),
+        sigma=_number(d, "sigma", path, 0.0),
+        min_ms=_number(d, "min_ms", path, 0.0),
+        max_ms=_number(d, "max_ms", path, 1e9),
+        description=str(d.get("description", "")),
+        quantiles_ms=tuple(_number({"quantiles_ms": q}, "quantiles_ms", path)
+                           for q in quantiles),
+        fps=None if d.get("fps") is None else _number(d, "fps", path),
+    )
 
 
 def profile_from_latencies(name: str, latencies_ms: np.ndarray, description: str) -> dict:

@@ -57,6 +57,11 @@ LATENCY_AXES = {  # plot_latency: which measured latency the plots put on their 
 }
 
 
+# libyaml's loader where built in: it refuses nesting beyond 1000 levels at once, where the
+# pure-Python one took seconds to end in a RecursionError at a few hundred (the fuzzer's)
+_YAML_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+
+
 class GridError(ValueError):
     """The grid file cannot be run as written (the message says what to change)."""
 
@@ -171,7 +176,7 @@ def _net(entry: object, i: int) -> Net:
             burst_kbit=float(entry.get("burst_kbit", 32.0)),
             queue_ms=float(entry.get("queue_ms", 400.0)),
         )
-    except (TypeError, ValueError) as exc:
+    except (TypeError, ValueError, OverflowError) as exc:
         raise GridError(f"net[{i}]: {exc}") from None
     name = str(entry.get("name") or link.describe().replace(" ", ""))
     return Net(name=name, two_hosts=True, link=link)
@@ -184,11 +189,16 @@ def load_grid(path: str | Path) -> Grid:
         text = p.read_text()
     except OSError as exc:
         raise GridError(f"{p}: cannot read: {exc.strerror}") from None
+    except UnicodeDecodeError as exc:  # the fuzzer's (tests/test_fuzz.py): was a traceback
+        raise GridError(f"{p}: not UTF-8 text ({exc.reason} at byte {exc.start})") from None
+    kind = "JSON" if p.suffix == ".json" else "YAML"
     try:
-        doc = json.loads(text) if p.suffix == ".json" else yaml.safe_load(text)
+        doc = json.loads(text) if p.suffix == ".json" else yaml.load(text, Loader=_YAML_LOADER)
     except (json.JSONDecodeError, yaml.YAMLError) as exc:
-        kind = "JSON" if p.suffix == ".json" else "YAML"
-        raise GridError(f"{p}: not valid {kind}: {exc}") from None
+        reason = " ".join(str(exc).split())
+        raise GridError(f"{p}: not valid {kind}: {reason}") from None
+    except RecursionError:  # nesting deeper than the parser's stack
+        raise GridError(f"{p}: not valid {kind}: nested too deep") from None
     if not isinstance(doc, dict):
         raise GridError(f"{p}: a grid is a mapping of axes (cpus, profiles, net, methods, ...)")
     unknown = set(doc) - KNOWN_KEYS
@@ -196,10 +206,10 @@ def load_grid(path: str | Path) -> Grid:
         raise GridError(f"{p}: unknown keys {sorted(unknown)} (known: {sorted(KNOWN_KEYS)})")
     try:
         cpus = [float(c) for c in _list(doc, "cpus", [1.0])]
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         raise GridError(f"{p}: cpus must be numbers (a CPU share, 0 = unlimited)") from None
-    if any(c < 0 or math.isnan(c) for c in cpus):
-        raise GridError(f"{p}: cpus must be >= 0")
+    if any(c < 0 or not math.isfinite(c) for c in cpus):
+        raise GridError(f"{p}: cpus must be finite and >= 0")
     profiles = [str(x) for x in _list(doc, "profiles", ["orin"])]
     args = [_profile_arg(p, prof) for prof in profiles]
     nets = [_net(e, i) for i, e in enumerate(_list(doc, "net", ["local"]))]
@@ -232,8 +242,10 @@ def load_grid(path: str | Path) -> Grid:
         raise GridError(f"{p}: plot_latency is one of {sorted(LATENCY_AXES)}")
     try:
         timeout_s = float(doc.get("timeout_s", 600.0))
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         raise GridError(f"{p}: timeout_s must be a number of seconds") from None
+    if not (timeout_s > 0 and math.isfinite(timeout_s)):
+        raise GridError(f"{p}: timeout_s must be a number of seconds > 0")
     return Grid(
         name=str(doc.get("name") or p.stem),
         path=p,
@@ -290,8 +302,10 @@ def _explicit_points(p: Path, doc: dict, default_cpus: float) -> list[ExplicitPo
             raise GridError(f"{p}: points[{i}]: env maps compose variables to values")
         try:
             cpus = float(entry.get("cpus", default_cpus))
-        except (TypeError, ValueError):
+        except (TypeError, ValueError, OverflowError):
             raise GridError(f"{p}: points[{i}]: cpus must be a number") from None
+        if cpus < 0 or not math.isfinite(cpus):
+            raise GridError(f"{p}: points[{i}]: cpus must be finite and >= 0")
         prof = str(entry["profile"])
         out.append(ExplicitPoint(
             name=str(entry.get("name") or f"point{i + 1}"), profile=prof,

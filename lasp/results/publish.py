@@ -83,8 +83,45 @@ def section(result: dict, plot_name: str | None) -> list[str]:
 
 
 def load_records(records: Path) -> list[dict]:
-    """Every experiment record in the folder, by file name; none if it does not exist."""
-    return read_json_folder(records, {"name", "points"}, "an experiment record", PublishError)
+    """Every experiment record in the folder, by file name; none if it does not exist.
+
+    Each is rendered here once, so a record the page cannot show fails as a PublishError
+    naming its file, never as whatever the table code meets first: the fuzzer
+    (tests/test_fuzz.py) found a description that is a number, a point that is not a map
+    and figures that are lists end in AttributeError, KeyError or TypeError.
+    """
+    results = read_json_folder(records, {"name", "points"}, "an experiment record",
+                               PublishError)
+    for result, path in zip(results, sorted(records.glob("*.json")), strict=True):
+        _check_renders(result, path)
+    return results
+
+
+_TEXT_KEYS = ("description", "grid_file", "started", "plot")
+
+
+def _check_renders(result: dict, path: Path) -> None:
+    """`result` is a record :func:`section` can render, or a PublishError says why."""
+    def bad(why: str) -> PublishError:
+        return PublishError(f"{path}: not an experiment record ({why})")
+
+    if not isinstance(result["name"], str) or not _NAME.fullmatch(result["name"]):
+        raise bad("its name is a file name")
+    if not isinstance(result["points"], list) or not all(
+            isinstance(p, dict) for p in result["points"]):
+        raise bad("its points are a list of maps")
+    for key in _TEXT_KEYS:
+        if result.get(key) is not None and not isinstance(result[key], str):
+            raise bad(f"{key} is text")
+    prov = result.get("provenance")
+    if prov is not None and not (isinstance(prov, dict) and all(
+            v is None or isinstance(v, str | bool) for v in prov.values())):
+        raise bad("its provenance maps names to text")
+    try:  # the tables read nested figures of many shapes: their own errors, named here
+        section(result, None)
+    except (KeyError, TypeError, ValueError, AttributeError, IndexError) as exc:
+        reason = str(exc).splitlines()[0] if str(exc) else ""
+        raise bad(f"its tables cannot be made: {type(exc).__name__} {reason}".strip()) from None
 
 
 def render(records: Path, page: Path, reading: Path | None = None) -> str:

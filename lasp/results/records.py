@@ -129,8 +129,10 @@ def read_json_folder(folder: Path, required: set[str], what: str,
     for path in sorted(folder.glob("*.json")):
         try:
             rec = json.loads(path.read_text())
-        except (OSError, json.JSONDecodeError) as exc:
+        except (OSError, ValueError) as exc:  # JSONDecodeError, UnicodeDecodeError
             raise error(f"{path}: not {what} ({exc})") from None
+        except RecursionError:  # nested deeper than the parser's stack
+            raise error(f"{path}: not {what} (nested too deep)") from None
         if not isinstance(rec, dict) or not required <= set(rec):
             raise error(f"{path}: not {what} (no {', '.join(sorted(required))})")
         records.append(rec)
@@ -138,9 +140,38 @@ def read_json_folder(folder: Path, required: set[str], what: str,
 
 
 def load_records(folder: Path) -> list[dict]:
-    """Every bench record in `folder`, by file name (the table's order)."""
-    return read_json_folder(folder, {"name", "measured", "date"}, "a result record",
+    """Every bench record in `folder`, by file name (the table's order), each checked to
+    hold what the table reads (:func:`check_record`)."""
+    recs = read_json_folder(folder, {"name", "measured", "date"}, "a result record",
                             RecordError)
+    for rec, path in zip(recs, sorted(folder.glob("*.json")), strict=True):
+        check_record(rec, path)
+    return recs
+
+
+def check_record(rec: Mapping, path: Path | str) -> None:
+    """A record the table can be made from: figures in a mapping, each bound an op and a
+    number, provenance as text. Found by the fuzzer (tests/test_fuzz.py): a bound without
+    its op or value, or a command that is a number, ended in a KeyError or TypeError."""
+    def bad(why: str) -> RecordError:
+        return RecordError(f"{path}: not a result record ({why})")
+
+    if not isinstance(rec["name"], str) or not isinstance(rec["measured"], Mapping):
+        raise bad("its name is text and its figures a mapping")
+    for key in ("commit", "command", "machine"):
+        if rec.get(key) is not None and not isinstance(rec[key], str):
+            raise bad(f"{key} is text")
+    target = rec.get("target")
+    if target is None:
+        return
+    if not isinstance(target, Mapping):
+        raise bad("its target maps figures to bounds")
+    for key, b in target.items():
+        value = b.get("value") if isinstance(b, Mapping) else None
+        if not (isinstance(b, Mapping) and isinstance(b.get("op"), str) and b["op"] in OPS
+                and isinstance(value, int | float) and not isinstance(value, bool)
+                and math.isfinite(value) and isinstance(b.get("text", ""), str)):
+            raise bad(f"the target of {key!r} is not a bound (op, value, text)")
 
 
 def _num(x: object) -> str:

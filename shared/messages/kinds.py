@@ -198,8 +198,8 @@ class Control(Msg):
     KIND: ClassVar[str] = "control"
 
     def __post_init__(self) -> None:
-        if self.op not in CONTROL_OPS:
-            raise fail("control.op", f"{self.op!r} not one of {CONTROL_OPS}")
+        if not isinstance(self.op, str) or self.op not in CONTROL_OPS:
+            raise fail("control.op", f"{_short(self.op)} not one of {CONTROL_OPS}")
         check_name("control.sender", self.sender)
         set_field(self, "wall", check_int("control.wall", self.wall, 1))
         set_field(self, "counts", check_scalars("control.counts", self.counts, ints_only=True))
@@ -256,6 +256,13 @@ KINDS: dict[str, type[Msg]] = {
 M = TypeVar("M", bound=Msg)
 
 
+def _short(x: Any) -> str:
+    """A received value in an error: one line, at most 80 characters (an array's repr
+    spans lines; the reason is one)."""
+    text = " ".join(repr(x).split())
+    return text if len(text) <= 80 else text[:77] + "..."
+
+
 def encode(msg: Message) -> bytes:
     """The msgpack payload of ``msg``."""
     if not isinstance(msg, Msg):
@@ -286,12 +293,14 @@ def decode(payload, expect=None):
     if not isinstance(d, dict):
         raise MessageError(f"message is a {type(d).__name__}, not a map")
     v = d.get("v")
-    if v != SCHEMA_VERSION or isinstance(v, bool):
-        raise MessageError(f"unsupported schema version {v!r} (this build speaks {SCHEMA_VERSION})")
+    # type first: `!=` on an array (the fuzzer's) is an array, whose truth value raises
+    if type(v) is not int or v != SCHEMA_VERSION:
+        raise MessageError(f"unsupported schema version {_short(v)} "
+                           f"(this build speaks {SCHEMA_VERSION})")
     kind = d.get("kind")
     cls = KINDS.get(kind) if isinstance(kind, str) else None
     if cls is None:
-        raise MessageError(f"unknown message kind {kind!r}")
+        raise MessageError(f"unknown message kind {_short(kind)}")
     if expect is not None:
         allowed = expect if isinstance(expect, tuple) else (expect,)
         if cls not in allowed:

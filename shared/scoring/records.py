@@ -16,7 +16,7 @@ import msgpack
 from ..contract import REPLAYER
 from ..messages import STARTED, Control, Detections, MessageError, Stream, Tick, decode
 from ..topics import family
-from .runlog import META_TOPIC, LogRecord, meta_of
+from .runlog import META_TOPIC, LogRecord, meta_record
 
 ALIVE_TOPIC = "_alive"  # a liveliness change the scorer saw: {"service": str, "up": bool}
 
@@ -45,7 +45,11 @@ def parse_records(records: Iterable[LogRecord]) -> RunData:
     seen: set[tuple] = set()
     for rec in records:
         if rec.topic == META_TOPIC:
-            run.meta |= meta_of((rec,))
+            meta = meta_record(rec)
+            if meta is None:
+                run.malformed[META_TOPIC] += 1
+            else:
+                run.meta |= meta
             continue
         if rec.topic == ALIVE_TOPIC:
             _alive_event(run, rec)
@@ -78,7 +82,7 @@ def _alive_event(run: RunData, rec: LogRecord) -> None:
     try:
         ev = msgpack.unpackb(rec.payload, raw=False)
         run.alive.append((rec.recv_wall, str(ev["service"]), bool(ev["up"])))
-    except (ValueError, TypeError, KeyError, msgpack.UnpackException):
+    except (ValueError, TypeError, KeyError, msgpack.UnpackException, RecursionError):
         run.malformed[ALIVE_TOPIC] += 1
 
 

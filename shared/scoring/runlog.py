@@ -25,7 +25,7 @@ from .framing import LogHealth, LogRecord, frame, scan
 
 META_TOPIC = "_meta"  # a dict describing the run (dataroot, scenes, grace, epoch, offsets)
 __all__ = ["META_TOPIC", "LogHealth", "LogRecord", "LogTail", "RunLogError", "RunLogWriter",
-           "iter_log", "meta_of", "read_log"]
+           "iter_log", "meta_of", "meta_record", "read_log"]
 
 
 class RunLogWriter:
@@ -147,10 +147,24 @@ def read_log(path: str | Path) -> tuple[list[LogRecord], LogHealth]:
     return list(iter_log(path, health)), health
 
 
+def meta_record(rec: LogRecord) -> dict | None:
+    """The map a meta record holds; None if its payload is not a msgpack map with str keys
+    (a damaged record whose checksum still matched, or a foreign writer): the reader
+    counts it as malformed and goes on, as for any other bad payload."""
+    try:
+        meta = msgpack.unpackb(rec.payload, raw=False)
+    except (ValueError, TypeError, msgpack.UnpackException, RecursionError):
+        return None  # UnicodeDecodeError and msgpack's errors are ValueErrors
+    if not isinstance(meta, dict) or not all(isinstance(k, str) for k in meta):
+        return None
+    return meta
+
+
 def meta_of(records: Iterable[LogRecord]) -> dict:
-    """The merged meta records of a log (later ones add to or override earlier ones)."""
+    """The merged meta records of a log (later ones add to or override earlier ones); a
+    meta record that is not a map is skipped (:func:`meta_record`)."""
     meta: dict = {}
     for r in records:
         if r.topic == META_TOPIC:
-            meta.update(msgpack.unpackb(r.payload, raw=False))
+            meta.update(meta_record(r) or {})
     return meta
