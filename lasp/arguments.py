@@ -114,8 +114,9 @@ def service_config(cls: type[T], ns: argparse.Namespace | Mapping[str, Any],
 
 
 def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
-    """``--zenoh-mode/--zenoh-listen/--zenoh-connect/--no-multicast/--no-shm/--lease-ms``
-    (shared/settings.BUS), for a command that joins the bus but is no service."""
+    """``--zenoh-mode/--zenoh-listen/--zenoh-connect/--no-multicast/--no-shm/--lease-ms`` and
+    ``--zenoh-tls-ca/-cert/-key`` (shared/settings.BUS), for a command that joins the bus
+    but is no service."""
     add_settings(parser, BUS)
 
 
@@ -136,6 +137,9 @@ def bus_config(ns: argparse.Namespace, env: Mapping[str, str] | None = None) -> 
         kw["shared_memory"] = False
     if ns.lease_ms:
         kw["lease_ms"] = ns.lease_ms
+    for name in ("tls_ca", "tls_cert", "tls_key"):  # --zenoh-tls-ca/-cert/-key
+        if getattr(ns, f"zenoh_{name}", None):
+            kw[name] = getattr(ns, f"zenoh_{name}")
     return BusConfig.from_env(env, **kw)
 
 

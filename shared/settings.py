@@ -300,6 +300,13 @@ BUS = (
             group=ZENOH),
     Setting(None, "", "link lease (liveliness timeout), ms (LASP_ZENOH_LEASE_MS)",
             flag="--lease-ms", check=int, group=ZENOH),
+    # mutual TLS on tls/ endpoints (shared/bus/tls.py, `lasp certs make`): files, never keys
+    Setting(None, "", "CA certificate (PEM file) that tls/ links trust (LASP_ZENOH_TLS_CA)",
+            flag="--zenoh-tls-ca", metavar="FILE", group=ZENOH),
+    Setting(None, "", "this service's TLS certificate, signed by that CA: mutual TLS "
+            "(LASP_ZENOH_TLS_CERT)", flag="--zenoh-tls-cert", metavar="FILE", group=ZENOH),
+    Setting(None, "", "the key of that certificate (a PEM file: a secret's mount) "
+            "(LASP_ZENOH_TLS_KEY)", flag="--zenoh-tls-key", metavar="FILE", group=ZENOH),
 )
 
 # -- each service's command line ----------------------------------------------------------

@@ -151,6 +151,11 @@ BUS_CASES = [  # flag and value -> the BusConfig field it sets
     (["--no-multicast"], "multicast_scouting", False),
     (["--no-shm"], "shared_memory", False),
     (["--lease-ms", "700"], "lease_ms", 700),
+    (["--zenoh-tls-ca", "/s/ca.pem"], "tls_ca", "/s/ca.pem"),
+    (["--zenoh-tls-cert", "/s/c.pem", "--zenoh-tls-key", "/s/c.key", "--zenoh-tls-ca", "/s/a"],
+     "tls_cert", "/s/c.pem"),
+    (["--zenoh-tls-key", "/s/c.key", "--zenoh-tls-cert", "/s/c.pem", "--zenoh-tls-ca", "/s/a"],
+     "tls_key", "/s/c.key"),
 ]
 
 

@@ -21,11 +21,21 @@ ENV_VARS: dict[str, str] = {
     "multicast_scouting": "LASP_ZENOH_MULTICAST", "shared_memory": "LASP_ZENOH_SHM",
     "lease_ms": "LASP_ZENOH_LEASE_MS", "user": "LASP_ZENOH_USER",
     "password": "LASP_ZENOH_PASSWORD", "auth_file": "LASP_ZENOH_AUTH_FILE",
+    "tls_ca": "LASP_ZENOH_TLS_CA", "tls_cert": "LASP_ZENOH_TLS_CERT",
+    "tls_key": "LASP_ZENOH_TLS_KEY",
 }
 # The password read from a file instead (Docker/Kubernetes secrets, /run/secrets/NAME): the
 # variable names the file, so the password itself is in no process environment.
 PASSWORD_FILE_VAR = "LASP_ZENOH_PASSWORD_FILE"
 AUTH = ("user", "password", "auth_file")  # Zenoh's transport/auth/usrpwd, empty = off
+# Mutual TLS (shared/bus/tls.py makes the files): paths, never the key itself, so a key
+# lives only in its file (a Docker or Kubernetes secret's mount), in no environment
+TLS = ("tls_ca", "tls_cert", "tls_key")
+TLS_KEYS = {  # Zenoh's transport/link/tls keys (zenoh 1.10), per field
+    "tls_ca": ("root_ca_certificate",),
+    "tls_cert": ("listen_certificate", "connect_certificate"),
+    "tls_key": ("listen_private_key", "connect_private_key"),
+}
 MODES = ZENOH_MODES  # declared once, with the --zenoh-mode option (shared/settings.py)
 SHM_MODE = "init"
 # Redial a lost router within ~1 s (Zenoh's default backs off to 4 s), well inside a
@@ -62,6 +72,11 @@ class BusConfig:
     ``user``/``password`` presents them on every link; one with ``auth_file`` (lines
     ``user:password``, the router's) refuses any link whose credentials are not in it.
     The password is kept out of the repr, which services log.
+
+    Mutual TLS (``tls_ca``/``tls_cert``/``tls_key``, files of ``lasp certs make``): on
+    ``tls/host:port`` locators each end presents its certificate and checks the other's
+    against the CA (Zenoh's ``enable_mtls``); a client dialling a router checks that the
+    certificate names the host it dialled.
     """
 
     mode: str = "peer"  # peer | client | router
@@ -75,6 +90,12 @@ class BusConfig:
     user: str | None = None
     password: str | None = field(default=None, repr=False)
     auth_file: str | None = None  # the credentials this session accepts from others
+    # mutual TLS on tls/ locators: the CA to trust, this party's certificate and key (PEM
+    # files). All three, or the CA alone (tls/ links that check the router but present no
+    # certificate: a router with enable_mtls refuses them). tcp/ links are unaffected.
+    tls_ca: str | None = None
+    tls_cert: str | None = None
+    tls_key: str | None = None
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -83,6 +104,11 @@ class BusConfig:
             raise ValueError("lease_ms must be >= 100 and keep_alive >= 1")
         if bool(self.user) != bool(self.password):
             raise ValueError("user and password go together (LASP_ZENOH_USER/_PASSWORD)")
+        if bool(self.tls_cert) != bool(self.tls_key):
+            raise ValueError("a TLS certificate and its key go together "
+                             "(LASP_ZENOH_TLS_CERT/_KEY)")
+        if self.tls_cert and not self.tls_ca:
+            raise ValueError("mutual TLS needs the CA certificate too (LASP_ZENOH_TLS_CA)")
         for eps in (self.listen or (), self.connect or ()):
             if isinstance(eps, str) or any("/" not in e for e in eps):
                 raise ValueError(f"endpoints must be '<proto>/<address>' strings, got {eps!r}")
@@ -106,7 +132,7 @@ class BusConfig:
                 kw[k] = _flag(env[names[k]])
         if names["lease_ms"] in env:
             kw["lease_ms"] = int(env[names["lease_ms"]])
-        for k in AUTH:
+        for k in (*AUTH, *TLS):
             if env.get(names[k]):
                 kw[k] = env[names[k]]
         if env.get(PASSWORD_FILE_VAR):
@@ -140,6 +166,13 @@ class BusConfig:
             if value:
                 key = "dictionary_file" if k == "auth_file" else k
                 out.append((f"transport/auth/usrpwd/{key}", json.dumps(value)))
+        for k in TLS:
+            value = getattr(self, k)
+            if value:
+                out += [(f"transport/link/tls/{key}", json.dumps(str(value)))
+                        for key in TLS_KEYS[k]]
+        if self.tls_cert:  # each end proves itself: a link without a CA-signed cert fails
+            out.append(("transport/link/tls/enable_mtls", "true"))
         return out + list(self.extra)
 
     def to_zenoh(self) -> zenoh.Config:
