@@ -1,4 +1,7 @@
-"""Numeric precision of the model's compute: fp32, or bf16 autocast on CPUs with bf16 units.
+"""Numeric precision of the model's compute: fp32, or bf16 autocast on CPUs with bf16 units;
+training also offers fp16 autocast (`TRAIN_PRECISIONS`) for GPUs without bf16 units,
+whose loss the training loop scales (torch.amp.GradScaler) so fp16 gradients do not
+underflow.
 
 bf16 runs the convolutions, attention and matmuls in bfloat16 (oneDNN takes its
 AMX / AVX-512-bf16 kernels on CPUs that have them; channels-last images keep the
@@ -19,11 +22,13 @@ import torch
 from ..settings import PRECISIONS  # declared once, beside the option that offers them
 
 T = TypeVar("T")
+# what a training run may compute in: the inference precisions and fp16 (with loss scaling)
+TRAIN_PRECISIONS = (*PRECISIONS, "fp16")
 
 
 def check_precision(precision: str) -> str:
-    if precision not in PRECISIONS:
-        raise ValueError(f"precision must be one of {PRECISIONS}, not {precision!r}")
+    if precision not in TRAIN_PRECISIONS:
+        raise ValueError(f"precision must be one of {TRAIN_PRECISIONS}, not {precision!r}")
     return precision
 
 
@@ -33,7 +38,8 @@ def compute_precision(precision: str, device: torch.device | str = "cpu") -> Ite
     if check_precision(precision) == "fp32":
         yield
         return
-    with torch.autocast(device_type=torch.device(device).type, dtype=torch.bfloat16):
+    dtype = torch.float16 if precision == "fp16" else torch.bfloat16
+    with torch.autocast(device_type=torch.device(device).type, dtype=dtype):
         yield
 
 

@@ -22,7 +22,7 @@ from typing import Any
 
 from ..config_fields import unknown_fields
 from ..model.config import ModelConfig
-from ..model.precision import PRECISIONS
+from ..model.precision import TRAIN_PRECISIONS
 from .recipe import RECIPE_FIELDS, RecipeConfig, split_config
 from .sampling import IntervalConfig
 
@@ -65,7 +65,8 @@ class TrainConfig:
     seed: int = 0
     threads: int = 2  # torch.set_num_threads
     intention_stride: int = 1  # frame stride of the k-means over the training split
-    # forward-pass precision: "fp32", or "bf16" autocast (weights, optimiser, loss stay fp32)
+    # forward-pass precision: "fp32", "bf16" autocast (weights, optimiser, loss stay fp32),
+    # or "fp16" autocast with a scaled loss (GradScaler; GPUs without bf16)
     precision: str = "fp32"
     # > 0: per-class loss weights (median / count) ** class_balance from the split's
     # annotation counts, written into the recipe (shared/training/class_balance.py)
@@ -117,8 +118,8 @@ class TrainConfig:
             problems.append("time_budget_s must be >= 0")
         if not 0 <= self.class_balance <= 1:
             problems.append("class_balance must be in [0, 1]")
-        if self.precision not in PRECISIONS:
-            problems.append(f"precision must be one of {PRECISIONS}")
+        if self.precision not in TRAIN_PRECISIONS:
+            problems.append(f"precision must be one of {TRAIN_PRECISIONS}")
         try:
             self.recipe.check(self.model)
         except ValueError as exc:

@@ -183,6 +183,7 @@ def training_step(
     targets: list, precision: str, grad_clip: float, device: torch.device | str = "cpu",
     memory: MemoryQueue | None = None, *, runner: torch.nn.Module | None = None,
     item_seeds: list[list[int]] | None = None, ctx: DistContext | None = None,
+    scaler: torch.amp.GradScaler | None = None,
 ) -> tuple[dict[str, torch.Tensor], float, bool, MemoryQueue]:
     """Forward (in `precision`) from `memory` (None: empty), fp32 loss, clipped update;
     (losses, grad norm, finite, the memory after the last frame, detached). The forward
@@ -192,6 +193,9 @@ def training_step(
     `runner` is the clip forward to call (ClipForward, DDP-wrapped on several processes;
     None: `model`'s own), `ctx` the processes: a non-finite loss on any rank skips the
     update on every rank (it would poison AdamW's moments, and the ranks must agree).
+    `scaler` (fp16) scales the loss before the backward pass and unscales the gradients
+    before clipping; a step whose scaled gradients overflow is skipped by the scaler
+    (the same on every rank: their gradients are all-reduced) and the scale lowered.
     """
     ctx = ctx or DistContext()
     run = runner if runner is not None else ClipForward(model, criterion.recipe)
@@ -201,7 +205,13 @@ def training_step(
     opt.zero_grad(set_to_none=True)
     finite = not ctx.any(not bool(torch.isfinite(losses["loss"])))
     grad_norm = float("nan")
-    if finite:
+    if finite and scaler is not None:
+        scaler.scale(losses["loss"]).backward()
+        scaler.unscale_(opt)
+        grad_norm = float(torch.nn.utils.clip_grad_norm_(model.parameters(), grad_clip))
+        scaler.step(opt)
+        scaler.update()
+    elif finite:
         losses["loss"].backward()  # under DDP: the gradient all-reduce (mean over ranks)
         grad_norm = float(torch.nn.utils.clip_grad_norm_(model.parameters(), grad_clip))
         opt.step()
@@ -334,9 +344,12 @@ def _train(cfg: TrainConfig, data: str | Path, out: Path, resume: bool, progress
         torch.manual_seed(rank_seed(cfg.seed, ctx.rank))  # the ranks' draws differ
     criterion = LASPCriterion(model.cfg, recipe, counts=ctx.normalizer)
     opt = make_optimizer(model, cfg)
+    scaler = torch.amp.GradScaler(device.type) if cfg.precision == "fp16" else None
     elapsed = 0.0
     if resume:
         opt.load_state_dict(extra["optimizer"])
+        if scaler is not None and extra.get("grad_scaler"):
+            scaler.load_state_dict(extra["grad_scaler"])
         _restore_rng(extra, ctx, device, cfg.seed, start)
         elapsed = float(extra.get("elapsed_s", 0.0))
         if cfg.stream:
@@ -361,6 +374,8 @@ def _train(cfg: TrainConfig, data: str | Path, out: Path, resume: bool, progress
             rngs = ctx.gather(rng_state(device))
             base |= {"optimizer": opt.state_dict(), "torch_rng": rngs[0]["cpu"],
                      "rng": rngs}
+            if scaler is not None:
+                base["grad_scaler"] = scaler.state_dict()
             if cfg.stream:  # the sampler as the step's order left it (the loader runs ahead)
                 base |= {"stream": stream_state, "memory": gather_memory(ctx, memory)}
         return base
@@ -399,7 +414,7 @@ def _train(cfg: TrainConfig, data: str | Path, out: Path, resume: bool, progress
                      if cfg.per_item_noise else None)
             losses, grad_norm, finite, carried = training_step(
                 model, criterion, opt, frames, targets, cfg.precision, cfg.grad_clip, device,
-                memory, runner=runner, item_seeds=seeds, ctx=ctx)
+                memory, runner=runner, item_seeds=seeds, ctx=ctx, scaler=scaler)
             if cfg.stream:
                 memory = carried
             skipped += not finite
