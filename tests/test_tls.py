@@ -108,6 +108,30 @@ def test_a_peer_without_a_certificate_of_the_ca_receives_no_frame(
     assert _frames_received(session, cfg, 3.0) == []
 
 
+def test_a_bundle_of_the_old_and_the_new_ca_admits_both_sets_while_rotating(
+        tmp_path: Path) -> None:
+    """docs/deploy.md's rotation: every party trusts old + new CA, then swaps its pair."""
+    old, new = tmp_path / "old", tmp_path / "new"
+    make_certs(old, roles=("scorer",))
+    make_certs(new, roles=("scorer",))
+    bundle = tmp_path / "bundle.pem"
+    bundle.write_text((old / "ca.pem").read_text() + (new / "ca.pem").read_text())
+    r = party(new, "router")
+    endpoint = f"tls/127.0.0.1:{free_port()}"
+    router = BusConfig(mode="router", listen=(endpoint,), connect=(), multicast_scouting=False,
+                       tls_ca=str(bundle), tls_cert=str(r.cert), tls_key=str(r.key))
+    with zenoh.open(router.to_zenoh()) as session:
+        for folder in (old, new):
+            got = _frames_received(session, _dialer(endpoint, "client", folder, ca=bundle), 15)
+            assert got, folder.name
+    # the last step: the router trusts the new CA alone, and the old pair is refused
+    endpoint = f"tls/127.0.0.1:{free_port()}"
+    router = BusConfig(mode="router", listen=(endpoint,), connect=(), multicast_scouting=False,
+                       tls_ca=str(r.ca), tls_cert=str(r.cert), tls_key=str(r.key))
+    with zenoh.open(router.to_zenoh()), pytest.raises(zenoh.ZError):
+        zenoh.open(_dialer(endpoint, "client", old, ca=bundle).to_zenoh())
+
+
 def test_a_plain_tcp_client_cannot_use_the_tls_endpoint(
         router: tuple[zenoh.Session, str]) -> None:
     _, endpoint = router
@@ -124,7 +148,7 @@ def test_lasp_certs_make_writes_a_ca_and_a_verifiable_pair_per_party(tmp_path: P
                                                                       capsys) -> None:
     out = tmp_path / "certs"
     assert lasp_main(["certs", "make", str(out), "--router", "router",
-                      "--router", "router-b"]) == 0
+                      "--router", "router-b", "--host", "10.0.0.5", "--host", "a.lan"]) == 0
     names = ["router", "router-b", "replayer", "detector", "compensator", "scorer"]
     assert sorted(p.name for p in out.iterdir()) == sorted(
         ["ca.pem", "ca.key", *(f"{n}.pem" for n in names), *(f"{n}.key" for n in names)])
@@ -137,6 +161,7 @@ def test_lasp_certs_make_writes_a_ca_and_a_verifiable_pair_per_party(tmp_path: P
     san = subprocess.run(["openssl", "x509", "-in", str(out / "router-b.pem"), "-noout",
                           "-ext", "subjectAltName"], capture_output=True, text=True).stdout
     assert "DNS:router-b" in san and "127.0.0.1" in san
+    assert "10.0.0.5" in san and "DNS:a.lan" in san  # --host: what other hosts dial
     # a second run never replaces the CA the deployed certificates hang on
     assert lasp_main(["certs", "make", str(out)]) == 2
     assert "already holds a CA" in capsys.readouterr().err

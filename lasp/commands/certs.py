@@ -23,6 +23,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                       "its certificate names it, as clients dial it")
     make.add_argument("--role", action="append", default=None, metavar="NAME",
                       help=f"a service role, repeatable (default: {', '.join(SERVICE_ROLES)})")
+    make.add_argument("--host", action="append", default=[], metavar="NAME_OR_IP",
+                      help="a DNS name or IP address the routers' certificates also carry: "
+                      "what clients on other hosts dial (repeatable)")
     make.add_argument("--days", type=int, default=DAYS, help="validity in days")
     make.add_argument("--force", action="store_true", help="replace a CA already in DIR")
     make.set_defaults(func=_make)
@@ -33,7 +36,8 @@ def _make(args: argparse.Namespace) -> int:
 
     try:
         parties = make_certs(args.dir, tuple(args.router or ROUTERS),
-                             tuple(args.role or SERVICE_ROLES), args.days, args.force)
+                             tuple(args.role or SERVICE_ROLES), args.days, args.force,
+                             tuple(args.host))
     except CertError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

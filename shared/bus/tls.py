@@ -14,8 +14,9 @@ dependency of the whole package for one command run once per deployment. Keys ar
 P-256 (rustls, Zenoh's TLS, takes them; a handshake costs less than with RSA), written
 PKCS#8, mode 0600.
 
-Each router's certificate names it (DNS) plus ``localhost`` and ``127.0.0.1``, since
-Zenoh checks the name a client dials against the router's certificate
+Each router's certificate names it (DNS) plus ``localhost``, ``127.0.0.1`` and any
+``hosts`` given (``--host``: the name or address clients on other hosts dial), since Zenoh
+checks the name a client dials against the router's certificate
 (``verify_name_on_connect``); the service roles' certificates are client certificates
 (the router checks only that this CA signed them) with the same names, so a service that
 listens over TLS is verifiable too.
@@ -23,7 +24,9 @@ listens over TLS is verifiable too.
 
 from __future__ import annotations
 
+import ipaddress
 import os
+import re
 import shutil
 import subprocess
 import tempfile
@@ -37,6 +40,8 @@ CA = "ca"  # ca.pem (public, every party) and ca.key (the CA's, kept off the hos
 ROUTERS = ("router",)  # one per host on a multi-host run: --router router --router router-b
 SERVICE_ROLES = tuple(r for r in ROLES if r != "router")
 DAYS = 365
+_LABEL = r"[A-Za-z0-9]([A-Za-z0-9-]{0,61}[A-Za-z0-9])?"
+_HOST = re.compile(rf"{_LABEL}(\.{_LABEL})*")  # a DNS name, for --host
 _CURVE = ("-algorithm", "EC", "-pkeyopt", "ec_paramgen_curve:P-256")
 
 
@@ -74,10 +79,24 @@ def _private(path: Path) -> None:
     os.chmod(path, 0o600)
 
 
+def _san(name: str, hosts: tuple[str, ...]) -> str:
+    """subjectAltName of `name`'s certificate: its name, localhost, loopback, `hosts`."""
+    entries = [f"DNS:{name}", "DNS:localhost", "IP:127.0.0.1"]
+    for h in hosts:
+        try:
+            entries.append(f"IP:{ipaddress.ip_address(h)}")
+        except ValueError:
+            entries.append(f"DNS:{h}")
+    return ",".join(dict.fromkeys(entries))
+
+
 def make_certs(folder: str | Path, routers: tuple[str, ...] = ROUTERS,
                roles: tuple[str, ...] = SERVICE_ROLES, days: int = DAYS,
-               force: bool = False) -> list[Party]:
+               force: bool = False, hosts: tuple[str, ...] = ()) -> list[Party]:
     """A new CA and a certificate + key per router and role in `folder`; returns the parties.
+
+    `hosts`: more names or addresses the routers' certificates carry (what clients on
+    other hosts dial, e.g. the router host's DNS name or IP address).
 
     Refuses to overwrite an existing CA unless `force` (rotation makes a new folder, see
     docs/deploy.md), so a second run never silently invalidates deployed certificates.
@@ -88,6 +107,12 @@ def make_certs(folder: str | Path, routers: tuple[str, ...] = ROUTERS,
     if bad or len(set(names)) != len(names):
         raise CertError(f"names must be distinct [A-Za-z0-9_.-] names other than {CA!r}: "
                         f"{bad or sorted(names)}")
+    for h in hosts:
+        try:
+            ipaddress.ip_address(h)
+        except ValueError:
+            if not _HOST.fullmatch(h):
+                raise CertError(f"{h!r} is neither an IP address nor a DNS name") from None
     if not 1 <= days <= 3650:
         raise CertError(f"days must be in 1..3650, got {days}")
     if (out / f"{CA}.pem").exists() and not force:
@@ -115,7 +140,7 @@ def make_certs(folder: str | Path, routers: tuple[str, ...] = ROUTERS,
                 "basicConstraints=critical,CA:FALSE\n"
                 "keyUsage=critical,digitalSignature,keyEncipherment\n"
                 "extendedKeyUsage=serverAuth,clientAuth\n"
-                f"subjectAltName=DNS:{name},DNS:localhost,IP:127.0.0.1\n")
+                f"subjectAltName={_san(name, hosts if name in routers else ())}\n")
             _openssl("x509", "-req", "-in", str(csr), "-CA", str(ca_pem), "-CAkey", str(ca_key),
                      "-CAcreateserial", "-days", str(days), "-sha256", "-extfile", str(ext),
                      "-out", str(p.cert), cwd=out)
