@@ -38,7 +38,7 @@ from helpers.fuzz import (
     plain_values,
 )
 from helpers.messages import all_messages
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from lasp.experiment.grid import GridError, load_grid
@@ -84,6 +84,7 @@ def _near_valid_payload() -> st.SearchStrategy[bytes]:
 
 
 payloads = st.one_of(
+    st.sampled_from(PAYLOADS),  # valid ones: the accepting path is held to its promise too
     st.binary(max_size=200),
     st.sampled_from(PAYLOADS).flatmap(damaged_bytes),
     _near_valid_payload(),
@@ -92,6 +93,7 @@ payloads = st.one_of(
 )
 
 
+@settings(max_examples=fuzz.examples(400))
 @given(payload=payloads)
 def test_a_bus_payload_decodes_to_a_valid_message_or_a_message_error(payload: bytes) -> None:
     msg = judge("bus messages", lambda: decode(payload), MessageError)
@@ -112,6 +114,7 @@ class _Counter:
         self.n += 1
 
 
+@settings(max_examples=fuzz.examples(300))
 @given(payload=payloads)
 def test_the_bus_drops_and_counts_a_bad_sample_and_passes_a_good_one(payload: bytes) -> None:
     received, malformed = _Counter(), _Counter()

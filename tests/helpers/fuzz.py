@@ -39,6 +39,11 @@ settings.register_profile(  # a mutant check: fail fast, without shrinking the i
 )
 settings.load_profile(os.environ.get("LASP_FUZZ_PROFILE", "ci"))
 
+def examples(n: int) -> int:
+    """`n` examples under the ci profile, scaled with the profile loaded (deep: 20x)."""
+    return max(1, n * settings.default.max_examples // 150)
+
+
 # -- outcomes -------------------------------------------------------------------------------
 
 # decoder -> Counter(tried, accepted, errors, drops): printed by the fuzz module at its end,
