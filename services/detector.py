@@ -94,6 +94,9 @@ def run(cfg: Config, node_class: NodeFactory = Node) -> int:
             log.info("done: %d frames processed, %d dropped, CPU share %.2f (%s)",
                      worker.frames.processed, worker.frames.dropped, worker.meter.share or 0.0,
                      worker.runner.throttle_description)
+            # still inside the node, whose handler turns the launcher's end-of-run SIGTERM
+            # into a flag: stopping the plugin's child takes seconds on a loaded host
+            worker.close()
     finally:
         worker.close()
     return 0

@@ -220,11 +220,16 @@ class Node:
         return self
 
     def __exit__(self, *exc: object) -> None:
-        for s, h in self._previous.items():
-            signal.signal(s, h)
-        self.bus.close()
-        self.telemetry.close()
-        self._inbox.end()
+        # the handlers go back last: a stop signal while the session closes (the launcher
+        # stops every service once the report is written) only sets the flag, so a service
+        # that was already ending exits with its own code rather than -SIGTERM
+        try:
+            self.bus.close()
+            self.telemetry.close()
+            self._inbox.end()
+        finally:
+            for s, h in self._previous.items():
+                signal.signal(s, h)
 
     def _on_signal(self, signum: int, _frame: object) -> None:
         log.info("signal %d: stopping", signum)

@@ -244,3 +244,34 @@ def test_a_node_cut_off_from_its_router_waits_for_the_link_not_the_upstream_time
             assert wait_for(node.lost.is_set, 10)
             th.join(10)
             assert not th.is_alive()
+
+
+def test_a_stop_signal_while_the_node_closes_is_a_flag_not_a_kill(world, monkeypatch) -> None:
+    """The launcher SIGTERMs every service once the report is written; one that is already
+    closing its session must end with its own code, so the node keeps its handler until
+    its teardown is over (restoring it first made such a service die of -SIGTERM)."""
+    import os
+    import signal
+
+    _, port = world
+    node = _node(port, "detector-x", DET)
+    seen: list[int] = []
+
+    def outside(signum: int, _frame: object) -> None:  # what the process had before
+        seen.append(signum)
+
+    previous = signal.signal(signal.SIGTERM, outside)
+    try:
+        with node:
+            real_close = node.bus.close
+
+            def close_then_signalled() -> None:
+                real_close()
+                os.kill(os.getpid(), signal.SIGTERM)  # arrives mid-teardown
+
+            monkeypatch.setattr(node.bus, "close", close_then_signalled)
+        assert node.stop.is_set()  # the node's own handler took it
+        assert seen == []  # the handler outside the node never saw it
+        assert signal.getsignal(signal.SIGTERM) is outside  # restored after all
+    finally:
+        signal.signal(signal.SIGTERM, previous)

@@ -312,4 +312,9 @@ class DetectionWorker:
                 STARTED: self.frames.started_us}
 
     def close(self) -> None:
+        """Stop the plugin; idempotent (the detector closes it inside its node, and again on
+        the way out should the node never have opened)."""
+        if getattr(self, "_closed", False):
+            return
+        self._closed = True
         self.runner.close()
