@@ -27,6 +27,9 @@ x-lasp-service: &lasp-service
     LASP_ZENOH_MULTICAST: "false"
     LASP_ZENOH_LEASE_MS: "1000"
     LASP_ZENOH_SHM: ${LASP_ZENOH_SHM:-true}
+    # wall (real time) or sim: the services in lockstep virtual time (docs/architecture.md#6-time)
+    LASP_CLOCK: ${LASP_CLOCK:-wall}
+    LASP_SIM_TIMEOUT: ${LASP_SIM_TIMEOUT:-60}  # sim: wall s a member may take per round
     # Zenoh's own authentication (empty = off): every session presents this user/password;
     # the router admits only the credentials listed in LASP_ZENOH_AUTH_FILE (docs/deploy.md).
     LASP_ZENOH_USER: ${LASP_ZENOH_USER:-}
@@ -89,6 +92,9 @@ services:
     environment:
       <<: *lasp-env
       LASP_CPUS: ${LASP_CPUS:-1.0}  # the share it must find itself under (else it refuses)
+      # on the simulated clock: latency per frame from the profile or measured x factor
+      LASP_SIM_LATENCY: ${LASP_SIM_LATENCY:-profile}
+      LASP_SIM_FACTOR: ${LASP_SIM_FACTOR:-1}
     # The CPU share as a CFS quota with a short period (docs/architecture.md#3-processes): `cpus:` would take the
     # kernel's 100 ms period, and a spent quota would freeze the whole container (its
     # receiving threads too) for up to half of it. Literal numbers, 1 CPU (compose v1 and v2

@@ -149,4 +149,5 @@ def node_config(ns: argparse.Namespace, bus: BusConfig | None = None) -> NodeCon
     from lasp.shared.node import NodeConfig
 
     return NodeConfig(run=ns.run, bus=bus or bus_config(ns), metrics_port=ns.metrics_port,
-                      log_level=ns.log_level, upstream_timeout=ns.upstream_timeout)
+                      log_level=ns.log_level, upstream_timeout=ns.upstream_timeout,
+                      clock=getattr(ns, "clock", None) or SETTINGS["LASP_CLOCK"].initial)

@@ -20,6 +20,7 @@ from lasp.shared.metrics.results_io import ResultsFormatError
 from lasp.shared.node import Node, NodeConfig, NodeFactory, node_spec
 from lasp.shared.profiles import ProfileError
 from lasp.shared.settings import SETTINGS
+from lasp.shared.simclock.detector import run_sim_detector
 
 log = logging.getLogger("lasp.services.detector")
 
@@ -32,6 +33,9 @@ class Config:
 
     worker: WorkerConfig = field(default_factory=WorkerConfig)  # the plugin and its limits
     profile: str = SETTINGS["LASP_PROFILE"].initial  # latency profile to pad to, or none
+    # on the simulated clock: where a frame's latency comes from, and the measured factor
+    sim_latency: str = SETTINGS["LASP_SIM_LATENCY"].initial
+    sim_factor: float = SETTINGS["LASP_SIM_FACTOR"].initial
     node: NodeConfig = field(default_factory=NodeConfig)
 
 
@@ -59,6 +63,8 @@ def run(cfg: Config, node_class: NodeFactory = Node) -> int:
             node.subscribe("frames")
             out = node.publisher("detections", cfg.worker.name)
             log.info("%s ready: %s", cfg.worker.name, worker.describe())
+            if getattr(node, "sim", None) is not None:  # shared/simclock/detector.py
+                return run_sim_detector(node, worker, out, cfg.sim_latency, cfg.sim_factor)
             measuring = False
             publish_times: list[float] = []
             for ev in node.events():

@@ -27,6 +27,7 @@ from lasp.shared.data.playback import (
 )
 from lasp.shared.data.reader import Dataset
 from lasp.shared.node import Node, NodeConfig, NodeFactory, node_spec, wait_for_services
+from lasp.shared.simclock.conductor import conductor
 
 log = logging.getLogger("lasp.services.replayer")
 
@@ -51,6 +52,7 @@ class Config:
     realtime_priority: int = opt.SETTINGS["LASP_REPLAYER_RT_PRIORITY"].initial
     lead: float = opt.LEAD.initial  # seconds from everyone up to the first frame
     scene_gap: float = opt.SCENE_GAP.initial  # seconds between scenes
+    sim_timeout: float = opt.SETTINGS["LASP_SIM_TIMEOUT"].initial  # s a member may take
     node: NodeConfig = field(default_factory=NodeConfig)
 
 
@@ -83,6 +85,7 @@ def run(cfg: Config, node_class: NodeFactory = Node) -> int:
         wanted = [n.strip() for n in cfg.wait_for.split(",") if n.strip()]
         if not wait_for_services(node, wanted, cfg.wait_timeout):
             return 3
+        sim = conductor(node, cfg.node.clock, cfg.sim_timeout, wanted)  # shared/simclock/
         realtime = realtime_scheduling(cfg.realtime_priority)  # the timer thread only
         played = PlaybackLog(cfg.rate)
         w_next = now_us() + int(cfg.lead * 1e6)
@@ -104,7 +107,7 @@ def run(cfg: Config, node_class: NodeFactory = Node) -> int:
                         payload, tick = encode_sweep(cfg.node.run, scene, frame, due,
                                                      last=k == len(frames) - 1)
                         prepare.observe(time.perf_counter() - t_build)
-                        late = sleep_until(due)
+                        late = sleep_until(due) if sim is None else sim.arrive(due)
                         frame_pub.put_bytes(payload)
                         tick_pub.put_bytes(tick)
                         played.record(due, late, frame.timestamp, n_scene)
@@ -117,8 +120,10 @@ def run(cfg: Config, node_class: NodeFactory = Node) -> int:
         except DatasetError as exc:
             log.error("%s", exc)
             return 2
-        counts = played.counts(len(ds.scenes), realtime)
-        node.finish(counts)
+        counts, why = played.counts(len(ds.scenes), realtime), ""
+        if sim is not None:  # the last rounds, then the barrier's counts and who it dropped
+            counts, why = sim.summary(counts)
+        node.finish(counts, why)
         log.info("end of stream: %s", counts)
         clock.close()
     return 0

@@ -39,8 +39,9 @@ if TYPE_CHECKING:
 log = logging.getLogger(__name__)
 
 __all__ = [
-    "ClockError", "ClockServer", "Epoch", "OffsetEstimate", "fetch_epoch", "measure_offset",
-    "now_us", "offset_delay", "probe", "sleep_until",
+    "ClockError", "ClockServer", "Epoch", "OffsetEstimate", "VirtualClock", "fetch_epoch",
+    "measure_offset", "now_us", "offset_delay", "probe", "sleep_until", "use_virtual_clock",
+    "virtual_clock",
 ]
 
 
@@ -48,8 +49,41 @@ class ClockError(RuntimeError):
     """No clock answered in time, or its answers were unusable."""
 
 
+class VirtualClock:
+    """The simulated clock's time (LASP_CLOCK=sim): µs on the wall axis, moved only by the
+    barrier's rounds (shared/simclock/), never by the wall clock; it never goes back."""
+
+    def __init__(self, start_us: int) -> None:
+        self._us = int(start_us)
+
+    def now_us(self) -> int:
+        return self._us
+
+    def set(self, us: int) -> None:
+        if us > self._us:
+            self._us = int(us)
+
+
+_virtual: VirtualClock | None = None  # this process's clock in a simulated run
+
+
+def use_virtual_clock(clock: VirtualClock | None) -> None:
+    """Make :func:`now_us` read `clock` in this process (None: the wall clock again)."""
+    global _virtual
+    _virtual = clock
+
+
+def virtual_clock() -> VirtualClock | None:
+    """This process's virtual clock, None when it runs on the wall clock."""
+    return _virtual
+
+
 def now_us() -> int:
-    """Wall (realtime) clock in int64 µs."""
+    """The run's clock in int64 µs: the wall (realtime) clock, or in a simulated run the
+    virtual clock (every stamp a service puts on a message comes from here)."""
+    clock = _virtual
+    if clock is not None:
+        return clock.now_us()
     return time.time_ns() // 1000
 
 

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from .messages import Control, Detections, Frame, Stream, Tick
+from .messages import Advance, Control, Detections, Done, Frame, Stream, Tick
 from .topics import KEYS
 
 ROLES = ("router", "replayer", "detector", "compensator", "scorer")
@@ -52,6 +52,7 @@ class Family:
 
 
 _ALL = ("replayer", "detector", "compensator", "scorer")
+MEMBERS = ("detector", "compensator", "scorer")  # the simulated clock's barrier members
 CONTRACT: dict[str, Family] = {
     f.name: f
     for f in (
@@ -77,6 +78,14 @@ CONTRACT: dict[str, Family] = {
         Family(name="clock", message=None, reliable=True,
                latest=False, priority="INTERACTIVE_HIGH", express=True,
                publishers=("replayer",), subscribers=("detector", "scorer")),
+        # The simulated clock's barrier (LASP_CLOCK=sim only; docs/architecture.md#6-time):
+        # the replayer calls each round, every member answers it.
+        Family(name="advance", message=Advance, reliable=True,
+               latest=False, priority="INTERACTIVE_HIGH", express=True,
+               publishers=("replayer",), subscribers=MEMBERS),
+        Family(name="done", message=Done, reliable=True,
+               latest=False, priority="INTERACTIVE_HIGH", express=True,
+               publishers=MEMBERS, subscribers=("replayer",)),
         # Liveliness tokens: every service holds one (the Bus declares it) and watches them.
         Family(name="alive", message=None, reliable=True,
                latest=False, priority="DATA", express=False,

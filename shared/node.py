@@ -31,16 +31,29 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from .bus import AliveWatcher, Bus, BusClosed, BusConfig, Inbox, Sender, Subscription
-from .clock import ClockError, ClockServer, OffsetEstimate, measure_offset, now_us
-from .contract import CONTRACT, REPLAYER, ContractError, NodeSpec
-from .messages import Control
-from .settings import SETTINGS, wait_seconds
+from .clock import (
+    ClockError,
+    ClockServer,
+    OffsetEstimate,
+    VirtualClock,
+    measure_offset,
+    now_us,
+    use_virtual_clock,
+    virtual_clock,
+)
+from .contract import CONTRACT, MEMBERS, REPLAYER, ContractError, NodeSpec
+from .messages import Control, MessageError, decode
+from .settings import CLOCKS, SETTINGS, wait_seconds
+from .simclock.member import SimMember
+from .simclock.streams import COUNTED, SIM_ORIGIN_US, label_of
 from .telemetry import Telemetry
+from .topics import label
 
 log = logging.getLogger("lasp.services")
 
 FLUSH_S = 0.2  # time for reliable messages to leave before a session closes
 HARNESS = ("control", "alive", "warmup")  # every node's own families, where its role has them
+SIM = ("advance", "done")  # the simulated clock's barrier (shared/simclock/), by role
 FOLLOWERS = ("detector", "compensator", "scorer")  # roles whose run ends with the replayer's
 # How long a follower cut off from the router (its own liveliness token gone: a router
 # restart, a network cut) waits for its link before it ends its run. While it is cut off,
@@ -52,11 +65,12 @@ LINK_WAIT_S = 60.0
 
 def node_spec(role: str, subscribes: tuple[str, ...] = (),
               publishes: tuple[str, ...] = ()) -> NodeSpec:
-    """`role`'s declaration: its own families plus the harness families the contract
-    gives the role (so no service has to repeat them)."""
+    """`role`'s declaration: its own families plus the harness and barrier families the
+    contract gives the role (so no service has to repeat them)."""
 
     def plus(own: tuple[str, ...], side: str) -> tuple[str, ...]:
-        extra = (f for f in HARNESS if role in getattr(CONTRACT[f], side) and f not in own)
+        extra = (f for f in (*HARNESS, *SIM)
+                 if role in getattr(CONTRACT[f], side) and f not in own)
         return (*own, *extra)
 
     return NodeSpec(role, plus(subscribes, "subscribers"), plus(publishes, "publishers"))
@@ -77,9 +91,13 @@ class NodeConfig:
     # seconds the replayer may be gone (its liveliness token) before this node ends its
     # run: long enough to ride out a router restart
     upstream_timeout: float = float(_setting("LASP_UPSTREAM_TIMEOUT"))
+    # wall, or sim: every node on the virtual clock of the barrier (shared/simclock/)
+    clock: str = _setting("LASP_CLOCK")
 
     def __post_init__(self) -> None:
         wait_seconds(self.upstream_timeout)
+        if self.clock not in CLOCKS:
+            raise ValueError(f"clock must be one of {CLOCKS}, not {self.clock!r}")
 
 
 def setup_logging(level: str, service: str) -> None:
@@ -136,6 +154,13 @@ class Node:
         self._inbox: Inbox[Event] = Inbox(f"node {name}")
         self._previous: dict[int, Any] = {}
         self.telemetry = Telemetry(name, port=config.metrics_port or None)
+        # the simulated clock: every stamp on the virtual clock, counted sends, and for a
+        # barrier member its side of the rounds (shared/simclock/member.py)
+        self.sim: SimMember | None = None
+        self.sim_sent: dict[str, int] = {}  # stream -> messages this node has sent
+        self._sim_clock = config.clock == "sim"
+        if self._sim_clock and virtual_clock() is None:
+            use_virtual_clock(VirtualClock(SIM_ORIGIN_US))
         try:
             if self.telemetry.port:
                 log.info("metrics on :%d/metrics", self.telemetry.port)
@@ -148,6 +173,8 @@ class Node:
             self._subscribe_control()
         if "alive" in self.spec.subscribes:
             self.alive = self.bus.watch_alive(self._on_alive)
+        if self._sim_clock and spec.role in MEMBERS and name != REPLAYER:
+            self.sim = SimMember(self)
 
     # -- liveliness
     def on_alive(self, fn: Callable[[str, bool], None]) -> None:
@@ -195,6 +222,10 @@ class Node:
         self._cut_off_since = None
         if self._gone_since is not None:  # not back with the link: gone from now on
             self._gone_since = now
+
+    def upstream_lost(self) -> bool:
+        """Whether this node's run has lost its replayer (see `_upstream_lost`)."""
+        return self._upstream_lost()
 
     def _upstream_lost(self) -> bool:
         """The replayer has been gone for longer than `upstream_timeout` while this node's
@@ -262,9 +293,14 @@ class Node:
     def _feed(self, family: str, name: str) -> Subscription:
         slot = family if CONTRACT[family].latest else None
         put = self._inbox.put
+        sim = self.sim if family in COUNTED else None
+        if sim is not None:
+            sim.watch(family, name)
 
         def deliver(arrival: int, msg: Any) -> None:
-            put(Event(family, msg, arrival), slot)
+            if sim is not None and sim.offer(family, label_of(family, msg), msg):
+                return
+            put(Event(family, msg, self._stamp(arrival)), slot)
 
         return self.bus.on(self.key(family, name), deliver, stamped=True)
 
@@ -275,34 +311,57 @@ class Node:
             elif msg.op == "end_of_stream" and msg.sender == REPLAYER:
                 self.ended.set()
             if self._control_events:
-                self._inbox.put(Event("control", msg, arrival))
+                self._inbox.put(Event("control", msg, self._stamp(arrival)))
             else:
                 self._inbox.wake()  # the loop checks for its end
 
         self.bus.on(self.key("control"), deliver, stamped=True)
+
+    def _stamp(self, arrival: int) -> int:
+        """A receive time: the bus's wall stamp, or on the simulated clock the virtual time
+        (one time axis in everything a node records)."""
+        return now_us() if self._sim_clock else arrival
 
     def record(self, family: str) -> None:
         """Deliver every sample of `family` to events() as it came, valid or not: a
         :class:`Raw` (a recorder keeps even malformed payloads)."""
         self.spec.check_subscribe(family)
         put = self._inbox.put
+        sim = self.sim if family in COUNTED else None
+        if sim is not None:
+            sim.watch(family)
 
         def deliver(key: str, payload: bytes, arrival: int) -> None:
-            put(Event(family, Raw(key, payload), arrival))
+            # on the simulated clock a valid message waits for its round; a malformed one
+            # (counted by no one) goes to the inbox at once
+            if sim is not None and _valid(payload) and sim.offer(family, label(key),
+                                                                 Raw(key, payload)):
+                return
+            put(Event(family, Raw(key, payload), self._stamp(arrival)))
 
         self._subs.append(self.bus.on_raw(self.key(family), deliver))
 
     def publisher(self, family: str, name: str | None = None) -> Sender:
         """The sender for `family` (per-name families need `name`)."""
         self.spec.check_publish(family)
-        return self.bus.publisher(self.key(family, name) if name else self.key(family))
+        key = self.key(family, name) if name else self.key(family)
+        if not self._sim_clock:
+            return self.bus.publisher(key)
+        # on the simulated clock every counted send is counted, and frames are reliable
+        # too: a round has at most one frame in flight, and none may be lost
+        sender = self.bus.publisher(key, reliable=True)
+        return CountingSender(sender, label(key), self.sim_sent) if family in COUNTED else sender
 
     # -- the loop
     def events(self, drain_s: float = 0.0, idle_s: float = 0.2, *,
                done: Callable[[], bool] | None = None) -> Iterator[Event]:
         """Every event until stopped, or until `drain_s` after the replayer's end of stream
         (or after it was gone for longer than `upstream_timeout`); with `done`, as soon as
-        it holds after that end and no event waits."""
+        it holds after that end and no event waits. On the simulated clock: the events of
+        each round, until the last (shared/simclock/member.py), then as on the wall clock."""
+        if self.sim is not None and not self.sim.finished:
+            yield from self.sim.events()
+            return
         end_at: float | None = None
         inbox = self._inbox
         while not self.stop.is_set():
@@ -342,7 +401,13 @@ class Node:
 
     def measure_clock_offset(self, on_done: Callable[[OffsetEstimate], None] | None = None
                              ) -> None:
-        """Measure the clock offset to the replayer in the background (sets `clock`)."""
+        """Measure the clock offset to the replayer in the background (sets `clock`); on
+        the simulated clock there is one clock, and the offset is 0 by construction."""
+        if self._sim_clock:
+            self.clock = OffsetEstimate(offset_us=0, delay_us=0, samples=0)
+            if on_done is not None:
+                on_done(self.clock)
+            return
 
         def measure() -> None:
             try:
@@ -357,10 +422,12 @@ class Node:
 
         threading.Thread(target=measure, name="lasp-clock-offset", daemon=True).start()
 
-    def finish(self, counts: dict[str, int]) -> None:
-        """Send this node's end of stream with its counts and let it leave."""
+    def finish(self, counts: dict[str, int], reason: str = "") -> None:
+        """Send this node's end of stream with its counts (and why it is not clean, if it
+        is not) and let it leave."""
         self.publisher("control").put(
-            Control(op="end_of_stream", sender=self.name, wall=now_us(), counts=counts))
+            Control(op="end_of_stream", sender=self.name, wall=now_us(), counts=counts,
+                    reason=reason))
         time.sleep(FLUSH_S)
 
 
@@ -388,3 +455,32 @@ def wait_for_services(node: Node, names: list[str], timeout: float) -> bool:
                 return False
     log.info("all up: %s", ", ".join(names))
     return True
+
+
+def _valid(payload: bytes) -> bool:
+    try:
+        decode(payload)
+    except MessageError:
+        return False
+    return True
+
+
+class CountingSender:
+    """A sender that counts its messages into the node's per-stream counts (the simulated
+    clock's `done` reports them)."""
+
+    def __init__(self, sender: Sender, stream: str, counts: dict[str, int]) -> None:
+        self._sender, self._stream, self._counts = sender, stream, counts
+        self.key = sender.key
+
+    def put(self, msg: Any) -> int:
+        n = self._sender.put(msg)
+        self._counts[self._stream] = self._counts.get(self._stream, 0) + 1
+        return n
+
+    def put_bytes(self, payload: bytes) -> None:
+        self._sender.put_bytes(payload)
+        self._counts[self._stream] = self._counts.get(self._stream, 0) + 1
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._sender, name)

@@ -102,6 +102,14 @@ def thread_count(v: str | int) -> int:
     return n
 
 
+def factor(v: str | float) -> float:
+    """A positive multiplier (the simulated clock's measured-latency factor), > 0."""
+    x = _number(v, "the factor")
+    if x <= 0:
+        raise ValueError(f"the factor must be > 0, got {v!r}")
+    return x
+
+
 def latency_profile(v: str) -> str:
     """A latency profile that loads (a name in deploy/profiles or a file), or `none`."""
     if v.strip().lower() in NO_PROFILE:
@@ -116,6 +124,8 @@ def latency_profile(v: str) -> str:
 # -- the settings -----------------------------------------------------------------------
 
 PRECISIONS = ("fp32", "bf16")  # inference precisions (shared/model/precision.py)
+CLOCKS = ("wall", "sim")  # the run's clock: real time, or the simulated lockstep clock
+SIM_LATENCIES = ("profile", "measured")  # a simulated detector's latency per frame
 ISOLATIONS = ("process", "thread")  # where a detector plugin runs under its quota
 ZENOH_MODES = ("peer", "client", "router")  # how a session joins (shared/bus/config.py)
 # how a flag takes its value (Setting.kind): one value; --x / --no-x; repeated; bare (on)
@@ -202,6 +212,10 @@ SETTINGS: dict[str, Setting] = {
         Setting("LASP_UPSTREAM_TIMEOUT", "5", "seconds the replayer may be gone (its "
                 "liveliness token) before a service ends its run; rides out a router restart",
                 flag="--upstream-timeout", check=wait_seconds),
+        Setting("LASP_CLOCK", "wall", "the run's clock: wall (real time, the paper's setting) "
+                "or sim (lockstep virtual time: reproducible to the byte, as fast as the "
+                "services compute; docs/architecture.md#6-time)", flag="--clock",
+                choices=CLOCKS),
         Setting("LASP_DATA", "", "dataroot (nuScenes layout)", flag="--data"),
         Setting("LASP_SPLIT", "", "scenes of this split in splits.json (default: all)",
                 compose="val", flag="--split"),
@@ -250,6 +264,16 @@ SETTINGS: dict[str, Setting] = {
         Setting("LASP_PIN_COMPUTE", "1", "keep the detector's compute child on the last "
                 "ceil(LASP_CPUS) CPUs, leaving the first to receiving (0: anywhere)",
                 flag="--pin-compute", kind="switch"),
+        Setting("LASP_SIM_LATENCY", "profile", "a simulated detector's latency per frame: "
+                "profile (a seeded draw from --profile, compute time ignored) or measured "
+                "(its compute time times --sim-factor)", flag="--sim-latency",
+                choices=SIM_LATENCIES),
+        Setting("LASP_SIM_FACTOR", "1", "simulated clock, --sim-latency measured: the "
+                "latency is the plugin's compute time times this", flag="--sim-factor",
+                check=factor),
+        Setting("LASP_SIM_TIMEOUT", "60", "simulated clock: wall seconds the replayer waits "
+                "for a member's answer to a round before it drops it from the barrier",
+                flag="--sim-timeout", check=seconds),
         Setting("LASP_ISOLATION", "process", "where the detector plugin runs under its quota: "
                 "process (a child with its own GIL: the receiver never waits for it) or thread",
                 flag="--isolation", choices=ISOLATIONS),
@@ -312,7 +336,7 @@ BUS = (
 # -- each service's command line ----------------------------------------------------------
 
 NODE = tuple(SETTINGS[e] for e in ("LASP_RUN", "LASP_METRICS_PORT", "LASP_LOG_LEVEL",
-                                   "LASP_UPSTREAM_TIMEOUT"))  # every service's
+                                   "LASP_UPSTREAM_TIMEOUT", "LASP_CLOCK"))  # every service's
 
 
 def _of(*names: str | Setting) -> tuple[Setting, ...]:
@@ -323,10 +347,11 @@ COMMAND_LINES: dict[str, tuple[Setting, ...]] = {
     "router": _of(LISTEN, ROUTER_NAME),
     "replayer": _of("LASP_DATA", VERSION, "LASP_SPLIT", SCENES, "LASP_RATE", START_OFFSET,
                     MAX_FRAMES, LOOP, "LASP_WAIT_FOR", WAIT_TIMEOUT, "LASP_REPLAYER_NICE",
-                    "LASP_REPLAYER_RT_PRIORITY", LEAD, SCENE_GAP),
+                    "LASP_REPLAYER_RT_PRIORITY", LEAD, SCENE_GAP, "LASP_SIM_TIMEOUT"),
     "detector": _of(WORKER_NAME, "LASP_DETECTOR", "LASP_RESULTS", "LASP_CHECKPOINT",
                     "LASP_CPUS", "LASP_PROFILE", "LASP_THREADS", "LASP_CFS_PERIOD_US",
-                    "LASP_PRECISION", "LASP_ISOLATION", "LASP_PIN_COMPUTE", SEED, "LASP_RATE"),
+                    "LASP_PRECISION", "LASP_ISOLATION", "LASP_PIN_COMPUTE", SEED, "LASP_RATE",
+                    "LASP_SIM_LATENCY", "LASP_SIM_FACTOR"),
     "compensator": _of("LASP_METHOD", FOLLOW, COMPENSATOR_NAME, DRAIN),
     "scorer": _of("LASP_DATA", VERSION, "LASP_OUT", "LASP_GRACE_MS", FINISH_TIMEOUT,
                   "LASP_LIVE_EVERY", "LASP_DETECTOR_LABEL"),

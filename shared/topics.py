@@ -24,6 +24,8 @@ KEYS: dict[str, str] = {
     "detections": f"{PREFIX}/<run>/detections/<worker>",
     "stream": f"{PREFIX}/<run>/stream/<method>",
     "control": f"{PREFIX}/<run>/control",
+    "advance": f"{PREFIX}/<run>/advance",  # the simulated clock's barrier
+    "done": f"{PREFIX}/<run>/done/<service>",
     "alive": f"{PREFIX}/<run>/alive/<service>",
     "warmup": f"{PREFIX}/<run>/warmup/<service>",
 }
@@ -85,6 +87,13 @@ class Topics:
 
     def stream(self, method: str = "*") -> str:
         return self.key("stream", method)
+
+    @property
+    def advance(self) -> str:
+        return self.key("advance")
+
+    def done(self, service: str = "*") -> str:
+        return self.key("done", service)
 
     def alive(self, service: str = "*") -> str:
         return self.key("alive", service)

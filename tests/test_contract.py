@@ -29,8 +29,10 @@ REPO = Path(__file__).resolve().parents[1]
 ARCHITECTURE = REPO / "docs" / "architecture.md"
 SPECS = {m.SPEC.role: m.SPEC for m in (router, replayer, detector, compensator, scorer)}
 
-# Data families; control, liveliness and warm-up are the harness's own.
+# Data families; control, liveliness and warm-up are the harness's own; advance and done
+# the simulated clock's barrier.
 DATA = {"frames", "ticks", "clock", "detections", "stream"}
+SIM = {"advance", "done"}
 
 
 def _contract_table(name: str) -> list[dict[str, str]]:
@@ -66,13 +68,18 @@ def _families(cell: str) -> set[str]:
 
 
 def _doc_processes() -> dict[str, dict[str, set[str]]]:
-    """docs/architecture.md's process table: role -> column -> families."""
+    """docs/architecture.md's process table: role -> column -> families (the barrier
+    column as `barrier sends` and `barrier hears`)."""
     out = {}
     for row in _contract_table("processes"):
         (role,) = _names(row["process"])
         assert role not in out, f"{role} has two rows"
         out[role] = {k: _families(row[k])
                      for k in ("subscribes", "publishes", "queries", "harness")}
+        parts = dict(p.strip().split(" ", 1) for p in row["barrier"].split(";")
+                     if p.strip() not in ("", "—"))
+        assert set(parts) <= {"sends", "hears"}, (role, row["barrier"])
+        out[role] |= {f"barrier {k}": _families(parts.get(k, "")) for k in ("sends", "hears")}
     return out
 
 
@@ -129,9 +136,13 @@ def test_the_process_table_holds_every_declared_family() -> None:
     for role, row in _doc_processes().items():
         spec = SPECS[role]
         assert row["queries"] == ({"clock"} & set(spec.subscribes)), role
-        assert row["harness"] == set(spec.subscribes) - DATA == set(spec.publishes) - DATA, role
-        assert row["subscribes"] | row["queries"] | row["harness"] == set(spec.subscribes), role
-        assert row["publishes"] | row["harness"] == set(spec.publishes), role
+        assert (row["harness"] == set(spec.subscribes) - DATA - SIM
+                == set(spec.publishes) - DATA - SIM), role
+        assert row["barrier sends"] == set(spec.publishes) & SIM, role
+        assert row["barrier hears"] == set(spec.subscribes) & SIM, role
+        assert (row["subscribes"] | row["queries"] | row["harness"] | row["barrier hears"]
+                == set(spec.subscribes)), role
+        assert row["publishes"] | row["harness"] | row["barrier sends"] == set(spec.publishes), role
 
 
 def test_declarations_agree_with_the_table_both_ways() -> None:
@@ -221,3 +232,23 @@ def test_lasp_contract_prints_the_table_the_docs_hold() -> None:
                          text=True, timeout=60, check=True).stdout
     assert out.strip() == table_markdown().strip()
     assert out.strip() in (REPO / "docs" / "architecture.md").read_text()
+
+
+def test_the_simulated_clock_counts_every_data_stream_over_a_reliable_barrier() -> None:
+    """docs/architecture.md §6: the barrier counts every message family a service
+    publishes data on, its members are the roles that hear `advance` and send `done`, and
+    both barrier families are reliable (a lost round would hang or skew a run)."""
+    from lasp.shared.contract import MEMBERS
+    from lasp.shared.simclock.streams import COUNTED
+
+    data_messages = {n for n in DATA if CONTRACT[n].message is not None}
+    assert data_messages == set(COUNTED)
+    assert set(MEMBERS) == set(CONTRACT["advance"].subscribers) == set(
+        CONTRACT["done"].publishers)
+    assert CONTRACT["advance"].publishers == CONTRACT["done"].subscribers == ("replayer",)
+    for fam in SIM:
+        assert CONTRACT[fam].reliable and not CONTRACT[fam].latest, fam
+    text = ARCHITECTURE.read_text()
+    section = text[text.index("### The simulated clock"):text.index("## 7. What is scored")]
+    for key in (CONTRACT["advance"].key, CONTRACT["done"].key):
+        assert key in section, key

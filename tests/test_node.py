@@ -121,8 +121,9 @@ def test_undeclared_topics_are_refused(world) -> None:
 
 
 def test_the_harness_families_are_the_nodes_own() -> None:
-    assert set(DET.subscribes) == {"frames", "control", "alive", "warmup"}
-    assert set(DET.publishes) == {"detections", "control", "alive", "warmup"}
+    # with the simulated clock's barrier: a detector hears `advance` and sends `done`
+    assert set(DET.subscribes) == {"frames", "control", "alive", "warmup", "advance"}
+    assert set(DET.publishes) == {"detections", "control", "alive", "warmup", "done"}
     router = node_spec("router")  # no control in the router's row of the contract
     assert set(router.subscribes) == set(router.publishes) == {"alive", "warmup"}
     assert node_spec("detector", ("frames", "control")).subscribes.count("control") == 1

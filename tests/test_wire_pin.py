@@ -62,6 +62,10 @@ FIRST_FIELDS = {
     "control": ("op", "sender", "wall", "counts", "reason"),
     "clock_probe": ("t1",),
     "clock": ("t1", "t2", "t3", "w0", "t0", "rate"),
+    # the simulated clock's barrier (kinds added under version 1: only a simulated run sends
+    # them, so no receiver of a wall-clock run ever meets one)
+    "advance": ("at", "k", "counts", "end"),
+    "done": ("sender", "at", "k", "sent", "wake"),
 }
 
 

@@ -26,7 +26,7 @@ BENCH_WORLD = {"scenes": 6, "seed": 0, "split_val": 1 / 3}
 # compose file's default): the same flag, check, choices and help as the service's
 PASSED_ON = {env: SETTINGS[env] for env in (
     "LASP_CPUS", "LASP_PROFILE", "LASP_RATE", "LASP_SPLIT", "LASP_GRACE_MS", "LASP_DETECTOR",
-    "LASP_CHECKPOINT", "LASP_PRECISION")}
+    "LASP_CHECKPOINT", "LASP_PRECISION", "LASP_CLOCK", "LASP_SIM_LATENCY", "LASP_SIM_FACTOR")}
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -45,6 +45,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_passed_on(p, PASSED_ON["LASP_DETECTOR"])
     add_passed_on(p, PASSED_ON["LASP_CHECKPOINT"], extra_help="; a host path is fine")
     add_passed_on(p, PASSED_ON["LASP_PRECISION"])
+    add_passed_on(p, PASSED_ON["LASP_CLOCK"])
+    add_passed_on(p, PASSED_ON["LASP_SIM_LATENCY"])
+    add_passed_on(p, PASSED_ON["LASP_SIM_FACTOR"])
     p.add_argument("--external-detector", default=None, metavar="NAME",
                    help="leave the detector out: a program of your own (lasp.client) joins as "
                    "worker NAME and the replayer waits for it; the router listens on "
@@ -107,6 +110,10 @@ def _bench(args: argparse.Namespace) -> int:
             return 2
         k, v = item.split("=", 1)
         env[k] = v
+    if args.external_detector and env.get("LASP_CLOCK") == "sim":
+        print("error: --clock sim needs every member of the barrier to speak it; an external "
+              "detector (lasp.client) does not", file=sys.stderr)
+        return 2
     if args.external_detector:  # the client needs a known endpoint (lasp.client's default)
         env.setdefault("LASP_ROUTER_PORT", "7447")
     cfg = BenchConfig(

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import time
+from dataclasses import replace
 from typing import Any
 
 import zenoh
@@ -20,7 +21,8 @@ class Sender:
     ``sent`` is the bus's ``lasp_messages_sent_total`` family (labelled by topic).
     """
 
-    def __init__(self, session: zenoh.Session, key: str, sent: Any) -> None:
+    def __init__(self, session: zenoh.Session, key: str, sent: Any, *,
+                 reliable: bool = False) -> None:
         fam = _topics.family(key)
         if fam not in QOS:
             raise BusError(f"{key}: the {fam!r} topic is not published with a Sender")
@@ -28,6 +30,8 @@ class Sender:
             raise BusError(f"{key}: cannot publish on a wildcard key")
         self.key = key
         self.qos = QOS[fam]
+        if reliable:  # the family's QoS but never dropped (the simulated clock's frames)
+            self.qos = replace(self.qos, congestion=zenoh.CongestionControl.BLOCK)
         self._sent = sent.labels(topic=_topics.label(key))
         try:
             self._pub = session.declare_publisher(

@@ -138,12 +138,13 @@ class Bus:
         return Decoder(self._received, self._malformed, kind, key)
 
     # -- publishing
-    def publisher(self, key: str) -> Sender:
-        """The (cached) :class:`Sender` for ``key``."""
+    def publisher(self, key: str, *, reliable: bool = False) -> Sender:
+        """The (cached) :class:`Sender` for ``key``; ``reliable`` sends even a droppable
+        family with congestion control BLOCK (the simulated clock's frames)."""
         with self._lock:
             sender = self._senders.get(key)
         if sender is None:
-            sender = Sender(self.session, key, self._sent)
+            sender = Sender(self.session, key, self._sent, reliable=reliable)
             with self._lock:
                 sender = self._senders.setdefault(key, sender)
         return sender

@@ -17,6 +17,7 @@ from __future__ import annotations
 import logging
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -253,6 +254,7 @@ class DetectionWorker:
         self.runner = start_plugin(cfg)
         self.threads = self.runner.threads
         self.description = self.runner.description
+        self.seed = cfg.seed
         self.rng = np.random.default_rng(cfg.seed)
         self.meter = ShareMeter(self.runner.cpu_time, self.runner.process_cpu_time)
         self.frames = FrameAccount()
@@ -265,8 +267,14 @@ class DetectionWorker:
                 + (f" (time dilation: rate {self.rate:g}, padded to latency / rate in wall "
                    "time)" if self.rate != 1.0 else ""))
 
-    def process(self, frame: Frame, arrival_us: int) -> tuple[Detections, float] | None:
-        """The result for `frame` and the plugin's compute seconds, or None if it failed."""
+    def process(self, frame: Frame, arrival_us: int, *,
+                latency: Callable[[float], int] | None = None,
+                extra_info: dict | None = None) -> tuple[Detections, float] | None:
+        """The result for `frame` and the plugin's compute seconds, or None if it failed.
+
+        `latency` (the simulated clock, shared/simclock/detector.py): the result's latency in
+        µs given the compute seconds, stamped as w_end = w_start + latency on the virtual
+        clock instead of padded to in wall time; `extra_info` joins the result's info."""
         if self.frames.take(frame.scene, frame.index):
             self.runner.reset()
         w_start = now_us()
@@ -279,7 +287,7 @@ class DetectionWorker:
                 self.frames.failed += 1
                 log.exception("detector failed on %s/%d; frame skipped", frame.scene, frame.index)
                 return None
-        if self.profile is not None:
+        if self.profile is not None and latency is None:
             target = w_start + int(self.profile.sample_ms(self.rng) * 1e3)
             while now_us() < target:
                 time.sleep(max(0.0, (target - now_us()) / 1e6))
@@ -287,7 +295,8 @@ class DetectionWorker:
         det = Detections(
             worker=self.name, seq=self.frames.processed, detector=self.runner.name,
             scene=frame.scene, index=frame.index, t0=frame.t, w_frame=frame.wall,
-            w_recv=arrival_us, w_start=w_start, w_end=now_us(), boxes=boxes,
+            w_recv=arrival_us, w_start=w_start,
+            w_end=now_us() if latency is None else w_start + latency(compute_s), boxes=boxes,
             info={
                 "dropped": self.frames.dropped,
                 "compute_ms": round(compute_s * 1e3, 3),
@@ -301,6 +310,7 @@ class DetectionWorker:
                 "rate": self.rate,  # the playback rate the profile was dilated by
                 "description": self.description,
                 STARTED: self.frames.started_us,
+                **(extra_info or {}),
             },
         )
         self.frames.processed += 1

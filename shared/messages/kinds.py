@@ -49,6 +49,7 @@ from .fields import (
     set_field,
 )
 from .frame import Camera, Frame
+from .sim import Advance, Done
 
 CONTROL_OPS = ("end_of_stream", "shutdown")
 NONE = -1  # Stream.t0 / Stream.seq when no detection was available yet
@@ -62,11 +63,13 @@ __all__ = [
     "NONE",
     "SCHEMA_VERSION",
     "STARTED",
+    "Advance",
     "Camera",
     "ClockProbe",
     "ClockReply",
     "Control",
     "Detections",
+    "Done",
     "Frame",
     "Message",
     "MessageError",
@@ -249,9 +252,11 @@ class ClockReply(Msg):
         set_field(self, "rate", check_float("clock.rate", self.rate, 1e-3, 1e3))
 
 
-Message = Frame | Tick | Detections | Stream | Control | ClockProbe | ClockReply
+Message = (Frame | Tick | Detections | Stream | Control | ClockProbe | ClockReply | Advance
+           | Done)
 KINDS: dict[str, type[Msg]] = {
-    c.KIND: c for c in (Frame, Tick, Detections, Stream, Control, ClockProbe, ClockReply)
+    c.KIND: c for c in (Frame, Tick, Detections, Stream, Control, ClockProbe, ClockReply,
+                        Advance, Done)
 }
 M = TypeVar("M", bound=Msg)
 

@@ -43,6 +43,10 @@ def run_outcome(run: RunData, outages: list[Outage], error: str | None,
     if unfinished and REPLAYER in eos:
         reasons.append(f"no end of stream from {', '.join(unfinished)}")
     counts = replayer_counts(run) or {}
+    if int(counts.get("sim_dropped", 0)) > 0:  # the simulated clock went on without someone
+        why = next((c.reason for _, c in run.controls
+                    if c.op == "end_of_stream" and c.sender == REPLAYER), "")
+        reasons.append(f"the simulated clock's {why or 'barrier dropped members'}")
     # repeats count as received: a looped playback plays the same ticks again
     lost_ticks = max(int(counts.get("ticks", 0)) - run.tick_records, len(missed_ticks(run)))
     if lost_ticks > 0:

@@ -168,6 +168,16 @@ def speed_table(report: Report) -> list[str]:
             "in its row is the detector's own error.", "", *lines, ""]
 
 
+def clock_line(clock: dict) -> str:
+    """The simulated clock in words (report.md): mode, latency source, seed."""
+    latency = {"profile": "a seeded draw from the latency profile per frame",
+               "measured": f"measured compute time x {clock.get('factor', 1.0):g}"}.get(
+        str(clock.get("latency")), "unknown")
+    seed = f", seed {clock['seed']}" if "seed" in clock else ""
+    return (f"simulated (lockstep virtual time, {clock.get('rounds', '?')} rounds); latency: "
+            f"{latency}{seed}")
+
+
 def markdown(report: Report) -> str:
     """report.md: the table, each worker's delays, the replayer's timing, trajectories."""
     report = as_dict(report)
@@ -176,6 +186,8 @@ def markdown(report: Report) -> str:
         lines += [f"**{dilation_line(report)}**", ""]
     if report.get("detector"):
         lines += [f"**Detector:** {report['detector']}", ""]
+    if report.get("clock"):
+        lines += [f"**Clock:** {clock_line(report['clock'])}", ""]
     if report.get("error"):
         lines += [f"**Error:** {report['error']}", ""]
     if report.get("outcome"):

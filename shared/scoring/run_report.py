@@ -76,6 +76,8 @@ class RunReport:
     outages: list[dict] = field(default_factory=list)  # Outage.to_dict(), seconds from 1st tick
     outcome: dict = field(default_factory=dict)  # {"status": complete|partial|failed, "reasons"}
     source: LogSummary | None = None  # set by score_and_report, not by score_run
+    # a run on the simulated clock: its mode, latency source, factor and seed (None: wall)
+    clock: dict | None = None
 
     @property
     def status(self) -> str:
@@ -112,6 +114,8 @@ class RunReport:
                 "trajectory": self.trajectory,
                 "ground_truth_missing": self.ground_truth_missing,
             }
+        if self.clock is not None:
+            d["clock"] = self.clock
         d |= {"outages": self.outages, "outcome": self.outcome}
         if self.source is not None:
             d |= self.source.to_dict()

@@ -109,6 +109,7 @@ def score_run(
         offline=offline,
         trajectory=_trajectories(run, gt_cache),
         ground_truth_missing=gt_cache.missing,
+        clock=_sim_clock(run, replayer),
     )
 
 
@@ -260,6 +261,26 @@ def speed_breakdown(
         gts.append(boxes.select(in_range(boxes, ego_distance(boxes, ego)) & (pts != 0)))
         kept.append(pred.select(in_range(pred, ego_distance(pred, ego))))
     return displacement_by_speed(gts, kept)
+
+
+def _sim_clock(run: RunData, replayer: dict | None) -> dict | None:
+    """How a run on the simulated clock was timed (None for a wall-clock run): the
+    workers' latency source, factor and seed (Detections.info), the barrier's rounds."""
+    sims = {(str(d.info.get("sim_latency")), float(d.info.get("sim_factor", 1.0)),
+             int(d.info.get("seed", 0)))
+            for _, d in run.detections if d.info.get("clock") == "sim"}
+    if not sims and "sim_rounds" not in (replayer or {}):
+        return None
+    out: dict = {"mode": "sim"}
+    if len(sims) == 1:
+        latency, factor, seed = sims.pop()
+        out |= {"latency": latency, "seed": seed}
+        if latency == "measured":
+            out["factor"] = factor
+    for key in ("sim_rounds", "sim_members", "sim_dropped"):
+        if key in (replayer or {}):
+            out[key.removeprefix("sim_")] = int(replayer[key])
+    return out
 
 
 def _worker_rate(run: RunData) -> float:

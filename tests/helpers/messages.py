@@ -66,6 +66,12 @@ def all_messages() -> list:
         m.ClockProbe(t1=W),
         m.ClockReply(t1=W, t2=W + 40, t3=W + 55, w0=W - 10, t0=T, rate=2.0),
         m.ClockReply(t1=W, t2=W + 40, t3=W + 55),
+        m.Advance(at=W, k=2, counts={"frames": 40, "ticks": 40, "detections/worker-0": 7,
+                                     "stream/kalman": 40}),
+        m.Advance(at=W + 83_333, k=0, end=True),
+        m.Done(sender="compensator-kalman", at=W, k=2, sent={"stream/kalman": 41},
+               wake=W + 555_000),
+        m.Done(sender="scorer", at=0, k=-1),
     ]
 
 
