@@ -360,7 +360,8 @@ class Node:
         it holds after that end and no event waits. On the simulated clock: the events of
         each round, until the last (shared/simclock/member.py), then as on the wall clock."""
         if self.sim is not None and not self.sim.finished:
-            yield from self.sim.events()
+            for family, message, at in self.sim.rounds():
+                yield Event(family, message, at)
             return
         end_at: float | None = None
         inbox = self._inbox

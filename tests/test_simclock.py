@@ -16,6 +16,7 @@ from helpers.messages import T, W
 from lasp.shared.boxes import Boxes
 from lasp.shared.clock import VirtualClock, now_us, use_virtual_clock, virtual_clock
 from lasp.shared.messages import Advance, Detections, Done, Tick
+from lasp.shared.node import Event
 from lasp.shared.simclock.conductor import Conductor
 from lasp.shared.simclock.member import SimMember
 
@@ -104,8 +105,8 @@ def _member(alive: set[str] | None = None) -> tuple[SimMember, FakeNode]:
     node.events = []  # type: ignore[attr-defined]
 
     def consume() -> None:  # the service's loop: takes every event the member yields
-        for ev in member.events():
-            node.events.append(ev)  # type: ignore[attr-defined]
+        for family, message, at in member.rounds():
+            node.events.append(Event(family, message, at))  # type: ignore[attr-defined]
 
     threading.Thread(target=consume, daemon=True).start()
     return member, node
@@ -206,11 +207,13 @@ class Members:
     """Scripted members answering each round: `sends[name]` is called with (at, k) and
     returns the member's new sends {stream: n} and its wake (None: no wake)."""
 
-    def __init__(self, script: dict[str, Callable[[int, int], tuple[dict, int | None]]]) -> None:
+    def __init__(self, script: dict[str, Callable[[int, int], tuple[dict, int | None]]],
+                 members: list[str] | None = None) -> None:
         self.script = script
         self.totals: dict[str, dict[str, int]] = {n: {} for n in script}
         self.node = FakeNode("replayer", alive=set(script), on_put=self._answer)
-        self.conductor = Conductor(self.node, timeout_s=0.4)  # type: ignore[arg-type]
+        self.conductor = Conductor(self.node, 0.4,  # type: ignore[arg-type]
+                                   members or sorted(script))
         self.calls: list[tuple[int, int, dict, bool]] = []
 
     def _answer(self, adv: Any) -> None:
@@ -231,7 +234,7 @@ class Members:
     def start(self) -> None:
         for name in self.script:
             self.node.bus.handlers["lasp/r/done/*"](Done(sender=name, at=0, k=-1))
-        self.conductor.start(sorted(self.script))
+        self.conductor.start()
 
 
 def test_rounds_repeat_while_members_send_and_time_moves_to_the_earliest_wake() -> None:
@@ -251,16 +254,15 @@ def test_rounds_repeat_while_members_send_and_time_moves_to_the_earliest_wake() 
     m.start()
     c = m.conductor
     c.arrive(V)
-    m.node.sim_sent.update({"ticks": 1, "frames": 1})
-    c.settle()
-    c.arrive(V + 1000)
+    m.node.sim_sent.update({"ticks": 1, "frames": 1})  # the replayer puts the sweep at V
+    c.arrive(V + 1000)  # settles V first
     assert [(at, k) for at, k, _, _ in m.calls] == [(V, 0), (V, 1), (V + 100, 0), (V + 100, 1)]
     assert m.calls[1][2] == {"ticks": 1, "frames": 1, "stream/x": 1}
     assert m.calls[3][2]["detections/d"] == 1
     assert now_us() == V + 1000 and c.next_wake() is None
-    c.finish()
-    assert m.calls[-1][3] is True and c.over
-    assert c.summary() == ({"sim_rounds": 5, "sim_members": 3, "sim_dropped": 0}, "")
+    assert c.summary({"frames": 1}) == (
+        {"frames": 1, "sim_rounds": 5, "sim_members": 3, "sim_dropped": 0}, "")
+    assert m.calls[-1][3] is True and c.over  # the summary ran the last round first
 
 
 def test_a_member_that_stops_answering_is_dropped_after_the_timeout() -> None:
@@ -273,7 +275,8 @@ def test_a_member_that_stops_answering_is_dropped_after_the_timeout() -> None:
     th.join(5)
     assert not th.is_alive(), "the barrier hung on a member that does not answer"
     assert time.monotonic() - t0 >= 0.35
-    counts, why = m.conductor.summary()
+    m.conductor.over = True  # no last rounds here: only who was dropped
+    counts, why = m.conductor.summary({})
     assert counts["sim_dropped"] == 1 and "compensator-x: no answer within 0.4 s" in why
     m.conductor.round()  # the next round does not wait for it
     assert m.conductor.gone.keys() == {"compensator-x"}
@@ -296,8 +299,8 @@ def test_a_member_whose_token_vanishes_is_dropped_at_once() -> None:
 
 
 def test_a_member_without_hello_is_dropped_before_the_first_round() -> None:
-    m = Members({"scorer": lambda at, k: ({}, None)})
+    m = Members({"scorer": lambda at, k: ({}, None)}, members=["scorer", "compensator-y"])
     m.node.bus.handlers["lasp/r/done/*"](Done(sender="scorer", at=0, k=-1))
     m.node.alive.alive.add("compensator-y")
-    m.conductor.start(["scorer", "compensator-y"])
+    m.conductor.arrive(V)  # the first arrival waits for the hellos
     assert m.conductor.gone == {"compensator-y": "no hello within 0.4 s"}

@@ -2,7 +2,8 @@
 
 The node's subscriptions hand every counted message (frames, ticks, detections,
 stream answers) to :meth:`SimMember.offer` instead of the node's inbox. For each
-round (v, k) the replayer calls with `advance`, :meth:`SimMember.events`
+round (v, k) the replayer calls with `advance`, :meth:`SimMember.rounds` (behind
+`Node.events()`)
 
 1. sets this process's virtual clock to v;
 2. waits until it holds the round's messages: per stream it subscribes to, the first
@@ -27,16 +28,13 @@ import logging
 import threading
 import time
 from collections import deque
-from collections.abc import Callable, Iterator
-from typing import TYPE_CHECKING, Any
+from collections.abc import Callable, Iterable, Iterator
+from typing import Any, Protocol
 
 from ..clock import virtual_clock
 from ..messages import Advance, Done
 from ..messages.sim import NO_WAKE
 from .streams import matches, order_key, producer_of
-
-if TYPE_CHECKING:
-    from ..node import Event, Node
 
 log = logging.getLogger("lasp.simclock")
 
@@ -49,10 +47,26 @@ POLL_S = 0.2  # how often a waiting member looks at its stop conditions
 MESSAGE_WAIT_S = 60.0
 
 
+class MemberNode(Protocol):
+    """What a member uses of its node (shared/node.py `Node`, which imports this module)."""
+
+    name: str
+    stop: threading.Event
+    ended: threading.Event
+    alive: Any  # the liveliness watcher: `.alive`, the services holding a token
+    bus: Any
+    sim_sent: dict[str, int]
+
+    def key(self, family: str, name: str = "*") -> str: ...
+    def publisher(self, family: str, name: str | None = None) -> Any: ...
+    def upstream_lost(self) -> bool: ...
+    def backlog(self) -> Iterable[Any]: ...
+
+
 class SimMember:
     """The barrier state of one node: counted messages by stream, rounds, hooks."""
 
-    def __init__(self, node: Node) -> None:
+    def __init__(self, node: MemberNode) -> None:
         self.node = node
         self.name = node.name
         self._cond = threading.Condition()
@@ -63,7 +77,7 @@ class SimMember:
         self._patterns: list[tuple[str, str]] = []  # (family, name or *) subscribed to
         self._hooks: list[Callable[[int], int | None]] = []
         self.finished = False  # the last round is over: messages go to the inbox again
-        self.rounds = 0
+        self.answered = 0  # rounds answered
         self.short_rounds = 0  # rounds that went on without every counted message
         self._done = node.publisher("done", node.name)
         node.bus.on(node.key("advance"), self._on_advance)
@@ -95,11 +109,9 @@ class SimMember:
             self._cond.notify_all()
 
     # -- the loop
-    def events(self) -> Iterator[Event]:
-        """The node's events round by round, until the last round (or a stop, or the
-        replayer lost or ended without one)."""
-        from ..node import Event
-
+    def rounds(self) -> Iterator[tuple[str, Any, int]]:
+        """The node's events round by round as (family, message, receive time), until the
+        last round (or a stop, or the replayer lost or ended without one)."""
         clock = virtual_clock()
         assert clock is not None, "a simulated node runs on a virtual clock"
         self._hello_at = 0.0
@@ -111,14 +123,14 @@ class SimMember:
             clock.set(adv.at)
             self._await(adv.counts)
             for family, message in self._take(adv.counts):
-                yield Event(family, message, adv.at)
+                yield family, message, adv.at
             for ev in list(self.node.backlog()):  # control, liveliness, malformed samples
-                yield Event(ev.family, ev.message, adv.at)
+                yield ev.family, ev.message, adv.at
             wake = self._run_hooks(adv.at)
             if adv.end:  # what came beyond the counts (nothing, unless a member misbehaved)
                 for family, message in self._finish():
-                    yield Event(family, message, adv.at)
-            self.rounds += 1
+                    yield family, message, adv.at
+            self.answered += 1
             self._done.put(Done(sender=self.name, at=adv.at, k=adv.k,
                                 sent=dict(self.node.sim_sent), wake=wake))
             if adv.end:
@@ -132,7 +144,7 @@ class SimMember:
             while not self._advances:
                 if node.stop.is_set() or node.ended.is_set() or node.upstream_lost():
                     return None
-                if self.rounds == 0 and time.monotonic() >= self._hello_at:
+                if self.answered == 0 and time.monotonic() >= self._hello_at:
                     self._hello_at = time.monotonic() + HELLO_EVERY_S
                     self._done.put(Done(sender=self.name, at=0, k=-1))
                 self._cond.wait(POLL_S)

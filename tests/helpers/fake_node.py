@@ -171,10 +171,11 @@ class FakeNode:
             if isinstance(step, Event) and self._wanted(step):
                 yield step
 
-    def finish(self, counts: dict[str, int]) -> None:
+    def finish(self, counts: dict[str, int], reason: str = "") -> None:
         self.finished = counts
         self.publisher("control").put(
-            Control(op="end_of_stream", sender=self.name, wall=now_us(), counts=counts))
+            Control(op="end_of_stream", sender=self.name, wall=now_us(), counts=counts,
+                    reason=reason))
 
 
 @dataclass
