@@ -83,8 +83,16 @@ spec:
           value: '1000'
         - name: LASP_ZENOH_SHM
           value: 'false'
+        - name: LASP_CLOCK
+          value: wall
+        - name: LASP_SIM_TIMEOUT
+          value: '60'
         - name: LASP_CPUS
           value: '1.0'
+        - name: LASP_SIM_LATENCY
+          value: profile
+        - name: LASP_SIM_FACTOR
+          value: '1'
         - name: LASP_ZENOH_USER
           value: lasp
         - name: LASP_ZENOH_PASSWORD_FILE

@@ -73,6 +73,10 @@ spec:
           value: '1000'
         - name: LASP_ZENOH_SHM
           value: 'false'
+        - name: LASP_CLOCK
+          value: wall
+        - name: LASP_SIM_TIMEOUT
+          value: '60'
         - name: LASP_ZENOH_USER
           value: lasp
         - name: LASP_ZENOH_PASSWORD_FILE

@@ -82,6 +82,10 @@ spec:
           value: '1000'
         - name: LASP_ZENOH_SHM
           value: 'false'
+        - name: LASP_CLOCK
+          value: wall
+        - name: LASP_SIM_TIMEOUT
+          value: '60'
         - name: LASP_DETECTOR_LABEL
           value: ''
         - name: LASP_LIVE_EVERY
