@@ -10,15 +10,17 @@ waits are generous deadlines.
 
 from __future__ import annotations
 
+import os
 import stat
 import subprocess
+import threading
 from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
 import zenoh
 from helpers.messages import make_frame
-from helpers.zenoh import free_port, wait_for
+from helpers.zenoh import PYTHON, free_port, wait_for
 
 from lasp.cli import main as lasp_main
 from lasp.shared.bus import BusConfig
@@ -139,6 +141,37 @@ def test_a_plain_tcp_client_cannot_use_the_tls_endpoint(
                     multicast_scouting=False)
     with pytest.raises(zenoh.ZError):
         zenoh.open(cfg.to_zenoh())
+
+
+def test_the_router_service_takes_its_certificate_from_lasp_zenoh_tls(
+        certs: tuple[Path, Path]) -> None:
+    """`lasp serve router` itself, configured only through LASP_ZENOH_TLS_* (paths): a
+    client with a certificate of the CA is admitted, one without is refused."""
+    r, s = party(certs[0], "router"), party(certs[0], "scorer")
+    endpoint = f"tls/127.0.0.1:{free_port()}"
+    env = {**os.environ, "LASP_ZENOH_TLS_CA": str(r.ca), "LASP_ZENOH_TLS_CERT": str(r.cert),
+           "LASP_ZENOH_TLS_KEY": str(r.key), "LASP_ZENOH_MULTICAST": "0",
+           "PYTHONUNBUFFERED": "1"}
+    lasp = "import sys; from lasp.cli import main; sys.exit(main())"
+    proc = subprocess.Popen([PYTHON, "-c", lasp, "serve", "router", "--listen", endpoint,
+                             "--run", "tls1"], env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True)
+    lines: list[str] = []
+    reader = threading.Thread(target=lambda: lines.extend(iter(proc.stdout.readline, "")),
+                              daemon=True)
+    reader.start()
+    try:
+        assert wait_for(lambda: any("router up" in x for x in lines) or proc.poll() is not None,
+                        60.0), "".join(lines)
+        assert proc.poll() is None, "".join(lines)
+        zenoh.open(_dialer(endpoint, "client", certs[0]).to_zenoh()).close()  # admitted
+        with pytest.raises(zenoh.ZError):
+            zenoh.open(_dialer(endpoint, "client", None, ca=s.ca).to_zenoh())
+    finally:
+        proc.terminate()
+        proc.wait(timeout=15)
+        reader.join(5)
+    assert r.key.read_text() not in "".join(lines)  # a path is logged, never the key
 
 
 # -- the files and the config ---------------------------------------------------------------
