@@ -43,7 +43,7 @@ from .compose import (
     without_detector,
 )
 from .preflight import preflight
-from .processes import ProcessGroup, last_line
+from .processes import SETTLE_S, ProcessGroup, last_line
 from .shm import Segments
 from .signals import Interrupted
 
@@ -176,7 +176,9 @@ def run_bench(cfg: BenchConfig) -> BenchResult:
     except Interrupted as exc:
         error, interrupted = f"stopped by {exc.name}", exc.signum
     finally:
-        late = _stop(group, sample)  # the router, stopped last, maps everyone's segments
+        # the router, stopped last, maps everyone's segments; after a run that ended by
+        # itself the producers first get SETTLE_S to exit on their own
+        late = _stop(group, sample, SETTLE_S if error is None else 0.0)
         interrupted = interrupted or late
     released = segments.release()
     report_path = run_dir / "report.json"
@@ -274,10 +276,11 @@ def _read(path: Path) -> str:
         return ""
 
 
-def _stop(group: ProcessGroup, before_last: Callable[[], None]) -> int | None:
+def _stop(group: ProcessGroup, before_last: Callable[[], None],
+          settle_s: float = 0.0) -> int | None:
     """Stop everything; a stop signal that arrives meanwhile cannot break it off."""
     try:
-        group.stop(before_last)
+        group.stop(before_last, settle_s)
         return None
     except Interrupted as exc:
         group.stop(before_last)  # later signals are ignored (owned_signals): this completes

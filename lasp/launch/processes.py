@@ -27,6 +27,10 @@ from .signals import deferred
 LAST = ("scorer", "router")  # stopped after the rest, in this order
 GRACE_S = 5.0
 SCORER_GRACE_S = 60.0  # scoring what was recorded takes a while on a long run
+# after a run that ended by itself, the time the producers get to exit on their own before
+# SIGTERM: they sent their end of stream and are closing (a detector's plugin child and its
+# session take seconds to wind down on a loaded host; signalled meanwhile, one died of it)
+SETTLE_S = 10.0
 
 
 class ProcessGroup:
@@ -67,15 +71,29 @@ class ProcessGroup:
         first = [n for n in reversed(self.procs) if n not in LAST]
         return [first, *([n] for n in LAST if n in self.procs)]
 
-    def stop(self, before_last: Callable[[], None] | None = None) -> None:
-        """Stop every service, stage by stage; `before_last` runs before the last stage."""
-        self.stopped |= {n for n, p in self.procs.items() if p.poll() is None}
+    def stop(self, before_last: Callable[[], None] | None = None, settle_s: float = 0.0) -> None:
+        """Stop every service, stage by stage; `before_last` runs before the last stage.
+
+        `settle_s` > 0 (a run that ended by itself): the first stage, the producers, gets
+        that long to exit on its own before it is signalled; a producer that does exit
+        meanwhile was not stopped.
+        """
         stages = self.stages()
+        if settle_s > 0 and stages:
+            self._settle([self.procs[n] for n in stages[0]], settle_s)
+        self.stopped |= {n for n, p in self.procs.items() if p.poll() is None}
         for i, names in enumerate(stages):
             if i == len(stages) - 1 and before_last is not None:
                 before_last()
             grace = SCORER_GRACE_S if names == ["scorer"] else GRACE_S
             self._stop([self.procs[n] for n in names], grace)
+
+    @staticmethod
+    def _settle(procs: list[subprocess.Popen], settle_s: float) -> None:
+        deadline = time.monotonic() + settle_s
+        for p in procs:
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                p.wait(max(0.0, deadline - time.monotonic()))
 
     @staticmethod
     def _stop(procs: list[subprocess.Popen], grace_s: float) -> None:
