@@ -38,7 +38,7 @@ from helpers.fuzz import (
     plain_values,
 )
 from helpers.messages import all_messages
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from lasp.experiment.grid import GridError, load_grid
@@ -54,7 +54,8 @@ from lasp.shared.scoring.runlog import META_TOPIC, LogHealth, LogTail, RunLogErr
 from lasp.shared.training import TrainConfig, TrainConfigError
 
 REPO = Path(__file__).resolve().parents[1]
-pytestmark = pytest.mark.timeout(120)  # a hang the deadline does not catch ends here
+# a hang the deadline does not catch ends here (scaled with the profile: deep tries 20x)
+pytestmark = pytest.mark.timeout(fuzz.examples(120))
 
 MESSAGES = all_messages()
 PAYLOADS = [encode(m) for m in MESSAGES]
@@ -248,6 +249,9 @@ SMOKE = json.loads((REPO / "deploy/train/smoke.json").read_text())
 @given(content=st.one_of(_files(SMOKE), mutated(SMOKE).map(lambda d: yaml.safe_dump(d))),
        as_yaml=st.booleans(),
        extends=st.sampled_from(["", "parent.json", "missing.json", "self.json", 5]))
+@example(  # found by the deep profile: ZeroDivisionError out of ModelConfig's checks
+    content=json.dumps({**SMOKE, "model": {**SMOKE["model"], "num_heads": 0}}),
+    as_yaml=False, extends="")
 def test_a_training_config_loads_or_raises_a_train_config_error(
         content: str | bytes, as_yaml: bool, extends: object,
         tmp_path_factory: pytest.TempPathFactory) -> None:

@@ -143,8 +143,8 @@ class ModelConfig:
             raise ValueError("proposal_suppress_m must be >= 0")
         if self.temporal not in TEMPORAL_MODES:
             raise ValueError(f"temporal must be one of {TEMPORAL_MODES}, not {self.temporal!r}")
-        if self.embed_dims % self.num_heads:
-            raise ValueError("embed_dims must be divisible by num_heads")
+        if self.num_heads < 1 or self.embed_dims % self.num_heads:  # 0: ZeroDivisionError
+            raise ValueError("num_heads must be >= 1 and divide embed_dims")
         if len(self.pc_range) != 6:
             raise ValueError("pc_range needs 6 numbers")
         if not len(self.stage_channels) == len(self.stage_blocks) == len(self.stage_strides):

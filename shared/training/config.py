@@ -170,8 +170,11 @@ class TrainConfig:
             return cls(**kw)
         except TrainConfigError:
             raise
-        except (OSError, TypeError, ValueError) as exc:
-            raise TrainConfigError(str(exc).splitlines()[0]) from None
+        except (OSError, TypeError, ValueError, ArithmeticError) as exc:
+            # ArithmeticError: a config's checks divide and compare numbers it was given
+            # (num_heads 0, 10**400: ZeroDivisionError, OverflowError; the fuzzer's)
+            raise TrainConfigError(str(exc).splitlines()[0]
+                                   if str(exc) else type(exc).__name__) from None
 
     @classmethod
     def from_json(cls, text: str) -> TrainConfig:
