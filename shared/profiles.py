@@ -86,7 +86,12 @@ def load_profile(name_or_path: str) -> LatencyProfile:
     path = Path(name_or_path)
     if not path.suffix:
         path = PROFILE_DIR / f"{name_or_path}.json"
-    if not path.is_file():
+    try:
+        found = path.is_file()
+    except OSError as exc:  # a name too long for the file system (the fuzzer's): no profile
+        raise ProfileError(f"{str(path)[:120]}: no such latency profile ({exc.strerror})"
+                           ) from None
+    if not found:
         known = sorted(p.stem for p in PROFILE_DIR.glob("*.json"))
         raise ProfileError(f"{path}: no such latency profile (known: {', '.join(known)})")
     try:

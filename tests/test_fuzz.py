@@ -290,6 +290,8 @@ def _grid_files() -> st.SearchStrategy[tuple[str, str | bytes]]:
 
 
 @given(named=_grid_files())
+@example(  # found by the deep profile: a profile name too long for a file name, OSError
+    named=("g.yaml", yaml.safe_dump({**GRIDS["latency_sweep.yaml"], "profiles": ["x" * 300]})))
 def test_an_experiment_grid_loads_or_raises_a_grid_error(
         named: tuple[str, str | bytes], tmp_path_factory: pytest.TempPathFactory) -> None:
     name, content = named
