@@ -50,7 +50,8 @@ class LatencyProfile:
             u = rng.random(n)
             x = np.interp(u * (len(q) - 1), np.arange(len(q)), q)
         else:
-            x = self.median_ms * np.exp(self.sigma * rng.standard_normal(n))
+            with np.errstate(over="ignore"):  # a huge sigma overflows to inf: clipped below
+                x = self.median_ms * np.exp(self.sigma * rng.standard_normal(n))
         x = np.clip(x, self.min_ms, self.max_ms)
         return float(x) if n is None else x
 
