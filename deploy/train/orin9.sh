@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The short Orin-interval runs beside stage 9 (deploy/train/README.md, stage 9): the temporal
+# The short Orin-interval runs beside stage 9 (docs/training_log.md, stage 9): the temporal
 # ablation (none / mln / ode, each from the shipped checkpoint with its temporal module drawn
 # anew, 300 steps of the stage-9 recipe) and the forecasting baseline (labels at t + 556 ms,
 # 300 steps), one after the other, 1 thread each. Runs that have their model.pt are skipped.

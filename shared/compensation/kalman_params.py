@@ -8,7 +8,7 @@ velocity of a moving object is far worse than of a standing one (LASP's is ~0
 for standing objects and off by 2-3 m/s for those at 3-8 m/s), and the standing
 hypothesis (`motion_test.py`) now takes the standing ones; x2 was chosen with
 `bench/tune_kalman.py --set vel_scale=1,2` on runs of worlds the benchmark does
-not score (deploy/train/README.md, "The tracker's motion test"). Override any of them through
+not score (docs/training_log.md, "The tracker's motion test"). Override any of them through
 `KalmanCompensator(class_params={"car": {"gate_m": 3.0}, ...})`.
 """
 
