@@ -88,6 +88,7 @@ services:
               "--precision", "${LASP_PRECISION:-fp32}",
               "--results", "${LASP_RESULTS:-/runs/inputs/noisy_gt.json}",
               "--profile", "${LASP_PROFILE:-orin}", "--rate", "${LASP_RATE:-1.0}",
+              "--seed", "${LASP_SEED:-0}",
               "--metrics-port", "9102"]
     environment:
       <<: *lasp-env

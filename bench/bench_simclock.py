@@ -55,13 +55,15 @@ def playback_seconds(replayer_log: Path) -> float:
     return end - start
 
 
-def one_run(data: Path, runs: Path, clock: str, detector: str, timeout_s: float) -> dict:
-    """One `lasp bench` run on `clock`: its figures (and whether it was complete)."""
+def one_run(data: Path, runs: Path, clock: str, detector: str, timeout_s: float,
+            seed: int = 0) -> dict:
+    """One `lasp bench` run on `clock` (profile draws of `seed`): its figures (and whether
+    it was complete)."""
     from lasp.launch.launcher import BenchConfig, run_bench
 
-    run = f"simspeed-{clock}-{detector}-{int(time.time())}"
+    run = f"simspeed-{clock}-{detector}-{seed}-{int(time.time())}"
     env = {"LASP_ROUTER_PORT": str(_free_port()), "LASP_DETECTOR": detector,
-           "LASP_CLOCK": clock}
+           "LASP_CLOCK": clock, "LASP_SEED": str(seed)}
     t0 = time.monotonic()
     result = run_bench(BenchConfig(data=data, runs=runs, run=run, env=env, timeout_s=timeout_s))
     total_s = time.monotonic() - t0
@@ -69,24 +71,26 @@ def one_run(data: Path, runs: Path, clock: str, detector: str, timeout_s: float)
     data_s = float(report.get("played_s") or 0.0)
     playback_s = playback_seconds(result.run_dir / "logs" / "replayer.log")
     return {
-        "clock": clock, "detector": detector, "run": run,
+        "clock": clock, "detector": detector, "run": run, "seed": seed,
         "complete": not result.problems(),
         "data_s": round(data_s, 3), "playback_wall_s": round(playback_s, 3),
         "total_wall_s": round(total_s, 3),
         "playback_wall_per_data_s": round(playback_s / data_s, 4) if data_s else None,
         "total_wall_per_data_s": round(total_s / data_s, 4) if data_s else None,
         "online_mAP": {m: e["online"]["mAP"] for m, e in report.get("methods", {}).items()},
+        "offline_mAP": report.get("offline", {}).get("detector-0", {}).get("mAP"),
     }
 
 
 def agreement(sim: list[dict], wall: list[dict]) -> list[str]:
     """Per method: online mAP on each clock (mean ± sd, range) and whether the simulated
-    runs' mean lies within the wall-clock runs' range widened by their sd."""
+    runs' mean lies within the wall-clock runs' range widened by their sd; last, the
+    worker's offline mAP (which frames it took)."""
     lines = ["| method | wall mean ± sd | wall range | sim mean ± sd | sim range | sim in wall "
              "spread |", "|---|---|---|---|---|---|"]
-    for method in sorted(wall[0]["online_mAP"]):
-        w = [r["online_mAP"][method] for r in wall]
-        s = [r["online_mAP"][method] for r in sim]
+    for method in [*sorted(wall[0]["online_mAP"]), "offline"]:
+        w = [r["offline_mAP"] if method == "offline" else r["online_mAP"][method] for r in wall]
+        s = [r["offline_mAP"] if method == "offline" else r["online_mAP"][method] for r in sim]
         sd = statistics.stdev(w) if len(w) > 1 else 0.0
         inside = min(w) - sd <= statistics.fmean(s) <= max(w) + sd
         lines.append(f"| {method} | {statistics.fmean(w):.4f} ± {sd:.4f} | "
@@ -106,6 +110,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--repeat", type=int, default=1,
                    help="runs per clock; with 2 or more, also the agreement table: each "
                    "method's online mAP on both clocks, mean, sd and range")
+    p.add_argument("--seeds", default="0", help="comma-separated seeds of the latency draws, "
+                   "taken in turn by the repeats (LASP_SEED; both clocks get the same ones)")
     p.add_argument("--out", type=Path, default=None, help="also write the figures as JSON")
     args = p.parse_args(argv)
     sys.path.insert(0, str(REPO))
@@ -117,10 +123,11 @@ def main(argv: list[str] | None = None) -> int:
         generate(SynthConfig(out=str(args.data), **BENCH_WORLD), progress=False)
     rows = []
     with tempfile.TemporaryDirectory(prefix="simclock-") as runs:
-        for _ in range(args.repeat):
+        seeds = [int(x) for x in args.seeds.split(",")]
+        for i in range(args.repeat):
             for clock in args.clocks.split(","):
                 rows.append(one_run(args.data, Path(runs), clock.strip(), args.detector,
-                                    args.timeout))
+                                    args.timeout, seeds[i % len(seeds)]))
                 print(json.dumps(rows[-1]), file=sys.stderr, flush=True)
     load = os.getloadavg()
     print("| clock | detector | data s | playback wall s | per data s | whole run wall s "

@@ -271,6 +271,8 @@ SETTINGS: dict[str, Setting] = {
         Setting("LASP_SIM_FACTOR", "1", "simulated clock, --sim-latency measured: the "
                 "latency is the plugin's compute time times this", flag="--sim-factor",
                 check=factor),
+        Setting("LASP_SEED", "0", "seed of the detector's latency profile draws (runs of several "
+                "seeds give independent latency sequences)", flag="--seed", check=int),
         Setting("LASP_SIM_TIMEOUT", "60", "simulated clock: wall seconds the replayer waits "
                 "for a member's answer to a round before it drops it from the barrier",
                 flag="--sim-timeout", check=seconds),
@@ -290,7 +292,7 @@ COMPENSATOR_NAME = Setting(None, "", "service name (default compensator-<method>
 FOLLOW = SETTINGS["LASP_WORKER"].but(flag="--worker", default="*",
                                      help="detector worker to follow (default: any)")
 WORKER_NAME = SETTINGS["LASP_WORKER"].but(flag="--name", default=WORKER, help="worker name")
-SEED = Setting(None, "0", "seed of the latency profile draws", flag="--seed", check=int)
+SEED = SETTINGS["LASP_SEED"]
 SCENES = Setting(None, "", "comma-separated scene names", flag="--scenes")
 START_OFFSET = Setting(None, "0", "seconds skipped per scene", flag="--start-offset",
                        check=float)

@@ -34,7 +34,7 @@ VALUES = {
     "LASP_PROFILE": "none", "LASP_THREADS": "3", "LASP_CFS_PERIOD_US": "20000",
     "LASP_PRECISION": "bf16", "LASP_PIN_COMPUTE": "0", "LASP_ISOLATION": "thread",
     "LASP_CLOCK": "sim", "LASP_SIM_LATENCY": "measured", "LASP_SIM_FACTOR": "2",
-    "LASP_SIM_TIMEOUT": "9",
+    "LASP_SIM_TIMEOUT": "9", "LASP_SEED": "5",
 }
 
 

@@ -66,6 +66,8 @@ spec:
         - /etc/lasp/profiles/orin.json
         - --rate
         - '1.0'
+        - --seed
+        - '0'
         - --metrics-port
         - '9102'
         env:
