@@ -73,6 +73,7 @@ def one_run(data: Path, runs: Path, clock: str, detector: str, timeout_s: float,
     return {
         "clock": clock, "detector": detector, "run": run, "seed": seed,
         "complete": not result.problems(),
+        "problems": result.problems(),
         "data_s": round(data_s, 3), "playback_wall_s": round(playback_s, 3),
         "total_wall_s": round(total_s, 3),
         "playback_wall_per_data_s": round(playback_s / data_s, 4) if data_s else None,

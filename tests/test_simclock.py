@@ -60,6 +60,7 @@ class FakeNode:
     def __init__(self, name: str, alive: set[str] | None = None,
                  on_put: Callable[[Any], None] | None = None) -> None:
         self.name = name
+        self.upstream_timeout = 0.3  # a token gone this long: its owner is gone
         self.sent: list[Any] = []
         self.bus = _Bus()
         self.stop, self.ended = threading.Event(), threading.Event()
@@ -179,8 +180,9 @@ def test_done_reports_what_was_sent_and_the_next_wake() -> None:
 
 def test_a_member_waits_for_counted_messages_but_not_for_a_gone_producer() -> None:
     """A round waits for a counted message still on its way; a stream whose producer's
-    token is gone is not waited for (kills: no wait, which hands out an empty round; no
-    producer check, which waits the full minute)."""
+    token has been gone past the upstream timeout (0.3 s here) is not waited for (kills: no
+    wait, which hands out an empty round; no producer check, which waits the full minute;
+    no grace, which gives up at once)."""
     member, node = _member(alive={"replayer", "w0"})
     late = threading.Timer(0.3, lambda: member.offer("ticks", "ticks", _tick(0)))
     late.start()
@@ -190,7 +192,7 @@ def test_a_member_waits_for_counted_messages_but_not_for_a_gone_producer() -> No
     t0 = time.monotonic()  # w9 is counted, never received, and not alive
     got = _round(member, node, Advance(at=V + 1, k=0, counts={"detections/w9": 1, "ticks": 1}),
                  timeout=5.0)
-    assert got == [] and member.short_rounds == 1 and time.monotonic() - t0 < 2.0
+    assert got == [] and member.short_rounds == 1 and 0.3 <= time.monotonic() - t0 < 2.0
 
 
 def test_the_last_round_ends_the_member_and_later_messages_go_to_the_inbox() -> None:
@@ -213,7 +215,7 @@ class Members:
         self.totals: dict[str, dict[str, int]] = {n: {} for n in script}
         self.node = FakeNode("replayer", alive=set(script), on_put=self._answer)
         self.conductor = Conductor(self.node, 0.4,  # type: ignore[arg-type]
-                                   members or sorted(script))
+                                   members or sorted(script), link_grace_s=0.5)
         self.calls: list[tuple[int, int, dict, bool]] = []
 
     def _answer(self, adv: Any) -> None:
@@ -282,19 +284,28 @@ def test_a_member_that_stops_answering_is_dropped_after_the_timeout() -> None:
     assert m.conductor.gone.keys() == {"compensator-x"}
 
 
-def test_a_member_whose_token_vanishes_is_dropped_at_once() -> None:
-    """With a timeout of a minute, a dead member (its liveliness token gone) does not hold
-    the round. Kills: ignoring liveliness (the round would wait the whole timeout)."""
-    m = Members({"scorer": lambda at, k: ({}, None), "detector-0": lambda at, k: None})
+def test_a_member_whose_token_vanishes_is_dropped_after_the_grace_not_the_timeout() -> None:
+    """With a timeout of a minute, a dead member (its token gone past the 0.5 s grace) does
+    not hold the round; a token that flickers and comes back within the grace costs its
+    member nothing. Kills: ignoring liveliness (the round waits the whole timeout),
+    dropping at the first flicker (the run would lose a member on a loaded host)."""
+    m = Members({"scorer": lambda at, k: ({}, None), "detector-0": lambda at, k: None,
+                 "compensator-x": lambda at, k: ({}, None)})
     m.conductor.timeout_s = 60.0
     m.start()
+    for fn in m.node.alive_listeners:  # a flicker: gone and back within the grace
+        fn("compensator-x", False)
+        fn("compensator-x", True)
     th = threading.Thread(target=m.conductor.round, daemon=True)
+    t0 = time.monotonic()
     th.start()
-    time.sleep(0.3)
+    time.sleep(0.2)
     for fn in m.node.alive_listeners:
         fn("detector-0", False)
-    th.join(3)
+    th.join(5)
     assert not th.is_alive(), "the barrier waited for a member whose token vanished"
+    assert 0.6 <= time.monotonic() - t0 < 5
+    assert m.conductor.gone.keys() == {"detector-0"}
     assert "liveliness token vanished" in m.conductor.gone["detector-0"]
 
 

@@ -9,10 +9,12 @@ earliest `wake` a member asked for (a detector's result that is due then).
 
 Members are the services the replayer waits for before playing (`--wait-for`), each of
 which must say hello (a `done` for round -1) once it has subscribed. A member whose
-liveliness token vanishes, or that does not answer a round within `LASP_SIM_TIMEOUT`
-seconds of wall time, is dropped from the barrier and marked gone: the run goes on
-without it, and the replayer's end of stream says who was dropped and why (the run is
-then partial, shared/scoring/outcome.py). No member can hang the run.
+liveliness token has vanished for longer than the upstream timeout (5 s: a token
+that comes back sooner, a link lease missed on a loaded host, costs nothing), or that
+does not answer a round within `LASP_SIM_TIMEOUT` seconds of wall time, is dropped
+from the barrier and marked gone: the run goes on without it, and the replayer's end of
+stream says who was dropped and why (the run is then partial, shared/scoring/outcome.py).
+No member can hang the run.
 """
 
 from __future__ import annotations
@@ -35,8 +37,11 @@ DRAIN_S = 1.0  # virtual seconds of members' wakes still run after the last swee
 
 
 def conductor(node: Node, clock: str, timeout_s: float, members: list[str]) -> Conductor | None:
-    """The replayer's conductor on the simulated clock (None on the wall clock)."""
-    return Conductor(node, timeout_s, members) if clock == "sim" else None
+    """The replayer's conductor on the simulated clock (None on the wall clock); a member's
+    token may be gone for the node's upstream timeout before it is dropped."""
+    if clock != "sim":
+        return None
+    return Conductor(node, timeout_s, members, link_grace_s=node.upstream_timeout)
 
 
 class Conductor:
@@ -47,7 +52,8 @@ class Conductor:
     rounds of what was put before), and :meth:`summary` before its end of stream (which
     runs the last rounds first)."""
 
-    def __init__(self, node: Node, timeout_s: float, members: list[str]) -> None:
+    def __init__(self, node: Node, timeout_s: float, members: list[str],
+                 link_grace_s: float = 5.0) -> None:
         clock = virtual_clock()
         if clock is None:
             raise RuntimeError("the conductor needs the virtual clock (LASP_CLOCK=sim)")
@@ -56,6 +62,11 @@ class Conductor:
         self.members: list[str] = sorted(set(members))
         self.started = False
         self.gone: dict[str, str] = {}  # member -> why it was dropped
+        # A token can vanish for a moment and come back (a link lease missed on a loaded
+        # host, a router restart): a member is dropped once its token has been gone this
+        # long (the wall clock's --upstream-timeout rule), not at once.
+        self.link_grace_s = link_grace_s
+        self._vanished: dict[str, tuple[float, int]] = {}  # member -> (monotonic s, V)
         self._hello: set[str] = set()
         self._round: tuple[int, int] | None = None
         self._answers: dict[str, Done] = {}
@@ -77,12 +88,21 @@ class Conductor:
             self._cond.notify_all()
 
     def _on_alive(self, service: str, up: bool) -> None:
-        if up or self.over:
+        if self.over:
             return
         with self._cond:
-            if service in self.members and service not in self.gone:
-                self._drop(service, f"its liveliness token vanished at V={self.at}")
+            if up:
+                self._vanished.pop(service, None)
+            elif service in self.members and service not in self.gone:
+                self._vanished.setdefault(service, (time.monotonic(), self.at))
             self._cond.notify_all()
+
+    def _drop_vanished(self) -> None:
+        """Drop the members whose token has been gone longer than the grace."""
+        now = time.monotonic()
+        for m, (since, at) in sorted(self._vanished.items()):
+            if m not in self.gone and now - since > self.link_grace_s:
+                self._drop(m, f"its liveliness token vanished at V={at}")
 
     def _live(self) -> list[str]:
         return [m for m in self.members if m not in self.gone]
@@ -108,6 +128,7 @@ class Conductor:
                     for m in missing:
                         self._drop(m, f"no hello within {self.timeout_s:g} s")
                     break
+                self._drop_vanished()
                 self._check_stop()
                 self._cond.wait(POLL_S)
         log.info("barrier of %d: %s", len(self._live()), ", ".join(self._live()))
@@ -173,6 +194,7 @@ class Conductor:
                         self._drop(m, f"no answer within {self.timeout_s:g} s to round "
                                    f"(V={at}, k={k})")
                     break
+                self._drop_vanished()
                 self._check_stop()
                 self._cond.wait(POLL_S)
             answers = dict(self._answers)

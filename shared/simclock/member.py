@@ -7,7 +7,8 @@ round (v, k) the replayer calls with `advance`, :meth:`SimMember.rounds` (behind
 
 1. sets this process's virtual clock to v;
 2. waits until it holds the round's messages: per stream it subscribes to, the first
-   `counts[stream]` messages (a stream whose producer is gone is not waited for);
+   `counts[stream]` messages (a stream whose producer's token has been gone longer
+   than the upstream timeout is not waited for);
 3. yields exactly those, in the canonical order (shared/simclock/streams.py), each
    stamped as received at v, then whatever else waits in the node's inbox (control,
    liveliness, malformed samples), also at v;
@@ -51,6 +52,7 @@ class MemberNode(Protocol):
     """What a member uses of its node (shared/node.py `Node`, which imports this module)."""
 
     name: str
+    upstream_timeout: float  # how long a token may be gone before its owner counts as gone
     stop: threading.Event
     ended: threading.Event
     alive: Any  # the liveliness watcher: `.alive`, the services holding a token
@@ -79,6 +81,7 @@ class SimMember:
         self.finished = False  # the last round is over: messages go to the inbox again
         self.answered = 0  # rounds answered
         self.short_rounds = 0  # rounds that went on without every counted message
+        self._missing_since: dict[str, float] = {}  # producer -> token not seen since
         self._done = node.publisher("done", node.name)
         node.bus.on(node.key("advance"), self._on_advance)
 
@@ -163,8 +166,7 @@ class SimMember:
                            if self._wanted(s) and self._received.get(s, 0) < n]
                 if not missing or self.node.stop.is_set():
                     return
-                alive = self.node.alive.alive if self.node.alive is not None else frozenset()
-                if all(producer_of(s) not in alive for s in missing):
+                if all(self._gone(producer_of(s)) for s in missing):
                     log.warning("round goes on without %s: producer gone", ", ".join(missing))
                     self.short_rounds += 1
                     return
@@ -174,6 +176,16 @@ class SimMember:
                     self.short_rounds += 1
                     return
                 self._cond.wait(POLL_S)
+
+    def _gone(self, producer: str) -> bool:
+        """Whether `producer`'s token has been gone longer than the upstream timeout (a
+        token that flickers on a loaded host is waited for, as on the wall clock)."""
+        alive = self.node.alive.alive if self.node.alive is not None else frozenset()
+        if producer in alive:
+            self._missing_since.pop(producer, None)
+            return False
+        since = self._missing_since.setdefault(producer, time.monotonic())
+        return time.monotonic() - since > self.node.upstream_timeout
 
     def _take(self, counts: dict[str, int]) -> list[tuple[str, Any]]:
         """This round's messages (up to the counts, per stream), in canonical order."""
