@@ -112,15 +112,6 @@ class Backbone(ImageEncoder):
         return self.neck(self.stages(self.stem(x)))
 
 
-def make_backbone(cfg: ModelConfig) -> ImageEncoder:
-    """The image encoder `cfg.backbone` names: the small ResNet-style one, or ResNet-50."""
-    if cfg.backbone == "resnet50":
-        from .resnet import ResNet50Backbone
-
-        return ResNet50Backbone(cfg)
-    return Backbone(cfg)
-
-
 def pooled_tokens(feats: torch.Tensor, pool: int) -> torch.Tensor:
     """(B, N, C, h, w) -> (B, N, C, ceil(h/pool), ceil(w/pool)): k x k averages of feature
     cells, the keys of a cheaper cross-attention (a partial edge window averages the cells

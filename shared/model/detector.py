@@ -20,9 +20,10 @@ import numpy as np
 import torch
 from torch import nn
 
-from .backbone import make_backbone, pooled_tokens
+from .backbone import pooled_tokens
 from .config import ModelConfig
 from .decoder import Decoder, attention_allowed
+from .encoders import make_backbone
 from .heads import DenseHead, DetectionHead, MotionCue, decode_code
 from .inputs import FrameBatch
 from .intention import IntentionHead
