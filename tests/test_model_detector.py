@@ -227,11 +227,12 @@ SHIPPED = sorted((Path(__file__).resolve().parents[1] / "deploy" / "models").glo
 @pytest.mark.parametrize("path", SHIPPED, ids=[p.name for p in SHIPPED])
 def test_every_shipped_checkpoint_loads_splits_and_round_trips(world: Dataset, path: Path,
                                                                tmp_path: Path) -> None:
-    """The shipped checkpoints are of the flat form: every one of their fields lands in the
-    ModelConfig or the recipe with its value, and a copy written in the split form loads
-    into the same network, giving bit-identical outputs."""
+    """The shipped checkpoints are of the flat form (or, from stage 15b on, already split:
+    their recipe beside the config): every one of their fields lands in the ModelConfig or
+    the recipe with its value, and a copy written in the split form loads into the same
+    network, giving bit-identical outputs."""
     raw = torch.load(path, weights_only=True)
-    flat = json.loads(raw["config"])
+    flat = json.loads(raw["config"]) | json.loads(raw.get("recipe") or "{}")
     ck = read_checkpoint(path)
     model, extra, recipe = ck.model, ck.extra, RecipeConfig.from_dict(ck.recipe)
     assert extra == raw["extra"]
