@@ -26,16 +26,18 @@ T = TypeVar("T")
 TRAIN_PRECISIONS = (*PRECISIONS, "fp16")
 
 
-def check_precision(precision: str) -> str:
-    if precision not in TRAIN_PRECISIONS:
-        raise ValueError(f"precision must be one of {TRAIN_PRECISIONS}, not {precision!r}")
+def check_precision(precision: str, allowed: tuple[str, ...] = PRECISIONS) -> str:
+    """`precision` if it is one of `allowed`: the inference precisions unless a caller that
+    trains passes TRAIN_PRECISIONS (fp16 needs the training loop's loss scaling)."""
+    if precision not in allowed:
+        raise ValueError(f"precision must be one of {allowed}, not {precision!r}")
     return precision
 
 
 @contextlib.contextmanager
 def compute_precision(precision: str, device: torch.device | str = "cpu") -> Iterator[None]:
     """The forward pass's autocast for `precision` (no-op for fp32)."""
-    if check_precision(precision) == "fp32":
+    if check_precision(precision, TRAIN_PRECISIONS) == "fp32":
         yield
         return
     dtype = torch.float16 if precision == "fp16" else torch.bfloat16
