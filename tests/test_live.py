@@ -122,3 +122,28 @@ def test_the_live_gauges_score_the_log_in_a_low_priority_child(
         gauges.stop()
     assert not Path(f"/proc/{child}").exists() or "zombie" in Path(f"/proc/{child}/status") \
         .read_text().lower()
+
+
+def test_a_worker_is_waited_for_until_its_promised_results_arrive(tmp_path: Path) -> None:
+    """An end of stream (control, higher priority) can overtake the worker's last detection:
+    the scorer keeps listening until the results the end of stream counts have arrived,
+    even once the worker is gone (it stopped right after: ending here lost that result)."""
+    from lasp.shared.clock import now_us
+    from lasp.shared.messages import Control, Detections
+
+    def det(seq: int) -> bytes:
+        w = now_us()
+        return encode(Detections(worker="detector-0", seq=seq, detector="replay", scene="s",
+                                 index=seq, t0=seq, w_frame=w, w_recv=w, w_start=w, w_end=w,
+                                 boxes=Boxes.empty()))
+
+    with RunLogWriter(tmp_path / "run.log") as writer:
+        rec = Recorder(writer, Telemetry("scorer"))
+        rec.on_sample("lasp/r/detections/detector-0", det(0), now_us())
+        eos = Control(op="end_of_stream", sender="detector-0", wall=now_us(),
+                      counts={"processed": 2, "dropped": 0})
+        rec.on_sample("lasp/r/control", encode(eos), now_us())
+        assert rec.pending({"detector-0"}) == {"detector-0"}
+        assert rec.pending(set()) == {"detector-0"}  # gone, but its result is on the way
+        rec.on_sample("lasp/r/detections/detector-0", det(1), now_us())
+        assert rec.pending(set()) == set() and rec.pending({"detector-0"}) == set()

@@ -37,6 +37,11 @@ class Recorder:
         # per kind, as they arrived (the meta at the end of the log keeps it): what reached
         # the scorer, to hold the log and the report against (ledger.py)
         self.received: dict[str, int] = defaultdict(int)
+        # results each worker's detections that arrived, and the count its end of stream
+        # promised ("processed"): control goes at a higher priority than detections, so an
+        # end of stream can overtake the worker's last result on the way here
+        self._results: dict[str, int] = defaultdict(int)
+        self._promised: dict[str, int] = {}
         tm = telemetry
         self._logged = tm.counter("lasp_scorer_records_total", "Records appended to the run log",
                                   ["kind"])
@@ -65,6 +70,9 @@ class Recorder:
                 self.replayer_done.set()
             else:
                 self.finished.add(msg.sender)
+                processed = (msg.counts or {}).get("processed")
+                if isinstance(processed, int) and not isinstance(processed, bool):
+                    self._promised[msg.sender] = processed
         elif isinstance(msg, Stream):
             self.producers.add(compensator_name(msg.method))
             if msg.has_source:
@@ -72,6 +80,7 @@ class Recorder:
             self._delay.labels(kind="stream").observe(max(0, recv - msg.wall) / 1e6)
         elif isinstance(msg, Detections):
             self.producers.add(msg.worker)
+            self._results[msg.worker] += 1
             self._delay.labels(kind="detections").observe(max(0, recv - msg.w_end) / 1e6)
         elif isinstance(msg, Tick) and not self._seen_tick:
             self._seen_tick = True
@@ -92,5 +101,9 @@ class Recorder:
             self._gone.labels(peer=service).inc()
 
     def pending(self, alive: frozenset[str] | set[str]) -> set[str]:
-        """Producers still alive that have not sent their end of stream."""
-        return {p for p in self.producers if p not in self.finished and p in alive}
+        """Producers still alive that have not sent their end of stream, and workers whose
+        end of stream promised results that have not all arrived yet (alive or not: they
+        were sent; the scorer's finish timeout bounds the wait)."""
+        waiting = {p for p in self.producers if p not in self.finished and p in alive}
+        short = {w for w, n in self._promised.items() if self._results[w] < n}
+        return waiting | short
