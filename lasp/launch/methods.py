@@ -106,13 +106,21 @@ def render_compose(compose_text: str, methods: Sequence[str] | None = None) -> s
         raise ComposeError(f"the compose file has {n} `--wait-for` arguments, not 1")
     entries = "".join(f"      {compensator_name(m)}: {{condition: service_started}}\n"
                       for m in methods)
-    found = list(_DEPENDS.finditer(text))
+    return _replace_run(text, _DEPENDS, entries,
+                        "the replayer's depends_on names no compensator to replace",
+                        "the compensators of the replayer's depends_on are not together")
+
+
+def _replace_run(text: str, pattern: re.Pattern, new: str, none: str, apart: str) -> str:
+    """`text` with the one contiguous run of `pattern`'s matches replaced by `new`
+    (ComposeError `none` when there is no match, `apart` when the matches are not together)."""
+    found = list(pattern.finditer(text))
     if not found:
-        raise ComposeError("the replayer's depends_on names no compensator to replace")
+        raise ComposeError(none)
     start, stop = found[0].start(), found[-1].end()
     if "".join(m[0] for m in found) != text[start:stop]:
-        raise ComposeError("the compensators of the replayer's depends_on are not together")
-    return text[:start] + entries + text[stop:]
+        raise ComposeError(apart)
+    return text[:start] + new + text[stop:]
 
 
 def _header_comment() -> str:
@@ -125,17 +133,13 @@ def _header_comment() -> str:
 def render_prometheus(prometheus_text: str, ports: Mapping[str, int]) -> str:
     """prometheus.yml with one target per compensator (`ports`: method -> metrics port) in
     place of the compensator targets it had."""
-    found = list(_TARGET.finditer(prometheus_text))
-    if not found:
-        raise ComposeError("prometheus.yml has no compensator target to replace")
-    start, stop = found[0].start(), found[-1].end()
-    if "".join(m[0] for m in found) != prometheus_text[start:stop]:
-        raise ComposeError("prometheus.yml's compensator targets are not together")
     targets = "".join(
         f'      - targets: ["{compensator_name(m)}:{p}"]\n'
         f"        labels: {{service: {compensator_name(m)}, run: __LASP_RUN__}}\n"
         for m, p in ports.items())
-    return prometheus_text[:start] + targets + prometheus_text[stop:]
+    return _replace_run(prometheus_text, _TARGET, targets,
+                        "prometheus.yml has no compensator target to replace",
+                        "prometheus.yml's compensator targets are not together")
 
 
 def rendered(compose: Path = DEFAULT_COMPOSE, prometheus: Path = PROMETHEUS,
